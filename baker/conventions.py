@@ -1,0 +1,56 @@
+"""Conventions every module shares, written once (see docs and DESIGN.md).
+
+- Right-handed, +Y up. Units are the mesh's own.
+- UV origin bottom-left (OBJ/OpenGL). glTF stores top-left UVs: ``v_gltf = 1 - v``.
+- Texel (row i, column j) of an H x W image has its centre at u = (j + 0.5)/W, v = 1 - (i + 0.5)/H.
+- Tangent frames: T along +u, B along +v, N the interpolated normal, B = w * (N x T), w = +-1.
+- Normal maps linear, RGB = (n + 1)/2, green = +v ("opengl"); "directx" flips green.
+"""
+
+import numpy as np
+
+
+def flip_v(uv):
+    """Convert UVs between bottom-left (baker, OBJ) and top-left (glTF) origin.
+
+    uv : (V, 2) float. Returns a new (V, 2) array with v -> 1 - v (its own inverse).
+    """
+    uv = np.array(uv, dtype=np.float64, copy=True)
+    uv[:, 1] = 1.0 - uv[:, 1]
+    return uv
+
+
+def texel_centers_uv(height, width):
+    """UV coordinates of every texel centre.
+
+    Returns (H, W, 2) float64: [..., 0] = u = (j + 0.5)/W, [..., 1] = v = 1 - (i + 0.5)/H.
+    """
+    u = (np.arange(width) + 0.5) / width
+    v = 1.0 - (np.arange(height) + 0.5) / height
+    return np.stack(np.broadcast_arrays(u[None, :], v[:, None]), axis=-1)
+
+
+def uv_to_pixel(uv, height, width):
+    """Continuous pixel coordinates (x = column, y = row; texel centres at +0.5) of UVs.
+
+    uv : (..., 2) float. Returns (..., 2) float64 with x = u*W, y = (1 - v)*H.
+    """
+    uv = np.asarray(uv, dtype=np.float64)
+    return np.stack([uv[..., 0] * width, (1.0 - uv[..., 1]) * height], axis=-1)
+
+
+def encode_normals(normals, *, convention="opengl"):
+    """Unit normals (..., 3) in [-1, 1] -> stored colours (..., 3) in [0, 1]; 'directx' flips green."""
+    n = np.array(normals, dtype=np.float64, copy=True)
+    if convention == "directx":
+        n[..., 1] = -n[..., 1]
+    return (n + 1.0) * 0.5
+
+
+def decode_normals(colors, *, convention="opengl"):
+    """Stored colours (..., 3) in [0, 1] -> renormalised normals (..., 3); inverse of encode_normals."""
+    n = np.asarray(colors, dtype=np.float64) * 2.0 - 1.0
+    if convention == "directx":
+        n = n * np.array([1.0, -1.0, 1.0])
+    length = np.linalg.norm(n, axis=-1, keepdims=True)
+    return n / np.maximum(length, 1e-12)

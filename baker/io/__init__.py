@@ -1,0 +1,1 @@
+"""File I/O at the edges: meshes, images, glTF, reports. Everything is written atomically."""
