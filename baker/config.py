@@ -1,0 +1,219 @@
+"""YAML -> validated config objects. Every option has a documented default; unknown keys are errors.
+
+Errors name the file, the line and the YAML path, e.g.
+``configs/spot.yaml:7: jobs[1].uv.method: 'xatals' is not one of keep, xatlas, spherical``.
+"""
+
+from pathlib import Path
+from typing import Annotated, Literal
+
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+
+from baker.errors import ConfigError
+
+
+class Strict(BaseModel):
+    """Base of every config block: unknown keys are errors."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+# ------------------------------------------------------------------------------------------------ UVs
+class UVKeep(Strict):
+    """Use the low-poly's authored UVs (error if it has none)."""
+
+    method: Literal["keep"] = "keep"
+
+
+class XatlasChart(Strict):
+    """xatlas ChartOptions (see xatlas.h). 0 for a limit means "no limit"."""
+
+    max_chart_area: float = Field(0.0, ge=0, description="Largest chart area, in mesh units squared; 0 = no limit.")
+    max_boundary_length: float = Field(0.0, ge=0, description="Longest chart boundary, mesh units; 0 = no limit.")
+    normal_deviation_weight: float = Field(2.0, ge=0, description="Weight of normal deviation from the chart average.")
+    roundness_weight: float = Field(0.01, ge=0, description="Weight of chart roundness.")
+    straightness_weight: float = Field(6.0, ge=0, description="Weight of straight chart boundaries.")
+    normal_seam_weight: float = Field(4.0, ge=0, description="Weight of cutting along normal seams (hard edges).")
+    texture_seam_weight: float = Field(0.5, ge=0, description="Weight of cutting along existing UV seams.")
+    max_cost: float = Field(2.0, gt=0, description="Charts grow while their cost stays below this.")
+    max_iterations: int = Field(1, ge=1, description="Chart growing iterations; more = better charts, slower.")
+
+
+class XatlasPack(Strict):
+    """xatlas PackOptions. Padding and texel density are in texels of the atlas."""
+
+    resolution: int = Field(0, ge=0, description="Atlas size in texels; 0 = the job's size (largest side).")
+    padding: int = Field(4, ge=0, description="Texels between charts (mip-map bleeding guard).")
+    texels_per_unit: float = Field(0.0, ge=0, description="Texel density per mesh unit; 0 = fit the resolution.")
+    bilinear: bool = Field(True, description="Leave room for bilinear filtering around charts.")
+    block_align: bool = Field(False, description="Align charts to 4x4 blocks (block compression).")
+    brute_force: bool = Field(False, description="Slower, tighter packing.")
+    rotate_charts: bool = Field(True, description="Allow rotating charts for a tighter pack.")
+
+
+class UVXatlas(Strict):
+    """Unwrap with xatlas, isolated in a child process (a native crash or time-out is a job error)."""
+
+    method: Literal["xatlas"]
+    chart: XatlasChart = XatlasChart()
+    pack: XatlasPack = XatlasPack()
+    timeout_s: float = Field(300.0, ge=0, description="Kill xatlas after this many seconds; 0 = no limit.")
+
+
+class UVSpherical(Strict):
+    """Spherical projection about a centre."""
+
+    method: Literal["spherical"]
+    center: tuple[float, float, float] | None = Field(None, description="Projection centre, mesh units; default = bounding-box centre.")
+    projection: Literal["longlat", "asin"] = Field(
+        "longlat", description="longlat: longitude/latitude of the direction from the centre (no front/back overlap). "
+        "asin: the seed's sphere-normal formula u = asin(x)/pi + 0.5 (front and back overlap; for comparison).")
+
+
+UV = Annotated[UVKeep | UVXatlas | UVSpherical, Field(discriminator="method")]
+
+
+# ----------------------------------------------------------------------------------------------- jobs
+class BakeMaps(Strict):
+    """Maps to bake. Empty = UVs, tangents and the GLB only."""
+
+
+class BakeJob(Strict):
+    """High-to-low bake: UVs, tangent frames, the low-poly as GLB, and the maps asked for."""
+
+    name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]*$", description="Unique; the job's output folder.")
+    type: Literal["bake"]
+    low: str = Field(description="Low-poly mesh (OBJ, PLY, STL, OFF, glTF, GLB), relative to the YAML file.")
+    high: str | None = Field(None, description="High-poly mesh to project from; none = the low-poly itself.")
+    uv: UV = Field(UVKeep(), description="How the low-poly gets its UVs.")
+    size: int | tuple[int, int] = Field(1024, description="Map size in texels: an int (square) or [width, height].")
+    seed: int = Field(0, ge=0, description="Seed for every random choice; equal seeds give bit-identical outputs.")
+    maps: BakeMaps = BakeMaps()
+
+    @field_validator("size")
+    @classmethod
+    def _size_in_range(cls, size):
+        for side in (size,) if isinstance(size, int) else size:
+            if not 1 <= side <= 16384:
+                raise ValueError(f"{side} is not between 1 and 16384")
+        return size
+
+    @property
+    def width_height(self) -> tuple[int, int]:
+        return (self.size, self.size) if isinstance(self.size, int) else tuple(self.size)
+
+    def input_files(self) -> dict[str, str]:
+        return {key: path for key, path in (("low", self.low), ("high", self.high)) if path}
+
+
+Job = Annotated[BakeJob, Field(discriminator="type")]
+
+
+class Config(Strict):
+    """A baker config file: where outputs go and the jobs to run."""
+
+    output: str = Field("out", description="Output folder, relative to the YAML file; each job writes <output>/<name>/.")
+    jobs: list[Job] = Field(min_length=1, description="The jobs, run in order; one failing does not stop the others.")
+
+    @model_validator(mode="after")
+    def _unique_names(self):
+        seen = {}
+        for index, job in enumerate(self.jobs):
+            if job.name in seen:
+                raise ValueError(f"jobs[{index}].name: {job.name!r} is already the name of jobs[{seen[job.name]}]")
+            seen[job.name] = index
+        return self
+
+
+# --------------------------------------------------------------------------------------------- loading
+def load_config(path) -> tuple[Config, Path]:
+    """Read and validate a YAML config. Returns (config, directory the config's paths are relative to).
+
+    Raises ConfigError naming the file, the line and the YAML path of the first problems.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{path}: config file not found")
+    text = path.read_text(encoding="utf-8")
+    try:
+        root = yaml.compose(text, Loader=_UniqueKeyLoader)
+        data = yaml.load(text, Loader=_UniqueKeyLoader)
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: invalid YAML: {exc}") from exc
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: a config is a mapping with 'jobs:' (and optionally 'output:')")
+    try:
+        config = Config.model_validate(data)
+    except ValidationError as exc:
+        lines = [_describe(path, root, error) for error in exc.errors(include_url=False)]
+        raise ConfigError("\n".join(lines)) from None
+    return config, path.parent.resolve()
+
+
+def config_schema() -> dict:
+    """JSON Schema of the config (for editors' YAML validation)."""
+    schema = Config.model_json_schema()
+    schema["$schema"] = "https://json-schema.org/draft/2020-12/schema"
+    schema["title"] = "baker config"
+    return schema
+
+
+def _describe(path, root, error) -> str:
+    """One pydantic error as 'file:line: yaml.path: message'."""
+    loc = [part for part in error["loc"] if part not in ("bake", "keep", "xatlas", "spherical", "int", "tuple[int,int]")
+           and not (isinstance(part, str) and part.startswith(("function-", "tagged-union")))]
+    kind, ctx, value = error["type"], error.get("ctx", {}), error.get("input")
+    if kind == "union_tag_invalid":
+        loc.append(ctx["discriminator"].strip("'"))
+        allowed = ctx["expected_tags"].replace("'", "")
+        message = f"{ctx['tag']!r} is not one of {allowed}"
+    elif kind == "union_tag_not_found":
+        loc.append(ctx["discriminator"].strip("'"))
+        message = "is required"
+    elif kind == "literal_error":
+        allowed = ctx["expected"].replace("'", "").replace(" or ", ", ")
+        message = f"{value!r} is not one of {allowed}"
+    elif kind == "extra_forbidden":
+        message = "unknown key"
+    elif kind == "missing":
+        message = "is required"
+    else:
+        message = error["msg"].removeprefix("Value error, ")
+        if "already the name of" in message:  # the model-level check names its own path
+            return f"{path}: {message}"
+    dotted = "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in loc).lstrip(".")
+    line = _line_of(root, loc)
+    where = f"{path}:{line}" if line else f"{path}"
+    return f"{where}: {dotted or '(top level)'}: {message}"
+
+
+def _line_of(node, loc):
+    """1-based line of the YAML node at ``loc`` (or of its deepest existing parent)."""
+    line = None
+    for part in loc:
+        if node is None:
+            break
+        line = node.start_mark.line + 1
+        if isinstance(node, yaml.MappingNode):
+            node = next((value for key, value in node.value if key.value == part), None)
+            if node is None:  # an unknown or missing key: point at the key itself if present
+                return line
+        elif isinstance(node, yaml.SequenceNode) and isinstance(part, int) and part < len(node.value):
+            node = node.value[part]
+        else:
+            node = None
+    return node.start_mark.line + 1 if node is not None else line
+
+
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """SafeLoader that rejects a key given twice in one mapping (YAML would silently keep the last)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise yaml.constructor.ConstructorError(None, None, f"duplicate key {key!r}", key_node.start_mark)
+            seen.add(key)
+        return super().construct_mapping(node, deep)

@@ -1,0 +1,90 @@
+"""GLB (binary glTF 2.0) writer for the baked low-poly: POSITION, NORMAL, TEXCOORD_0, TANGENT, indices,
+and one PBR material whose textures (normal, occlusion...) are PNG files embedded in the GLB.
+
+glTF conventions applied here: UVs are stored with a top-left origin (v -> 1 - v), TANGENT is a vec4
+with w = +-1 and bitangent = w * cross(normal, tangent) (same as baker's).
+"""
+
+import json
+import struct
+from pathlib import Path
+
+import numpy as np
+
+import baker
+from baker.conventions import flip_v
+from baker.io.files import write_bytes_atomic
+
+FLOAT, UINT32 = 5126, 5125
+ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER = 34962, 34963
+# material slot -> how glTF names the texture reference
+TEXTURE_SLOTS = ("normalTexture", "occlusionTexture", "emissiveTexture")
+
+
+def write_glb(path, *, positions, faces, normals, uv, tangents, textures=None, name="baked"):
+    """Write a GLB file atomically.
+
+    positions (V, 3), normals (V, 3) unit, uv (V, 2) bottom-left origin, tangents (V, 4),
+    faces (F, 3). textures: {slot: png path} with slot in TEXTURE_SLOTS; each PNG is embedded.
+    """
+    chunks, views, accessors = [], [], []
+
+    def add_view(data: bytes, target=None):
+        offset = sum(len(c) for c in chunks)
+        chunks.append(data + b"\0" * (-len(data) % 4))  # 4-byte alignment for every view
+        view = {"buffer": 0, "byteOffset": offset, "byteLength": len(data)}
+        if target:
+            view["target"] = target
+        views.append(view)
+        return len(views) - 1
+
+    def add_accessor(array, kind, component, target, bounds=False):
+        view = add_view(np.ascontiguousarray(array).tobytes(), target)
+        accessor = {"bufferView": view, "componentType": component, "count": int(len(array)), "type": kind}
+        if bounds:  # required for POSITION
+            accessor["min"] = array.min(axis=0).tolist()
+            accessor["max"] = array.max(axis=0).tolist()
+        accessors.append(accessor)
+        return len(accessors) - 1
+
+    attributes = {
+        "POSITION": add_accessor(np.asarray(positions, np.float32), "VEC3", FLOAT, ARRAY_BUFFER, bounds=True),
+        "NORMAL": add_accessor(np.asarray(normals, np.float32), "VEC3", FLOAT, ARRAY_BUFFER),
+        "TEXCOORD_0": add_accessor(flip_v(uv).astype(np.float32), "VEC2", FLOAT, ARRAY_BUFFER),
+        "TANGENT": add_accessor(np.asarray(tangents, np.float32), "VEC4", FLOAT, ARRAY_BUFFER),
+    }
+    indices = add_accessor(np.asarray(faces, np.uint32).reshape(-1), "SCALAR", UINT32, ELEMENT_ARRAY_BUFFER)
+
+    material = {"name": name, "pbrMetallicRoughness": {"baseColorFactor": [1, 1, 1, 1], "metallicFactor": 0.0,
+                                                       "roughnessFactor": 0.5}}
+    images, gltf_textures = [], []
+    for slot, png in sorted((textures or {}).items()):
+        if slot not in TEXTURE_SLOTS:
+            raise ValueError(f"unknown texture slot {slot!r}")
+        images.append({"bufferView": add_view(Path(png).read_bytes()), "mimeType": "image/png", "name": Path(png).stem})
+        gltf_textures.append({"source": len(images) - 1, "sampler": 0})
+        material[slot] = {"index": len(gltf_textures) - 1}
+
+    document = {
+        "asset": {"version": "2.0", "generator": f"baker {baker.__version__}"},
+        "scene": 0,
+        "scenes": [{"nodes": [0]}],
+        "nodes": [{"mesh": 0, "name": name}],
+        "meshes": [{"name": name, "primitives": [{"attributes": attributes, "indices": indices, "material": 0}]}],
+        "materials": [material],
+        "accessors": accessors,
+        "bufferViews": views,
+        "buffers": [{"byteLength": sum(len(c) for c in chunks)}],
+    }
+    if images:
+        document.update(images=images, textures=gltf_textures,
+                        samplers=[{"magFilter": 9729, "minFilter": 9987, "wrapS": 10497, "wrapT": 10497}])
+
+    # GLB container: header, JSON chunk (space padded), BIN chunk (zero padded)
+    json_bytes = json.dumps(document, separators=(",", ":")).encode()
+    json_bytes += b" " * (-len(json_bytes) % 4)
+    binary = b"".join(chunks)
+    total = 12 + 8 + len(json_bytes) + 8 + len(binary)
+    glb = (struct.pack("<4sII", b"glTF", 2, total) + struct.pack("<I4s", len(json_bytes), b"JSON") + json_bytes
+           + struct.pack("<I4s", len(binary), b"BIN\0") + binary)
+    write_bytes_atomic(path, glb)
