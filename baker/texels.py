@@ -1,0 +1,358 @@
+"""UV rasterisation: texel samples -> (face, barycentrics), coverage, overlap; and padding (dilation).
+
+Conventions (see baker/conventions.py):
+- Pixel coordinates: x = u*W (column), y = (1 - v)*H (row), so texel (i, j) spans
+  x in [j, j+1), y in [i, i+1) and its centre (j+.5, i+.5) is u = (j+.5)/W, v = 1-(i+.5)/H.
+- Sub-samples: an S x S stratified grid, the centres of the strata. Sample k = b*S + a of texel
+  (i, j) sits at x = j + (a+.5)/S, y = i + (b+.5)/S (a across, b down; S = 1 is the texel centre).
+- Barycentrics are (b1, b2), the weights of a face's vertices 1 and 2; vertex 0 gets 1 - b1 - b2
+  (Embree's (u, v) convention, so texels and ray hits interpolate the same way, see `interpolate`).
+
+Fill rule. A sample is inside a face when all three edge functions are > 0. A sample exactly on an
+edge (edge function == 0) is decided by a symbolic perturbation of the sample by (-eps^2, +eps): the
+edge owns it when its direction D, oriented so that the face's edge function is D x (sample - start),
+has D.x > 0, or D.x == 0 and D.y > 0. Edge functions are evaluated from
+the edge's end points in a canonical (lexicographic) order, so two faces that share an edge compute
+bit-identical values of opposite sign: a sample on a shared edge or vertex belongs to exactly one
+face of a consistent tessellation (the GPU "top-left" guarantee), and faces that only touch never
+count as overlapping. Faces of zero UV area claim nothing.
+
+Overlap. ``claims[texel]`` is the largest number of faces claiming any one sub-sample of the texel
+(0 uncovered, 1 normal, >= 2 overlapping UVs). A sub-sample claimed by several faces takes the
+lowest face index (deterministic).
+"""
+
+import numpy as np
+
+from baker.conventions import uv_to_pixel
+
+# the 8 neighbour offsets (row, col) used by `dilate`
+_NEIGHBOURS = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]
+
+
+class TexelTile:
+    """The rasterised samples of one tile of the map: rows row0:row0+h, columns col0:col0+w.
+
+    face      : (h, w, S*S) int32, low-poly face of each sub-sample, -1 where uncovered.
+    coverage  : (h, w) float32, fraction of the texel's sub-samples that some face covers.
+    claims    : (h, w) int16, most faces claiming any one sub-sample (>= 2: overlapping UVs).
+    bary      : (h, w, S*S, 2) float64, barycentrics (b1, b2) of each sub-sample in its face, 0 where
+                uncovered (computed on first use: the overlap metric does not need them).
+    """
+
+    def __init__(self, row0, col0, supersample, face, coverage, claims, bary_maps):
+        self.row0 = row0
+        self.col0 = col0
+        self.supersample = supersample
+        self.face = face
+        self.coverage = coverage
+        self.claims = claims
+        self._bary_maps = bary_maps
+        self._bary = None
+
+    @property
+    def shape(self):
+        """(h, w) of the tile."""
+        return self.coverage.shape
+
+    @property
+    def covered(self):
+        """(h, w) bool: at least one sub-sample of the texel is covered."""
+        return self.coverage > 0
+
+    def sample_pixels(self):
+        """(h, w, S*S, 2) float64 pixel coordinates (x, y) of every sub-sample."""
+        h, w = self.shape
+        offsets = sample_offsets(self.supersample)
+        x = self.col0 + np.arange(w)[None, :, None] + offsets[None, None, :, 0]
+        y = self.row0 + np.arange(h)[:, None, None] + offsets[None, None, :, 1]
+        return np.stack(np.broadcast_arrays(x, y), axis=-1)
+
+    @property
+    def bary(self):
+        if self._bary is None:
+            bary = np.zeros(self.face.shape + (2,))
+            covered = self.face >= 0
+            xy = self.sample_pixels()[covered]  # (N, 2)
+            m = self._bary_maps[self.face[covered]]  # (N, 2, 3)
+            bary[covered] = m[:, :, 0] * xy[:, 0:1] + m[:, :, 1] * xy[:, 1:2] + m[:, :, 2]
+            self._bary = bary
+        return self._bary
+
+
+def sample_offsets(supersample):
+    """Sub-sample positions inside a texel, in pixels from its top-left corner.
+
+    Returns (S*S, 2) float64 (x across, y down); sample k = b*S + a is at ((a+.5)/S, (b+.5)/S).
+    """
+    s = int(supersample)
+    a, b = np.meshgrid(np.arange(s), np.arange(s))
+    return np.stack([(a.ravel() + 0.5) / s, (b.ravel() + 0.5) / s], axis=-1)
+
+
+def sample_uvs(tile, height, width):
+    """UV coordinates (bottom-left origin) of every sub-sample of a TexelTile of an H x W map.
+
+    Returns (h, w, S*S, 2) float64.
+    """
+    xy = tile.sample_pixels()
+    return np.stack([xy[..., 0] / width, 1.0 - xy[..., 1] / height], axis=-1)
+
+
+def interpolate(values, faces, face, bary):
+    """Interpolate per-vertex values at (face, barycentrics) samples.
+
+    values : (V, C) float, faces : (F, 3) int, face : (N,) int (>= 0), bary : (N, 2) float.
+    Returns (N, C) float64: (1 - b1 - b2) * values[v0] + b1 * values[v1] + b2 * values[v2].
+    """
+    corners = np.asarray(values, dtype=np.float64)[np.asarray(faces)[face]]  # (N, 3, C)
+    b1 = bary[:, 0:1]
+    b2 = bary[:, 1:2]
+    return corners[:, 0] + b1 * (corners[:, 1] - corners[:, 0]) + b2 * (corners[:, 2] - corners[:, 0])
+
+
+def _snap_unit(pixels, supersample):
+    """Fixed-point sub-units per sample spacing: 4096, fewer when the UVs reach far outside [0, 1].
+
+    Keeps every snapped coordinate below 2^29 so the edge functions (products of two coordinate
+    differences) stay exact in int64.
+    """
+    extent = max(1.0, float(np.abs(pixels).max(initial=0.0)) * supersample)
+    unit = 4096
+    while unit > 2 and extent * unit > 2.0 ** 29:
+        unit //= 2
+    return unit
+
+
+def _face_table(pixels, faces, supersample):
+    """Everything the rasteriser needs per face, computed once for the whole map.
+
+    pixels : (V, 2) float64 pixel coordinates; faces : (F, 3) int.
+    Returns a dict of
+      unit  : int, fixed-point sub-units per sample spacing (sample gx has X = gx*unit + unit/2),
+      start : (F, 3, 2) int64, canonical start point of edge k (edge k is opposite vertex k),
+      delta : (F, 3, 2) int64, canonical end minus start,
+      sign  : (F, 3) int64, +-1 turning the canonical edge function into the face's (0: degenerate),
+      owns  : (F, 3) bool, the edge owns samples exactly on it (tie rule),
+      box   : (F, 4) int64, inclusive sample-index range gx_lo, gx_hi, gy_lo, gy_hi of the bbox,
+      bary  : (F, 2, 3) float64, affine maps (px, py, 1) -> (b1, b2) from the snapped corners.
+    """
+    unit = _snap_unit(pixels, supersample)
+    snapped = np.rint(pixels * (supersample * unit)).astype(np.int64)  # (V, 2)
+    # edge k runs from vertex k+1 to vertex k+2, so its function is proportional to barycentric k
+    a = snapped[faces[:, [1, 2, 0]]]  # (F, 3, 2)
+    b = snapped[faces[:, [2, 0, 1]]]
+    # canonical order: lexicographically smaller end first, so shared edges give identical numbers
+    swap = (a[..., 0] > b[..., 0]) | ((a[..., 0] == b[..., 0]) & (a[..., 1] > b[..., 1]))
+    start = np.where(swap[..., None], b, a)
+    delta = np.where(swap[..., None], a, b) - start
+    # orientation: the face-order edge function of edge 2 at vertex 2 (twice the signed area)
+    corner = snapped[faces]  # (F, 3, 2)
+    e1 = corner[:, 1] - corner[:, 0]
+    e2 = corner[:, 2] - corner[:, 0]
+    area2 = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    sign = np.where(swap, -1, 1) * np.sign(area2)[:, None]
+    # tie rule: perturb samples by (-eps^2, +eps); face-oriented edge direction D = sign * delta
+    dx = sign * delta[..., 0]
+    dy = sign * delta[..., 1]
+    owns = (dx > 0) | ((dx == 0) & (dy > 0))
+    # bounding box in sample indices (sample g sits at g*unit + unit/2)
+    lo = corner.min(axis=1)
+    hi = corner.max(axis=1)
+    half = unit // 2
+    g_lo = -((half - lo) // unit)  # ceil((lo - half)/unit)
+    g_hi = (hi - half) // unit
+    box = np.stack([g_lo[:, 0], g_hi[:, 0], g_lo[:, 1], g_hi[:, 1]], axis=-1)
+    # barycentric affine maps from the snapped corners, in pixel units
+    scale = 1.0 / (supersample * unit)
+    q = corner.astype(np.float64) * scale  # (F, 3, 2)
+    m = np.zeros((len(faces), 3, 3))
+    m[:, :, :2] = q
+    m[:, :, 2] = 1.0
+    good = area2 != 0
+    inv = np.zeros_like(m)
+    inv[good] = np.linalg.inv(m[good])  # rows of inv^T map (px, py, 1) -> barycentrics
+    bary = np.ascontiguousarray(np.swapaxes(inv, 1, 2)[:, 1:3, :])  # (F, 2, 3): b1, b2
+    return dict(unit=unit, start=start, delta=delta, sign=sign, owns=owns, box=box, bary=bary)
+
+
+def _row_spans(table, gy0, gx0, nsy, nsx):
+    """Spans of samples each face covers in each sample row of a tile.
+
+    Returns row (P,) int64 tile-local sample row, lo, hi (P,) int64 tile-local inclusive columns,
+    face (P,) int64; only non-empty spans, in (face, row) order.
+    """
+    box, sign = table["box"], table["sign"]
+    unit = table["unit"]
+    # 1. faces whose bbox meets the tile, expanded into (face, sample row) pairs
+    y_lo = np.maximum(box[:, 2], gy0)
+    y_hi = np.minimum(box[:, 3], gy0 + nsy - 1)
+    live = ((y_hi >= y_lo) & (box[:, 1] >= gx0) & (box[:, 0] <= gx0 + nsx - 1) & (sign[:, 0] != 0))
+    fids = np.flatnonzero(live)
+    rows = (y_hi - y_lo + 1)[fids]
+    face = np.repeat(fids, rows)
+    gy = y_lo[face] + (np.arange(len(face)) - np.repeat(np.cumsum(rows) - rows, rows))
+
+    # 2. per edge, the row's edge function alpha*gx + rho (exact integers)
+    start, delta = table["start"][face], table["delta"][face]  # (P, 3, 2)
+    s = sign[face]
+    owns = table["owns"][face]
+    y = (gy * unit + unit // 2)[:, None]
+    alpha = -s * delta[..., 1] * unit
+    rho = s * (delta[..., 0] * (y - start[..., 1]) - delta[..., 1] * (unit // 2 - start[..., 0]))
+
+    # 3. the column bounds each edge imposes: gx >= lower (alpha > 0), gx <= upper (alpha < 0)
+    big = np.int64(1) << 40
+    safe = np.where(alpha == 0, 1, np.abs(alpha))
+    lower = np.where(owns, -(rho // safe), (-rho) // safe + 1)
+    upper = np.where(owns, rho // safe, -((-rho) // safe) - 1)
+    flat_ok = np.where(owns, rho >= 0, rho > 0)
+    lower = np.where(alpha > 0, lower, np.where((alpha == 0) & ~flat_ok, big, -big))
+    upper = np.where(alpha < 0, upper, np.where((alpha == 0) & ~flat_ok, -big, big))
+    lo = np.maximum(lower.max(axis=1), gx0) - gx0
+    hi = np.minimum(upper.min(axis=1), gx0 + nsx - 1) - gx0
+    keep = lo <= hi
+    return (gy - gy0)[keep], lo[keep], hi[keep], face[keep]
+
+
+def _rasterize_tile(row0, col0, h, w, s, table):
+    """Rasterise the faces overlapping one tile. Returns a TexelTile (see rasterize_uv)."""
+    nsx, nsy = w * s, h * s
+    row, lo, hi, face = _row_spans(table, row0 * s, col0 * s, nsy, nsx)
+
+    # 1. claims and the (single) claiming face per sample, by difference arrays along each row
+    stride = nsx + 1
+    n = nsy * stride
+    diff = np.bincount(row * stride + lo, minlength=n) - np.bincount(row * stride + hi + 1, minlength=n)
+    claims = np.cumsum(diff.reshape(nsy, stride), axis=1)[:, :nsx]
+    fsum = (np.bincount(row * stride + lo, weights=face + 1.0, minlength=n)
+            - np.bincount(row * stride + hi + 1, weights=face + 1.0, minlength=n))
+    winner = np.rint(np.cumsum(fsum.reshape(nsy, stride), axis=1)[:, :nsx]).astype(np.int64) - 1
+    winner[claims == 0] = -1
+
+    # 2. samples claimed by several faces take the lowest face index (rows with overlaps only)
+    if claims.max(initial=0) >= 2:
+        busy = np.flatnonzero((claims >= 2).any(axis=1))
+        sel = np.isin(row, busy)
+        length = hi[sel] - lo[sel] + 1
+        span_face = np.repeat(face[sel], length)
+        col = np.repeat(lo[sel], length) + (np.arange(length.sum()) - np.repeat(np.cumsum(length) - length, length))
+        idx = np.repeat(row[sel], length) * nsx + col
+        best = np.full(nsy * nsx, np.iinfo(np.int64).max)
+        np.minimum.at(best, idx, span_face)
+        over = claims.ravel() >= 2
+        winner.ravel()[over] = best[over]
+
+    # 3. (sample grid) -> (texel, sub-sample) axis order
+    def to_texels(a):
+        a = a.reshape((h, s, w, s) + a.shape[1:])
+        a = np.moveaxis(a, 2, 1)  # (h, w, s_b, s_a, ...)
+        return np.ascontiguousarray(a.reshape((h, w, s * s) + a.shape[4:]))
+
+    face_t = to_texels(winner.ravel().astype(np.int32))
+    return TexelTile(
+        row0=row0,
+        col0=col0,
+        supersample=s,
+        face=face_t,
+        coverage=np.count_nonzero(face_t >= 0, axis=2).astype(np.float32) / (s * s),
+        claims=to_texels(claims.astype(np.int16).ravel()).max(axis=2),
+        bary_maps=table["bary"],
+    )
+
+
+def tile_grid(height, width, tile):
+    """Tiles of a H x W map in row-major order: list of (row0, col0, h, w)."""
+    return [(r, c, min(tile, height - r), min(tile, width - c))
+            for r in range(0, height, tile) for c in range(0, width, tile)]
+
+
+def rasterize_uv(uv, faces, height, width, *, supersample=2, tile=256):
+    """Rasterise a UV layout tile by tile (generator).
+
+    uv : (V, 2) float, bottom-left origin; faces : (F, 3) int; height, width : map size in texels.
+    supersample : S, sub-samples per texel are an S x S stratified grid (see sample_offsets).
+    tile : tile edge in texels; each tile holds tile^2 * S^2 samples.
+
+    Yields one TexelTile per tile, in the row-major order of `tile_grid(height, width, tile)`.
+    Memory is bounded by the tile (and the faces meeting it), not by the map size.
+    """
+    s = int(supersample)
+    if s < 1 or tile < 1 or height < 1 or width < 1:
+        raise ValueError(f"rasterize_uv: supersample, tile, height and width must be >= 1 "
+                         f"(got {supersample}, {tile}, {height}, {width})")
+    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    table = _face_table(uv_to_pixel(uv, height, width), faces, s)
+    for row0, col0, h, w in tile_grid(height, width, tile):
+        yield _rasterize_tile(row0, col0, h, w, s, table)
+
+
+def uv_overlap_stats(uv, faces, height, width, *, supersample=1):
+    """How much of a UV layout overlaps itself, measured at texel sub-samples.
+
+    With the default supersample=1 the samples are the texel centres. A texel is covered when a face
+    covers one of its samples, and overlapping when one of its samples is claimed by 2+ faces
+    (faces that only share an edge or a vertex never overlap: see the fill rule in the module doc).
+    Returns dict(covered_texels=int, overlapping_texels=int, overlap_fraction=float), the fraction
+    being overlapping / covered texels (0.0 when nothing is covered).
+    """
+    covered = overlapping = 0
+    for t in rasterize_uv(uv, faces, height, width, supersample=supersample):
+        covered += int(np.count_nonzero(t.coverage > 0))
+        overlapping += int(np.count_nonzero(t.claims >= 2))
+    return dict(covered_texels=covered, overlapping_texels=overlapping,
+                overlap_fraction=overlapping / covered if covered else 0.0)
+
+
+def dilate(image, covered, *, pixels=16, within=None):
+    """Pad an image: fill uncovered texels ring by ring from their filled 8-neighbours (pure numpy).
+
+    image : (H, W, C) or (H, W) float; covered : (H, W) bool, the texels holding valid values.
+    pixels : number of rings to grow (None: until nothing more can be reached).
+    within : optional (H, W) bool; only these texels may be filled (e.g. misses inside the UV islands).
+    Each ring sets every texel that touches a filled texel to the mean of its filled neighbours
+    (all texels of a ring are updated together, so the result does not depend on visiting order).
+    Only the front is visited, so the cost grows with the islands' perimeter, not the image area.
+    Returns (padded image (same shape and dtype), filled (H, W) bool = covered plus the rings).
+    """
+    image = np.asarray(image)
+    squeeze = image.ndim == 2
+    h, w = covered.shape
+    c = 1 if squeeze else image.shape[2]
+    wp = w + 2
+    # padded, flattened state: 1 filled, 0 fillable, 2 frozen (border or outside `within`)
+    state = np.full((h + 2, wp), 2, dtype=np.int8)
+    state[1:-1, 1:-1] = np.where(covered, 1, 0 if within is None else np.where(within, 0, 2))
+    state = state.ravel()
+    values = np.zeros((h + 2, wp, c), dtype=np.float64)
+    values[1:-1, 1:-1] = image.reshape(h, w, c)
+    values = values.reshape(-1, c)
+    offsets = np.array([dr * wp + dc for dr, dc in _NEIGHBOURS])
+
+    # first front: fillable texels next to a filled one (boolean shifts, one pass over the image)
+    grid = state.reshape(h + 2, wp)
+    touching = np.zeros((h, w), dtype=bool)
+    for dr, dc in _NEIGHBOURS:
+        touching |= grid[1 + dr:h + 1 + dr, 1 + dc:w + 1 + dc] == 1
+    front = np.flatnonzero((grid == 0) & np.pad(touching, 1))
+    ring = 0
+    while len(front) and (pixels is None or ring < pixels):
+        neighbours = front[:, None] + offsets[None, :]  # (N, 8)
+        ok = state[neighbours] == 1
+        total = np.einsum("nk,nkc->nc", ok.astype(np.float64), values[neighbours])
+        values[front] = total / ok.sum(axis=1, keepdims=True)
+        state[front] = 1
+        front = _next_front(front, state, offsets)
+        ring += 1
+
+    out = values.reshape(h + 2, wp, c)[1:-1, 1:-1].astype(image.dtype)
+    filled = state.reshape(h + 2, wp)[1:-1, 1:-1] == 1
+    return (out[..., 0] if squeeze else out), filled
+
+
+def _next_front(idx, state, offsets):
+    """Fillable (state 0) neighbours of the flat indices idx, sorted and unique."""
+    if len(idx) == 0:
+        return idx
+    neighbours = (idx[:, None] + offsets[None, :]).ravel()
+    return np.unique(neighbours[state[neighbours] == 0])

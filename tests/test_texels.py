@@ -1,0 +1,168 @@
+"""UV rasterisation invariants (exact: counts, coverage, overlap) and dilation."""
+
+import numpy as np
+import pytest
+
+from baker.texels import (dilate, interpolate, rasterize_uv, sample_offsets, sample_uvs,
+                          tile_grid, uv_overlap_stats)
+
+SQUARE_UV = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
+SQUARE_FACES = np.array([[0, 1, 2], [0, 2, 3]])
+
+
+def assemble(uv, faces, height, width, **kwargs):
+    """Whole-map arrays from the tiles: face (H, W, S*S), claims (H, W), coverage (H, W), bary."""
+    tiles = list(rasterize_uv(uv, faces, height, width, **kwargs))
+    s = tiles[0].supersample
+    face = np.zeros((height, width, s * s), np.int32)
+    claims = np.zeros((height, width), np.int16)
+    coverage = np.zeros((height, width), np.float32)
+    bary = np.zeros((height, width, s * s, 2))
+    uvs = np.zeros((height, width, s * s, 2))
+    for t in tiles:
+        h, w = t.shape
+        window = (slice(t.row0, t.row0 + h), slice(t.col0, t.col0 + w))
+        face[window], claims[window], coverage[window] = t.face, t.claims, t.coverage
+        bary[window] = t.bary
+        uvs[window] = sample_uvs(t, height, width)
+    return face, claims, coverage, bary, uvs
+
+
+def grid_layout(n):
+    """An n x n grid of quads over [0, 1]^2, each split along a diagonal (alternating)."""
+    i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+    uv = np.stack([j.ravel() / n, i.ravel() / n], axis=-1)
+    faces = []
+    for r in range(n):
+        for c in range(n):
+            a, b, d, e = r * (n + 1) + c, r * (n + 1) + c + 1, (r + 1) * (n + 1) + c, (r + 1) * (n + 1) + c + 1
+            faces += [[a, b, e], [a, e, d]] if (r + c) % 2 else [[a, b, d], [b, e, d]]
+    return uv, np.array(faces)
+
+
+@pytest.mark.parametrize("supersample", [1, 2, 3])
+@pytest.mark.parametrize("size", [(37, 53), (64, 64)])
+def test_full_square_is_covered_exactly_once(supersample, size):
+    height, width = size
+    face, claims, coverage, _, _ = assemble(SQUARE_UV, SQUARE_FACES, height, width,
+                                            supersample=supersample, tile=16)
+    assert (face >= 0).all()
+    assert (claims == 1).all()
+    assert (coverage == 1).all()
+    stats = uv_overlap_stats(SQUARE_UV, SQUARE_FACES, height, width)
+    assert stats == dict(covered_texels=height * width, overlapping_texels=0, overlap_fraction=0.0)
+
+
+def test_shared_edges_and_vertices_on_samples_are_claimed_once():
+    """Grid vertices at k/8 land exactly on texel centres and edges at 4x4 texels, S = 2 and 4."""
+    uv, faces = grid_layout(8)
+    for s in (1, 2, 4):
+        face, claims, _, _, _ = assemble(uv, faces, 4, 4, supersample=s, tile=3)
+        assert (claims == 1).all(), s
+        assert (face >= 0).all(), s
+    # also with a mirrored copy (opposite winding) of the whole layout
+    mirrored = uv * np.array([-1.0, 1.0]) + np.array([1.0, 0.0])
+    _, claims, _, _, _ = assemble(mirrored, faces, 32, 32, supersample=2)
+    assert (claims == 1).all()
+
+
+def test_random_triangulation_is_watertight():
+    scipy_spatial = pytest.importorskip("scipy.spatial")
+    rng = np.random.default_rng(7)
+    uv = np.concatenate([SQUARE_UV, rng.random((300, 2))])
+    faces = scipy_spatial.Delaunay(uv).simplices
+    _, claims, _, _, _ = assemble(uv, faces, 97, 61, supersample=2, tile=32)
+    assert (claims == 1).all()
+
+
+def test_overlapping_layout_reports_exact_fraction():
+    """The square plus a second copy of its left half: texel centres with u < 0.5 are claimed twice."""
+    uv = np.concatenate([SQUARE_UV, [[0.0, 0.0], [0.5, 0.0], [0.5, 1.0], [0.0, 1.0]]])
+    faces = np.concatenate([SQUARE_FACES, SQUARE_FACES + 4])
+    stats = uv_overlap_stats(uv, faces, 64, 64)
+    assert stats == dict(covered_texels=4096, overlapping_texels=2048, overlap_fraction=0.5)
+    # the lowest face index wins an overlapped sample
+    face, claims, _, _, _ = assemble(uv, faces, 64, 64, supersample=1)
+    assert (face[:, :32] <= 1).all() and (claims[:, :32] == 2).all() and (claims[:, 32:] == 1).all()
+
+
+def test_matches_brute_force_point_in_triangle():
+    """Random (overlapping) triangles: claims at texel centres equal a per-face brute-force count."""
+    rng = np.random.default_rng(3)
+    uv = rng.random((60, 2)) * 1.2 - 0.1
+    faces = rng.integers(0, 60, (20, 3))
+    faces = faces[(faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])]
+    face, claims, _, _, uvs = assemble(uv, faces, 50, 70, supersample=1, tile=16)
+    c = uvs[:, :, 0].reshape(-1, 2)
+    count = np.zeros(len(c), int)
+    for f in faces:
+        a, b, d = uv[f]
+        e = [(q - p)[0] * (c - p)[:, 1] - (q - p)[1] * (c - p)[:, 0] for p, q in ((a, b), (b, d), (d, a))]
+        count += np.all(np.array(e) > 0, axis=0) | np.all(np.array(e) < 0, axis=0)
+    assert np.array_equal(claims.ravel(), count)
+
+
+def test_barycentrics_reproduce_sample_uvs():
+    rng = np.random.default_rng(5)
+    uv = np.concatenate([SQUARE_UV, rng.random((40, 2))])
+    faces = pytest.importorskip("scipy.spatial").Delaunay(uv).simplices
+    face, _, _, bary, uvs = assemble(uv, faces, 40, 48, supersample=2, tile=16)
+    covered = face >= 0
+    back = interpolate(uv, faces, face[covered], bary[covered])
+    # barycentrics come from corners snapped to 1/4096 of a sample spacing (S = 2): the rebuilt
+    # UVs may be off by a few snapping steps on slivers, here < 2e-4 texel
+    assert np.abs(back - uvs[covered]).max() < 2e-4 / 48
+    assert (bary[covered] >= -1e-9).all() and (bary[covered].sum(axis=-1) <= 1 + 1e-9).all()
+
+
+def test_results_do_not_depend_on_tile_size():
+    uv, faces = grid_layout(5)
+    uv = uv ** 1.3  # non-uniform so faces straddle tiles
+    a = assemble(uv, faces, 45, 39, supersample=2, tile=7)
+    b = assemble(uv, faces, 45, 39, supersample=2, tile=256)
+    for x, y in zip(a, b):
+        assert np.array_equal(x, y)
+
+
+def test_sample_pattern_and_tiles():
+    assert np.allclose(sample_offsets(2), [[0.25, 0.25], [0.75, 0.25], [0.25, 0.75], [0.75, 0.75]])
+    assert np.allclose(sample_offsets(1), [[0.5, 0.5]])
+    tiles = tile_grid(10, 7, 4)
+    assert sum(h * w for _, _, h, w in tiles) == 70 and tiles[0] == (0, 0, 4, 4) and tiles[-1] == (8, 4, 2, 3)
+
+
+def test_uv_origin_is_bottom_left():
+    """A triangle in the lower-left corner of UV space lands in the bottom rows of the image."""
+    uv = np.array([[0.0, 0.0], [0.5, 0.0], [0.0, 0.5]])
+    face, _, _, _, _ = assemble(uv, [[0, 1, 2]], 8, 8, supersample=1)
+    covered = face[..., 0] >= 0
+    assert covered[7, 0] and not covered[0, 0] and covered[4:, :4].sum() == covered.sum()
+
+
+def test_dilate_grows_rings_from_nearest_values():
+    image = np.zeros((9, 9, 2), np.float32)
+    covered = np.zeros((9, 9), bool)
+    covered[4, 4] = True
+    image[4, 4] = [3.0, -1.0]
+    out, filled = dilate(image, covered, pixels=2)
+    # Chebyshev distance <= 2 is filled, with the only source value; the rest untouched
+    rows, cols = np.indices((9, 9))
+    ring = np.maximum(abs(rows - 4), abs(cols - 4)) <= 2
+    assert np.array_equal(filled, ring)
+    assert np.all(out[ring] == [3.0, -1.0]) and np.all(out[~ring] == 0)
+    assert out.dtype == np.float32
+
+
+def test_dilate_averages_neighbours_and_respects_within():
+    image = np.zeros((3, 5))
+    covered = np.zeros((3, 5), bool)
+    covered[1, 0] = covered[1, 4] = True
+    image[1, 0], image[1, 4] = 1.0, 5.0
+    within = np.ones((3, 5), bool)
+    within[:, 2] = False
+    out, filled = dilate(image, covered, pixels=None, within=within)
+    assert not filled[:, 2].any() and filled[:, [0, 1, 3, 4]].all()
+    assert np.allclose(out[:, 1], 1.0) and np.allclose(out[:, 3], 5.0)
+    # without the mask the middle column takes the mean of both sides
+    out, filled = dilate(image, covered, pixels=None)
+    assert filled.all() and np.isclose(out[1, 2], 3.0)
