@@ -33,34 +33,33 @@ def load_mesh(path) -> Mesh:
     except Exception as exc:  # trimesh raises many types for corrupt files
         raise MeshError(f"{path}: cannot read mesh ({type(exc).__name__}: {exc})") from exc
     parts = _flatten(loaded)
-    if not parts or sum(len(p.faces) for p in parts) == 0:
+    if not parts or sum(len(p.faces) for p, _ in parts) == 0:
         raise MeshError(f"{path}: mesh has no triangles")
 
     # concatenate the parts, offsetting indices; keep UVs/normals only if every part has them
     positions, faces, uvs, normals, offset = [], [], [], [], 0
-    for part in parts:
+    for part, part_normals in parts:
         positions.append(np.asarray(part.vertices, np.float64))
         faces.append(np.asarray(part.faces, np.int64) + offset)
         offset += len(part.vertices)
         uv = getattr(part.visual, "uv", None)
         uvs.append(None if uv is None or len(uv) != len(part.vertices) else np.asarray(uv, np.float64))
-        file_normals = part._cache.cache.get("vertex_normals") if hasattr(part, "_cache") else None
-        normals.append(None if file_normals is None else np.asarray(file_normals, np.float64))
+        normals.append(part_normals)
     mesh = Mesh(
         positions=np.concatenate(positions),
         faces=np.concatenate(faces),
         uv=np.concatenate(uvs) if all(u is not None for u in uvs) else None,
         normals=_unit(np.concatenate(normals)) if all(n is not None for n in normals) else None,
         source=str(path),
-        counts={"file_vertices": offset, "file_faces": int(sum(len(p.faces) for p in parts)), "parts": len(parts)},
+        counts={"file_vertices": offset, "file_faces": int(sum(len(p.faces) for p, _ in parts)), "parts": len(parts)},
     )
     return validate_and_clean(mesh)
 
 
 def _flatten(loaded):
-    """A list of Trimesh parts with scene-graph transforms applied (the source is not modified)."""
+    """[(Trimesh part, file normals (V, 3) or None)] with scene-graph transforms applied."""
     if isinstance(loaded, trimesh.Trimesh):
-        return [loaded]
+        return [(loaded, _file_normals(loaded))]
     if isinstance(loaded, trimesh.Scene):
         parts = []
         for node in loaded.graph.nodes_geometry:
@@ -68,16 +67,20 @@ def _flatten(loaded):
             geometry = loaded.geometry[name]
             if not isinstance(geometry, trimesh.Trimesh):
                 continue
-            part = geometry.copy()
-            had_normals = "vertex_normals" in geometry._cache.cache
-            normals = np.asarray(geometry.vertex_normals) if had_normals else None
-            part.apply_transform(transform)
+            normals = _file_normals(geometry)
             if normals is not None:  # normals transform by the inverse transpose
-                normal_matrix = np.linalg.inv(transform[:3, :3]).T
-                part._cache.cache["vertex_normals"] = normals @ normal_matrix.T
-            parts.append(part)
+                normals = normals @ np.linalg.inv(transform[:3, :3])
+            part = trimesh.Trimesh(geometry.vertices @ transform[:3, :3].T + transform[:3, 3], geometry.faces,
+                                   visual=geometry.visual, process=False)
+            parts.append((part, normals))
         return parts
     return []  # point clouds, paths: no triangles
+
+
+def _file_normals(part):
+    """The vertex normals stored in the file (trimesh caches them on load), or None if it had none."""
+    cached = part._cache.cache.get("vertex_normals")
+    return None if cached is None else np.asarray(cached, np.float64)
 
 
 def _unit(normals):

@@ -1,0 +1,263 @@
+"""Runs one job: the only module that knows the stage order.
+
+    load meshes -> normals -> UVs -> tangent frames -> UV metrics -> (maps) -> GLB -> report
+
+``run_job`` runs in-process; ``run_job_isolated`` runs it in a child process so that a native crash
+(a segfault in a C extension) becomes a failed job with a clear message instead of a dead batch.
+"""
+
+import faulthandler
+import json
+import multiprocessing
+import platform
+import signal
+import sys
+import time
+import traceback
+from contextlib import contextmanager
+from importlib import metadata
+from pathlib import Path
+
+import numpy as np
+
+import baker
+from baker.config import BakeJob
+from baker.errors import BakerError
+from baker.io.files import sha256_file, write_bytes_atomic
+
+DEPENDENCIES = ("numpy", "trimesh", "xatlas", "libigl", "embreex", "OpenImageIO", "pydantic", "PyYAML", "scipy")
+
+
+class JobRun:
+    """What a job records while it runs: stage times, counts, metrics, warnings, outputs."""
+
+    def __init__(self, job, events=None):
+        self.job, self.events = job, events or (lambda *event: None)
+        self.timings, self.counts, self.metrics, self.outputs, self.warnings = {}, {}, {}, {}, []
+        self.stage_name = None
+
+    @contextmanager
+    def stage(self, name):
+        """Time a stage and tell the caller it started (for progress display)."""
+        self.stage_name = name
+        self.events("stage", name)
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            self.timings[name] = round(time.perf_counter() - start, 4)
+
+    def progress(self, done, total):
+        self.events("progress", self.stage_name, done, total)
+
+    def warn(self, message):
+        self.warnings.append(message)
+        self.events("warning", message)
+
+
+def run_job(job, *, base_dir: Path, out_dir: Path, events=None) -> dict:
+    """Run one job; returns its report (also written to ``out_dir/report.json``).
+
+    Raises BakerError for bad input; the caller records it as the job's failure.
+    """
+    run = JobRun(job, events)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    inputs = {key: base_dir / path for key, path in job.input_files().items()}
+    if isinstance(job, BakeJob):
+        _run_bake(job, inputs, out_dir, run)
+    report = {
+        "job": job.name,
+        "type": job.type,
+        "status": "ok",
+        "config": job.model_dump(mode="json"),
+        "inputs": {key: {"path": str(path), "sha256": sha256_file(path)} for key, path in inputs.items()},
+        "versions": versions(),
+        "timings_s": run.timings,
+        "counts": run.counts,
+        "metrics": run.metrics,
+        "warnings": run.warnings,
+        "outputs": run.outputs,
+    }
+    write_report(out_dir / "report.json", report)
+    return report
+
+
+def _run_bake(job: BakeJob, inputs, out_dir, run: JobRun):
+    from baker import tangents, unwrap
+    from baker.io.gltf import write_glb
+    from baker.io.mesh import load_mesh
+    from baker.mesh import smooth_normals
+
+    with run.stage("load"):
+        low = load_mesh(inputs["low"])
+        high = load_mesh(inputs["high"]) if "high" in inputs else None
+        run.counts.update(low_vertices_loaded=len(low.positions), low_faces=len(low.faces),
+                          removed_degenerate_faces=low.counts["degenerate_faces"],
+                          removed_duplicate_faces=low.counts["duplicate_faces"])
+        if high is not None:
+            run.counts.update(high_vertices=len(high.positions), high_faces=len(high.faces))
+        for name, mesh in (("low", low), ("high", high)):
+            if mesh is not None and mesh.counts["degenerate_faces"] + mesh.counts["duplicate_faces"]:
+                run.warn(f"{mesh.source}: removed {mesh.counts['degenerate_faces']} degenerate and "
+                         f"{mesh.counts['duplicate_faces']} duplicate faces")
+
+    with run.stage("normals"):
+        # the file's normals when it has them, otherwise angle-weighted and welded across UV seams
+        normals = low.normals
+        if normals is None or not np.all(np.linalg.norm(normals, axis=1) > 0.5):
+            normals = smooth_normals(low.positions, low.faces)
+            run.counts["normals"] = "smooth (computed)"
+        else:
+            run.counts["normals"] = "file"
+
+    with run.stage("uv"):
+        layout = _unwrap(job, low, run)
+        run.counts.update({k: v for k, v in layout.counts.items() if k != "xatlas_s"})
+        if "xatlas_s" in layout.counts:
+            run.timings["xatlas"] = layout.counts["xatlas_s"]
+        positions, normals = low.positions[layout.vertex_map], normals[layout.vertex_map]
+
+    with run.stage("tangents"):
+        frames, faces, vertex_map, tangent_counts = tangents.compute_tangents(positions, layout.faces, normals, layout.uv)
+        positions, normals, uv = positions[vertex_map], normals[vertex_map], layout.uv[vertex_map]
+        run.counts["split_vertices"] = int(len(vertex_map) - len(low.positions))
+        run.counts["handedness_split_vertices"] = tangent_counts["split_vertices"]
+        run.counts.update(vertices=len(positions), faces=len(faces))
+        run.metrics.update(fallback_frames=tangent_counts["fallback_frames"],
+                           degenerate_uv_faces=tangent_counts["degenerate_uv_faces"])
+
+    with run.stage("uv_metrics"):
+        run.metrics.update(uv_layout_metrics(uv, faces, job.width_height))
+        _warn_uv_metrics(run)
+
+    with run.stage("write_mesh"):
+        write_glb(out_dir / "mesh.glb", positions=positions, faces=faces, normals=normals, uv=uv, tangents=frames,
+                  name=job.name)
+        run.outputs["mesh"] = "mesh.glb"
+
+
+def _unwrap(job, low, run):
+    from baker import unwrap
+
+    method = job.uv.method
+    if method == "keep":
+        return unwrap.keep_uv(low.uv, low.faces, source=low.source)
+    if method == "xatlas":
+        pack = job.uv.pack.model_dump()
+        pack["resolution"] = pack["resolution"] or max(job.width_height)
+        pack = {"blockAlign" if k == "block_align" else "bruteForce" if k == "brute_force" else k: v
+                for k, v in pack.items()}
+        return unwrap.unwrap_xatlas(low.positions, low.faces, chart=job.uv.chart.model_dump(), pack=pack,
+                                    timeout_s=job.uv.timeout_s, source=low.source)
+    return unwrap.unwrap_spherical(low.positions, low.faces, center=job.uv.center, projection=job.uv.projection)
+
+
+def uv_layout_metrics(uv, faces, width_height):
+    """UV overlap fraction (at the job's map size), out-of-[0, 1] fraction and UV chart count."""
+    from baker.texels import uv_overlap_stats
+    from baker.unwrap import count_uv_charts
+
+    width, height = width_height
+    corners = uv[faces]
+    outside = ((corners < 0) | (corners > 1)).any(axis=(1, 2))
+    stats = uv_overlap_stats(uv, faces, height, width)
+    return {
+        "uv_overlap_fraction": float(stats["overlap_fraction"]),
+        "uv_out_of_unit_fraction": float(outside.mean()),
+        "uv_covered_fraction": float(stats["covered_texels"] / (width * height)),
+        "uv_charts": count_uv_charts(faces, uv),
+    }
+
+
+def _warn_uv_metrics(run):
+    m = run.metrics
+    if m["uv_overlap_fraction"] > 0:
+        run.warn(f"UV overlap: {100 * m['uv_overlap_fraction']:.2f}% of covered texels are claimed by two or more faces")
+    if m["uv_out_of_unit_fraction"] > 0:
+        run.warn(f"{100 * m['uv_out_of_unit_fraction']:.2f}% of faces have UVs outside [0, 1] (they bake nowhere)")
+    if m["degenerate_uv_faces"]:
+        run.warn(f"{m['degenerate_uv_faces']} faces have (near-)zero UV area (no tangent contribution)")
+    if m["fallback_frames"]:
+        run.warn(f"{m['fallback_frames']} vertices got a fallback tangent frame (no usable UV derivative)")
+    if run.counts.get("pole_faces"):
+        run.warn(f"{run.counts['pole_faces']} faces enclose a pole of the spherical projection (collapsed in u)")
+
+
+# --------------------------------------------------------------------------------------------- reports
+def versions() -> dict:
+    found = {"baker": baker.__version__, "python": platform.python_version()}
+    for name in DEPENDENCIES:
+        try:
+            found[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            found[name] = None
+    return found
+
+
+def write_report(path, report):
+    write_bytes_atomic(path, (json.dumps(report, indent=2, sort_keys=False) + "\n").encode())
+
+
+def failure_report(job, error: str, stage: str | None) -> dict:
+    return {"job": job.name, "type": job.type, "status": "failed", "stage": stage, "error": error,
+            "config": job.model_dump(mode="json"), "versions": versions()}
+
+
+# ---------------------------------------------------------------------------------- crash isolation
+def run_job_isolated(job, *, base_dir: Path, out_dir: Path, on_event=None) -> dict:
+    """Run ``run_job`` in a spawned child process; returns its report, or a failure report.
+
+    on_event(kind, *fields) receives the child's stage/progress/warning events as they happen.
+    A BakerError becomes ``status: failed`` with its message; a native crash becomes ``status: failed``
+    naming the signal and the stage it happened in. The failure report is written to report.json.
+    """
+    context = multiprocessing.get_context("spawn")
+    queue = context.Queue()
+    child = context.Process(target=_child, args=(queue, job, base_dir, out_dir), daemon=False)
+    child.start()
+    stage, result = None, None
+    while result is None:
+        try:
+            event = queue.get(timeout=0.2)
+        except Exception:  # queue.Empty
+            if not child.is_alive():
+                break
+            continue
+        if event[0] == "result":
+            result = event[1]
+        else:
+            if event[0] == "stage":
+                stage = event[1]
+            if on_event:
+                on_event(*event)
+    child.join()
+    if result is None:
+        code = child.exitcode
+        how = f"crashed with {signal.Signals(-code).name}" if code is not None and code < 0 else f"exited with code {code}"
+        result = failure_report(job, f"baker {how} during stage '{stage}' (a native library failed; "
+                                     "the other jobs are unaffected)", stage)
+    if result["status"] == "failed":
+        write_report(out_dir / "report.json", result)
+    return result
+
+
+def _child(queue, job, base_dir, out_dir):
+    faulthandler.enable()  # a native crash prints the Python stack to stderr
+    stage = [None]
+
+    def events(kind, *fields):
+        if kind == "stage":
+            stage[0] = fields[0]
+        queue.put((kind, *fields))
+
+    try:
+        report = run_job(job, base_dir=base_dir, out_dir=out_dir, events=events)
+    except BakerError as exc:
+        report = failure_report(job, str(exc), stage[0])
+    except Exception as exc:  # noqa: BLE001 - an internal error must still not stop the batch
+        report = failure_report(job, f"internal error: {type(exc).__name__}: {exc}", stage[0])
+        report["traceback"] = traceback.format_exc()
+        print(report["traceback"], file=sys.stderr)
+    queue.put(("result", report))
+    queue.close()
+    queue.join_thread()

@@ -1,0 +1,11 @@
+# uv.method: xatlas: the hard-surface part has no UVs; xatlas charts and packs it.
+output: out
+jobs:
+  - name: featuretype_xatlas
+    type: bake
+    low: ../sample_meshes/featuretype/featuretype.STL
+    size: 1024
+    uv:
+      method: xatlas
+      pack: {padding: 4}     # texels between charts; resolution defaults to the job's size
+      timeout_s: 120

@@ -1,0 +1,86 @@
+"""Config validation: every error names the file, line and YAML path, and lists allowed values."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from baker.config import config_schema, load_config
+from baker.errors import ConfigError
+
+
+def write(tmp_path, text):
+    path = tmp_path / "job.yaml"
+    path.write_text(text)
+    return path
+
+
+GOOD = """\
+jobs:
+  - name: a
+    type: bake
+    low: grid.obj
+"""
+
+
+def test_minimal_config_gets_documented_defaults(tmp_path):
+    config, base = load_config(write(tmp_path, GOOD))
+    job = config.jobs[0]
+    assert config.output == "out" and base == tmp_path.resolve()
+    assert job.uv.method == "keep" and job.width_height == (1024, 1024) and job.seed == 0 and job.high is None
+
+
+def test_size_as_width_height(tmp_path):
+    config, _ = load_config(write(tmp_path, GOOD + "    size: [512, 256]\n"))
+    assert config.jobs[0].width_height == (512, 256)
+
+
+@pytest.mark.parametrize("extra, message", [
+    ("    uv: {method: xatals}\n", "job.yaml:5: jobs[0].uv.method: 'xatals' is not one of keep, xatlas, spherical"),
+    ("    colour: red\n", "job.yaml:5: jobs[0].colour: unknown key"),
+    ("    uv: {method: spherical, projection: mercator}\n",
+     "jobs[0].uv.projection: 'mercator' is not one of longlat, asin"),
+    ("    uv: {method: xatlas, pack: {padding: -1}}\n", "jobs[0].uv.pack.padding: Input should be greater than or equal to 0"),
+    ("    size: 0\n", "jobs[0].size: 0 is not between 1 and 16384"),
+    ("    uv: {method: keep, projection: longlat}\n", "jobs[0].uv.projection: unknown key"),
+])
+def test_bad_values_name_their_path(tmp_path, extra, message):
+    with pytest.raises(ConfigError) as error:
+        load_config(write(tmp_path, GOOD + extra))
+    assert message in str(error.value)
+
+
+def test_missing_required_and_bad_type(tmp_path):
+    with pytest.raises(ConfigError) as error:
+        load_config(write(tmp_path, "jobs:\n  - name: a\n    type: bkae\n    low: x.obj\n  - name: b\n    type: bake\n"))
+    text = str(error.value)
+    assert "jobs[0].type: 'bkae' is not one of bake" in text
+    assert "job.yaml:5: jobs[1].low: is required" in text
+
+
+def test_duplicate_job_name(tmp_path):
+    with pytest.raises(ConfigError, match=r"jobs\[1\].name: 'a' is already the name of jobs\[0\]"):
+        load_config(write(tmp_path, GOOD + GOOD.removeprefix("jobs:\n")))
+
+
+def test_duplicate_yaml_key_is_an_error(tmp_path):
+    with pytest.raises(ConfigError, match="duplicate key 'low'"):
+        load_config(write(tmp_path, GOOD + "    low: other.obj\n"))
+
+
+def test_invalid_yaml_and_missing_file(tmp_path):
+    with pytest.raises(ConfigError, match="invalid YAML"):
+        load_config(write(tmp_path, "jobs: [\n"))
+    with pytest.raises(ConfigError, match="config file not found"):
+        load_config(tmp_path / "nope.yaml")
+    with pytest.raises(ConfigError, match="jobs"):
+        load_config(write(tmp_path, "output: out\n"))
+
+
+def test_schema_is_valid_json_schema_with_enums():
+    schema = config_schema()
+    text = json.dumps(schema)
+    assert schema["title"] == "baker config" and "xatlas" in text and "spherical" in text
+    out = subprocess.run([sys.executable, "-m", "baker.cli", "schema"], capture_output=True, text=True, check=True)
+    assert json.loads(out.stdout)["properties"].keys() == schema["properties"].keys()
