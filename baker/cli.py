@@ -62,7 +62,7 @@ def cmd_schema(args) -> int:
 
 
 def cmd_validate(args) -> int:
-    console = Console(stderr=True)
+    console = Console(stderr=True, soft_wrap=True)
     try:
         config, base_dir = load_config(args.config)
         _check_inputs(config, base_dir, args.config)
@@ -94,7 +94,7 @@ def _check_inputs(config, base_dir, config_path):
 def cmd_run(args) -> int:
     from baker.pipeline import run_job_isolated
 
-    console = Console(stderr=True, quiet=False)
+    console = Console(stderr=True, soft_wrap=True)
     try:
         config, base_dir = load_config(args.config)
         jobs = config.jobs

@@ -6,9 +6,11 @@
 (a segfault in a C extension) becomes a failed job with a clear message instead of a dead batch.
 """
 
+import ctypes
 import faulthandler
 import json
 import multiprocessing
+import os
 import platform
 import signal
 import sys
@@ -41,6 +43,8 @@ class JobRun:
         """Time a stage and tell the caller it started (for progress display)."""
         self.stage_name = name
         self.events("stage", name)
+        if os.environ.get("BAKER_TEST_SEGFAULT_IN_STAGE") == name:  # fault injection for the isolation test
+            ctypes.string_at(0)
         start = time.perf_counter()
         try:
             yield
@@ -209,46 +213,52 @@ def run_job_isolated(job, *, base_dir: Path, out_dir: Path, on_event=None) -> di
 
     on_event(kind, *fields) receives the child's stage/progress/warning events as they happen.
     A BakerError becomes ``status: failed`` with its message; a native crash becomes ``status: failed``
-    naming the signal and the stage it happened in. The failure report is written to report.json.
+    naming the signal and the stage it happened in, with the native stack trace (faulthandler) in
+    ``crash_trace``. The failure report is written to report.json.
     """
-    context = multiprocessing.get_context("spawn")
-    queue = context.Queue()
-    child = context.Process(target=_child, args=(queue, job, base_dir, out_dir), daemon=False)
+    context = multiprocessing.get_context("spawn")  # a fresh interpreter: no inherited threads or locks
+    receiver, sender = context.Pipe(duplex=False)  # unbuffered: events sent before a crash still arrive
+    out_dir.mkdir(parents=True, exist_ok=True)
+    trace_path = out_dir / ".crash-trace.txt"
+    child = context.Process(target=_child, args=(sender, job, base_dir, out_dir, trace_path))
     child.start()
+    sender.close()
     stage, result = None, None
     while result is None:
         try:
-            event = queue.get(timeout=0.2)
-        except Exception:  # queue.Empty
-            if not child.is_alive():
-                break
-            continue
+            event = receiver.recv()
+        except EOFError:  # the child is gone
+            break
         if event[0] == "result":
             result = event[1]
-        else:
-            if event[0] == "stage":
-                stage = event[1]
-            if on_event:
-                on_event(*event)
+            continue
+        if event[0] == "stage":
+            stage = event[1]
+        if on_event:
+            on_event(*event)
     child.join()
     if result is None:
         code = child.exitcode
         how = f"crashed with {signal.Signals(-code).name}" if code is not None and code < 0 else f"exited with code {code}"
         result = failure_report(job, f"baker {how} during stage '{stage}' (a native library failed; "
                                      "the other jobs are unaffected)", stage)
+        if trace_path.is_file():
+            result["crash_trace"] = trace_path.read_text(errors="replace")
+    trace_path.unlink(missing_ok=True)
     if result["status"] == "failed":
         write_report(out_dir / "report.json", result)
     return result
 
 
-def _child(queue, job, base_dir, out_dir):
-    faulthandler.enable()  # a native crash prints the Python stack to stderr
+def _child(sender, job, base_dir, out_dir, trace_path):
+    trace = open(trace_path, "w")  # noqa: SIM115 - must stay open until the process ends
+    faulthandler.enable(file=trace)  # a native crash writes the Python stack here
     stage = [None]
 
     def events(kind, *fields):
         if kind == "stage":
             stage[0] = fields[0]
-        queue.put((kind, *fields))
+        sender.send((kind, *fields))
 
     try:
         report = run_job(job, base_dir=base_dir, out_dir=out_dir, events=events)
@@ -258,6 +268,5 @@ def _child(queue, job, base_dir, out_dir):
         report = failure_report(job, f"internal error: {type(exc).__name__}: {exc}", stage[0])
         report["traceback"] = traceback.format_exc()
         print(report["traceback"], file=sys.stderr)
-    queue.put(("result", report))
-    queue.close()
-    queue.join_thread()
+    sender.send(("result", report))
+    sender.close()

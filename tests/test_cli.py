@@ -1,0 +1,135 @@
+"""The command line end to end: exit codes, batch isolation, reports, reproducibility, inputs untouched."""
+
+import hashlib
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import trimesh
+
+from conftest import SAMPLES, grid, write_obj
+
+
+def baker(*args, env=None, cwd=None):
+    return subprocess.run([sys.executable, "-m", "baker.cli", *map(str, args)], capture_output=True, text=True,
+                          env={**os.environ, **(env or {})}, cwd=cwd)
+
+
+def digest(path):
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def config(tmp_path, jobs, output="out"):
+    lines = [f"output: {output}", "jobs:"]
+    for name, low, extra in jobs:
+        lines += [f"  - name: {name}", "    type: bake", f"    low: {low}", *(f"    {line}" for line in extra)]
+    path = tmp_path / "bake.yaml"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_batch_with_a_failing_job_runs_the_others_and_exits_1(tmp_path):
+    positions, faces, uv = grid(4)
+    write_obj(tmp_path / "good.obj", positions, faces, uv)
+    bad = positions.copy()
+    bad[2, 0] = np.nan
+    write_obj(tmp_path / "bad.obj", bad, faces, uv)
+    path = config(tmp_path, [("first", "good.obj", []), ("broken", "bad.obj", []), ("last", "good.obj", ["size: 64"])])
+    before = {name: digest(tmp_path / name) for name in ("good.obj", "bad.obj", "bake.yaml")}
+
+    result = baker("run", path)
+    assert result.returncode == 1, result.stderr
+    assert "2 of 3 jobs succeeded" in result.stderr
+    assert "failed broken:" in result.stderr and "bad.obj: 1 vertices have NaN/inf coordinates" in result.stderr
+    for name in ("first", "last"):
+        assert (tmp_path / "out" / name / "mesh.glb").is_file()
+        assert json.loads((tmp_path / "out" / name / "report.json").read_text())["status"] == "ok"
+    failed = json.loads((tmp_path / "out" / "broken" / "report.json").read_text())
+    assert failed["status"] == "failed" and failed["stage"] == "load" and not (tmp_path / "out" / "broken" / "mesh.glb").exists()
+    # nothing half-written, inputs untouched
+    assert not [p for p in (tmp_path / "out").rglob("*") if ".tmp-" in p.name]
+    assert before == {name: digest(tmp_path / name) for name in before}
+
+
+def test_report_contents(tmp_path):
+    low = SAMPLES / "spot" / "spot_triangulated.obj"
+    path = config(tmp_path, [("spot", low, ["size: 256"])])
+    result = baker("run", path, "--quiet")
+    assert result.returncode == 0, result.stderr
+    report = json.loads((tmp_path / "out" / "spot" / "report.json").read_text())
+    assert report["inputs"]["low"]["sha256"] == digest(low)
+    assert report["config"]["uv"] == {"method": "keep"} and report["config"]["size"] == 256
+    assert {"trimesh", "xatlas", "embreex", "OpenImageIO", "numpy", "baker"} <= report["versions"].keys()
+    assert {"load", "normals", "uv", "tangents", "uv_metrics", "write_mesh"} <= report["timings_s"].keys()
+    counts, metrics = report["counts"], report["metrics"]
+    assert counts["low_faces"] == counts["faces"] == 5856 and counts["removed_degenerate_faces"] == 0
+    assert counts["vertices"] == 3225 + counts["split_vertices"] and counts["uv_charts"] >= 1
+    assert metrics["fallback_frames"] == 0 and metrics["degenerate_uv_faces"] == 0
+    assert 0 < metrics["uv_out_of_unit_fraction"] < 0.01  # Spot's authored UVs poke out by a hair (0.17% of faces)
+    assert metrics["uv_overlap_fraction"] == 0.0
+    assert any("outside [0, 1]" in warning for warning in report["warnings"])
+
+
+def test_reruns_are_bit_identical(tmp_path):
+    path = config(tmp_path, [("spot", SAMPLES / "spot" / "spot_triangulated.obj", ["uv: {method: spherical}", "size: 128"])])
+    assert baker("run", path, "--quiet").returncode == 0
+    first = digest(tmp_path / "out" / "spot" / "mesh.glb")
+    assert baker("run", path, "--quiet", "--out", tmp_path / "again").returncode == 0
+    assert digest(tmp_path / "again" / "spot" / "mesh.glb") == first
+
+
+def test_native_crash_in_a_job_is_a_failed_job_not_a_dead_batch(tmp_path):
+    positions, faces, uv = grid(2)
+    write_obj(tmp_path / "good.obj", positions, faces, uv)
+    path = config(tmp_path, [("one", "good.obj", []), ("two", "good.obj", [])])
+    result = baker("run", path, env={"BAKER_TEST_SEGFAULT_IN_STAGE": "tangents"})
+    assert result.returncode == 1
+    assert "crashed with SIGSEGV during stage 'tangents'" in result.stderr
+    assert "0 of 2 jobs succeeded" in result.stderr  # both crashed, and the batch still finished
+    report = json.loads((tmp_path / "out" / "one" / "report.json").read_text())
+    assert report["status"] == "failed" and "Segmentation fault" in report["crash_trace"]
+    assert not (tmp_path / "out" / "one" / ".crash-trace.txt").exists()
+
+
+def test_xatlas_crash_fails_only_its_job(tmp_path):
+    trimesh.creation.icosphere(subdivisions=6).export(tmp_path / "ico6.ply")
+    positions, faces, uv = grid(2)
+    write_obj(tmp_path / "good.obj", positions, faces, uv)
+    path = config(tmp_path, [("ico", "ico6.ply", ["uv: {method: xatlas}"]), ("ok", "good.obj", [])])
+    result = baker("run", path)
+    assert result.returncode == 1
+    assert "xatlas crashed with SIGSEGV while unwrapping 81920 faces" in result.stderr
+    assert (tmp_path / "out" / "ok" / "mesh.glb").is_file()
+
+
+def test_config_errors_exit_2_and_run_nothing(tmp_path):
+    path = config(tmp_path, [("a", "missing.obj", [])])
+    result = baker("run", path)
+    assert result.returncode == 2 and "missing.obj: file not found" in result.stderr
+    assert not (tmp_path / "out").exists()
+    path.write_text("jobs:\n  - name: a\n    type: bake\n    low: x.obj\n    uv: {method: xatals}\n")
+    result = baker("run", path)
+    assert result.returncode == 2 and "jobs[0].uv.method: 'xatals' is not one of keep, xatlas, spherical" in result.stderr
+    assert baker("run").returncode == 2  # usage error from argparse
+
+
+def test_validate_only_and_out(tmp_path):
+    positions, faces, uv = grid(2)
+    write_obj(tmp_path / "good.obj", positions, faces, uv)
+    (tmp_path / "empty.obj").write_text("v 0 0 0\n")
+    path = config(tmp_path, [("a", "good.obj", []), ("b", "good.obj", [])])
+    assert baker("validate", path).returncode == 0
+    result = baker("run", path, "--only", "b", "--out", tmp_path / "elsewhere", "--quiet")
+    assert result.returncode == 0
+    assert (tmp_path / "elsewhere" / "b" / "mesh.glb").is_file() and not (tmp_path / "elsewhere" / "a").exists()
+    assert baker("run", path, "--only", "zzz").returncode == 2
+    broken = config(tmp_path, [("a", "empty.obj", [])])
+    result = baker("validate", broken)
+    assert result.returncode == 2 and "jobs[0].low" in result.stderr and "no triangles" in result.stderr
+
+
+def test_version_and_help():
+    assert baker("--version").stdout.startswith("baker ")
+    assert "run" in baker("--help").stdout
