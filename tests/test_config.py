@@ -84,3 +84,23 @@ def test_schema_is_valid_json_schema_with_enums():
     assert schema["title"] == "baker config" and "xatlas" in text and "spherical" in text
     out = subprocess.run([sys.executable, "-m", "baker.cli", "schema"], capture_output=True, text=True, check=True)
     assert json.loads(out.stdout)["properties"].keys() == schema["properties"].keys()
+
+
+def test_readme_documents_every_config_field():
+    """Every key of the schema (all nesting levels) appears in the README's config reference."""
+    from conftest import ROOT
+
+    schema, names = config_schema(), set()
+
+    def collect(node):
+        if isinstance(node, dict):
+            names.update(node.get("properties", {}).keys())
+            for value in node.values():
+                collect(value)
+        elif isinstance(node, list):
+            for value in node:
+                collect(value)
+
+    collect(schema)
+    readme = (ROOT / "README.md").read_text()
+    assert names and not sorted(name for name in names if f"`{name}`" not in readme and f"{name}:" not in readme)
