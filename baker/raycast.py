@@ -37,9 +37,12 @@ DEFAULT_CHUNK = 100_000  # rays per Embree call
 
 
 def _ray_arrays(origins, directions, tnear, tfar):
-    """Validate and broadcast ray inputs: (R, 3) float64 origins, directions; (R,) tnear, tfar."""
-    origins = np.asarray(origins, dtype=np.float64).reshape(-1, 3)
-    directions = np.asarray(directions, dtype=np.float64).reshape(-1, 3)
+    """Validate and broadcast ray inputs: (R, 3) float origins, directions (float32 inputs are kept
+    as they are, anything else becomes float64); (R,) float64 tnear, tfar."""
+    origins, directions = (np.asarray(a) for a in (origins, directions))
+    origins, directions = (a if a.dtype in (np.float32, np.float64) else a.astype(np.float64)
+                           for a in (origins, directions))
+    origins, directions = origins.reshape(-1, 3), directions.reshape(-1, 3)
     if directions.shape != origins.shape:
         raise ValueError(f"origins {origins.shape} and directions {directions.shape} differ in shape")
     n = len(origins)
@@ -133,11 +136,12 @@ class EmbreeCaster:
 
     def _embree_inputs(self, origins, directions, tnear, tfar):
         """float32 origins moved to tnear, directions, and the remaining extent (Embree: tnear = 0)."""
-        start = origins + tnear[:, None] * directions
-        extent = np.maximum(tfar - tnear, 0.0)
-        return (np.ascontiguousarray(start, dtype=np.float32),
+        if tnear.any():
+            origins = origins + tnear[:, None] * directions.astype(np.float64)
+        extent = np.minimum(np.maximum(tfar - tnear, 0.0), np.finfo(np.float32).max)
+        return (np.ascontiguousarray(origins, dtype=np.float32),
                 np.ascontiguousarray(directions, dtype=np.float32),
-                np.minimum(extent, np.finfo(np.float32).max).astype(np.float32))
+                extent.astype(np.float32))
 
     def _intersect_chunk(self, rays, out):
         origins, directions, tnear, tfar = rays
@@ -147,12 +151,17 @@ class EmbreeCaster:
         result = self._scene.run(o32, d32, dists=extent, output=1)
         seconds = time.perf_counter() - began
         prim = result["primID"]
-        ok = (prim >= 0) & (tfar >= tnear)
-        hit[:] = ok
-        t[:] = np.where(ok, tnear + result["tfar"].astype(np.float64), np.inf)
-        face[:] = np.where(ok, prim, -1)
-        bary[:, 0] = np.where(ok, result["u"], 0.0)
-        bary[:, 1] = np.where(ok, result["v"], 0.0)
+        np.greater_equal(prim, 0, out=hit)
+        hit &= tfar >= tnear
+        miss = ~hit
+        t[:] = result["tfar"]
+        t += tnear
+        t[miss] = np.inf
+        face[:] = prim
+        face[miss] = -1
+        bary[:, 0] = result["u"]
+        bary[:, 1] = result["v"]
+        bary[miss] = 0.0
         return seconds
 
     def _occluded_chunk(self, rays, out):
@@ -191,6 +200,7 @@ class ReferenceCaster:
     def intersect(self, origins, directions, tnear=0.0, tfar=np.inf, **_ignored):
         """Closest hits, see EmbreeCaster.intersect."""
         origins, directions, tnear, tfar = _ray_arrays(origins, directions, tnear, tfar)
+        origins, directions = origins.astype(np.float64), directions.astype(np.float64)
         hit, t, face, bary = _empty_hits(len(origins))
         step = max(1, self.chunk // max(1, len(self.faces)))
         for a in range(0, len(origins), step):

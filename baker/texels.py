@@ -26,8 +26,8 @@ import numpy as np
 
 from baker.conventions import uv_to_pixel
 
-# the 8 neighbour offsets (row, col) used by `dilate`
-_NEIGHBOURS = [(-1, -1), (-1, 0), (-1, 1), (0, -1), (0, 1), (1, -1), (1, 0), (1, 1)]
+# the 8 neighbour offsets (row, col) used by `dilate`, in its order of preference
+_NEIGHBOURS = [(-1, 0), (0, -1), (0, 1), (1, 0), (-1, -1), (-1, 1), (1, -1), (1, 1)]
 
 
 class TexelTile:
@@ -67,6 +67,22 @@ class TexelTile:
         x = self.col0 + np.arange(w)[None, :, None] + offsets[None, None, :, 0]
         y = self.row0 + np.arange(h)[:, None, None] + offsets[None, None, :, 1]
         return np.stack(np.broadcast_arrays(x, y), axis=-1)
+
+    def covered_samples(self):
+        """The covered sub-samples as flat arrays (in (texel, sample) order).
+
+        Returns index (N,) int64 into face.ravel() (texel = index // (S*S) in row-major tile order),
+        face (N,) int64, px, py (N,) float64 pixel coordinates of the samples.
+        """
+        s = self.supersample
+        flat = self.face.reshape(-1)
+        index = np.flatnonzero(flat >= 0)
+        texel, k = np.divmod(index, s * s)
+        row, col = np.divmod(texel, self.shape[1])
+        b, a = np.divmod(k, s)
+        px = self.col0 + col + (a + 0.5) / s
+        py = self.row0 + row + (b + 0.5) / s
+        return index, flat[index].astype(np.int64), px, py
 
     @property
     def bary(self):
@@ -267,6 +283,34 @@ def tile_grid(height, width, tile):
             for r in range(0, height, tile) for c in range(0, width, tile)]
 
 
+class UVRasterizer:
+    """A UV layout prepared for rasterisation at one map size; tiles can be rasterised in any order
+    (and from several threads: the prepared tables are read-only).
+
+    uv : (V, 2) float, bottom-left origin; faces : (F, 3) int; height, width : map size in texels.
+    supersample : S, sub-samples per texel are an S x S stratified grid (see sample_offsets).
+    """
+
+    def __init__(self, uv, faces, height, width, *, supersample=2):
+        s = int(supersample)
+        if s < 1 or height < 1 or width < 1:
+            raise ValueError(f"rasterize_uv: supersample, height and width must be >= 1 "
+                             f"(got {supersample}, {height}, {width})")
+        self.height, self.width, self.supersample = int(height), int(width), s
+        faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+        self._table = _face_table(uv_to_pixel(uv, height, width), faces, s)
+
+    @property
+    def bary_maps(self):
+        """(F, 2, 3) float64 per-face affine maps: (b1, b2) = maps[f] @ (px, py, 1) in pixel units
+        (from the snapped corners; zero for faces of zero UV area)."""
+        return self._table["bary"]
+
+    def tile(self, row0, col0, h, w):
+        """Rasterise rows row0:row0+h, columns col0:col0+w. Returns a TexelTile."""
+        return _rasterize_tile(row0, col0, h, w, self.supersample, self._table)
+
+
 def rasterize_uv(uv, faces, height, width, *, supersample=2, tile=256):
     """Rasterise a UV layout tile by tile (generator).
 
@@ -277,14 +321,11 @@ def rasterize_uv(uv, faces, height, width, *, supersample=2, tile=256):
     Yields one TexelTile per tile, in the row-major order of `tile_grid(height, width, tile)`.
     Memory is bounded by the tile (and the faces meeting it), not by the map size.
     """
-    s = int(supersample)
-    if s < 1 or tile < 1 or height < 1 or width < 1:
-        raise ValueError(f"rasterize_uv: supersample, tile, height and width must be >= 1 "
-                         f"(got {supersample}, {tile}, {height}, {width})")
-    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
-    table = _face_table(uv_to_pixel(uv, height, width), faces, s)
+    if tile < 1:
+        raise ValueError(f"rasterize_uv: tile must be >= 1 (got {tile})")
+    raster = UVRasterizer(uv, faces, height, width, supersample=supersample)
     for row0, col0, h, w in tile_grid(height, width, tile):
-        yield _rasterize_tile(row0, col0, h, w, s, table)
+        yield raster.tile(row0, col0, h, w)
 
 
 def uv_overlap_stats(uv, faces, height, width, *, supersample=1):
@@ -305,14 +346,17 @@ def uv_overlap_stats(uv, faces, height, width, *, supersample=1):
 
 
 def dilate(image, covered, *, pixels=16, within=None):
-    """Pad an image: fill uncovered texels ring by ring from their filled 8-neighbours (pure numpy).
+    """Pad an image: grow the covered texels outward ring by ring, copying values (pure numpy).
 
     image : (H, W, C) or (H, W) float; covered : (H, W) bool, the texels holding valid values.
     pixels : number of rings to grow (None: until nothing more can be reached).
     within : optional (H, W) bool; only these texels may be filled (e.g. misses inside the UV islands).
-    Each ring sets every texel that touches a filled texel to the mean of its filled neighbours
-    (all texels of a ring are updated together, so the result does not depend on visiting order).
-    Only the front is visited, so the cost grows with the islands' perimeter, not the image area.
+    Ring k holds the fillable texels at Chebyshev distance k from the covered ones; each copies the
+    value of its first filled 8-neighbour in the fixed order up, left, right, down, then the
+    diagonals (so a ring texel carries the value of a covered texel k steps away, as Blender's
+    "extend" margin does). All texels of a ring are decided together: the result does not depend on
+    visiting order. Only the front is visited, so after one pass to find the first front the cost
+    grows with the islands' perimeter, not the image area.
     Returns (padded image (same shape and dtype), filled (H, W) bool = covered plus the rings).
     """
     image = np.asarray(image)
@@ -321,38 +365,50 @@ def dilate(image, covered, *, pixels=16, within=None):
     c = 1 if squeeze else image.shape[2]
     wp = w + 2
     # padded, flattened state: 1 filled, 0 fillable, 2 frozen (border or outside `within`)
-    state = np.full((h + 2, wp), 2, dtype=np.int8)
-    state[1:-1, 1:-1] = np.where(covered, 1, 0 if within is None else np.where(within, 0, 2))
-    state = state.ravel()
-    values = np.zeros((h + 2, wp, c), dtype=np.float64)
-    values[1:-1, 1:-1] = image.reshape(h, w, c)
-    values = values.reshape(-1, c)
+    grid = np.full((h + 2, wp), 2, dtype=np.int8)
+    grid[1:-1, 1:-1] = np.where(covered, 1, 0 if within is None else np.where(within, 0, 2))
+    state = grid.ravel()
     offsets = np.array([dr * wp + dc for dr, dc in _NEIGHBOURS])
 
     # first front: fillable texels next to a filled one (boolean shifts, one pass over the image)
-    grid = state.reshape(h + 2, wp)
     touching = np.zeros((h, w), dtype=bool)
     for dr, dc in _NEIGHBOURS:
         touching |= grid[1 + dr:h + 1 + dr, 1 + dc:w + 1 + dc] == 1
     front = np.flatnonzero((grid == 0) & np.pad(touching, 1))
+    if len(front) == 0 or pixels == 0:
+        return image.copy(), covered.copy()
+
+    # each ring texel records the covered texel it copies (padded flat index)
+    index_type = np.int32 if len(state) < 2**31 else np.int64
+    source = np.arange(len(state), dtype=index_type)
+    scratch = np.empty(len(state), dtype=np.int64)
+    grown = []
     ring = 0
     while len(front) and (pixels is None or ring < pixels):
-        neighbours = front[:, None] + offsets[None, :]  # (N, 8)
-        ok = state[neighbours] == 1
-        total = np.einsum("nk,nkc->nc", ok.astype(np.float64), values[neighbours])
-        values[front] = total / ok.sum(axis=1, keepdims=True)
+        neighbour = front[:, None] + offsets[None, :]  # (N, 8)
+        status = state[neighbour]
+        first = np.argmax(status == 1, axis=1)  # every front texel touches a filled one
+        source[front] = source[neighbour[np.arange(len(front)), first]]
         state[front] = 1
-        front = _next_front(front, state, offsets)
+        grown.append(front)
+        front = _next_front(neighbour[status == 0], state, scratch)
         ring += 1
 
-    out = values.reshape(h + 2, wp, c)[1:-1, 1:-1].astype(image.dtype)
-    filled = state.reshape(h + 2, wp)[1:-1, 1:-1] == 1
-    return (out[..., 0] if squeeze else out), filled
+    # copy the values once, from each grown texel's source
+    grown = np.concatenate(grown)
+    padded = np.zeros((h + 2, wp, c), dtype=image.dtype)
+    padded[1:-1, 1:-1] = image.reshape(h, w, c)
+    flat = padded.reshape(-1, c)
+    flat[grown] = flat[source[grown]]
+    out = padded[1:-1, 1:-1]
+    filled = grid[1:-1, 1:-1] == 1
+    return (out[..., 0].copy() if squeeze else out.copy()), filled
 
 
-def _next_front(idx, state, offsets):
-    """Fillable (state 0) neighbours of the flat indices idx, sorted and unique."""
-    if len(idx) == 0:
-        return idx
-    neighbours = (idx[:, None] + offsets[None, :]).ravel()
-    return np.unique(neighbours[state[neighbours] == 0])
+def _next_front(candidates, state, scratch):
+    """The still-fillable (state 0) texels among candidates (flat indices), each once, sorted.
+    (No sort to deduplicate: scratch (len(state),) records one candidate per texel.)"""
+    candidates = candidates[state[candidates] == 0]
+    order = np.arange(len(candidates))
+    scratch[candidates] = order
+    return np.sort(candidates[scratch[candidates] == order])

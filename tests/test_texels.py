@@ -153,7 +153,7 @@ def test_dilate_grows_rings_from_nearest_values():
     assert out.dtype == np.float32
 
 
-def test_dilate_averages_neighbours_and_respects_within():
+def test_dilate_copies_nearest_and_respects_within():
     image = np.zeros((3, 5))
     covered = np.zeros((3, 5), bool)
     covered[1, 0] = covered[1, 4] = True
@@ -162,7 +162,27 @@ def test_dilate_averages_neighbours_and_respects_within():
     within[:, 2] = False
     out, filled = dilate(image, covered, pixels=None, within=within)
     assert not filled[:, 2].any() and filled[:, [0, 1, 3, 4]].all()
-    assert np.allclose(out[:, 1], 1.0) and np.allclose(out[:, 3], 5.0)
-    # without the mask the middle column takes the mean of both sides
+    assert np.all(out[:, :2] == 1.0) and np.all(out[:, 3:] == 5.0) and np.all(out[:, 2] == 0)
+    # without the mask the middle column (ring 2 of both) copies its first filled neighbour: left
     out, filled = dilate(image, covered, pixels=None)
-    assert filled.all() and np.isclose(out[1, 2], 3.0)
+    assert filled.all() and np.all(out[:, 2] == 1.0)
+    # pixels=0 changes nothing
+    out, filled = dilate(image, covered, pixels=0)
+    assert np.array_equal(out, image) and np.array_equal(filled, covered)
+
+
+def test_dilate_rings_follow_the_island_shape():
+    """A covered disc grown by k rings covers exactly the texels within Chebyshev distance k."""
+    rows, cols = np.indices((40, 40))
+    covered = (rows - 20) ** 2 + (cols - 17) ** 2 <= 36
+    image = np.where(covered, rows * 100 + cols, -1).astype(np.float32)[..., None]
+    out, filled = dilate(image, covered, pixels=3)
+    cr, cc = np.nonzero(covered)
+    dist = np.min(np.maximum(abs(rows[..., None] - cr), abs(cols[..., None] - cc)), axis=-1)
+    assert np.array_equal(filled, dist <= 3)
+    # every grown texel carries the value of a covered texel at its ring distance
+    src = out[filled & ~covered, 0].astype(int)
+    sr, sc = np.divmod(src, 100)
+    gr, gc = rows[filled & ~covered], cols[filled & ~covered]
+    assert covered[sr, sc].all()
+    assert np.array_equal(np.maximum(abs(gr - sr), abs(gc - sc)), dist[filled & ~covered])

@@ -1,0 +1,229 @@
+"""Normal-map bakes on analytic scenes (closed forms with stated tolerances), with real Embree."""
+
+import numpy as np
+import pytest
+
+from baker.bakes.normal import bake_normal_map
+from baker.conventions import decode_normals
+from baker.texels import interpolate, rasterize_uv
+
+# a displaced grid's smooth normals are exact at the vertices and interpolated between them; at
+# 512^2 with 4 samples the stated budgets (issue 3) are mean <= 0.5 deg, p99 <= 2 deg
+MEAN_DEG, P99_DEG = 0.5, 2.0
+ENCODE_TOL = 1e-5  # float32 colours of an exact (0, 0, 1) normal
+
+
+def grid(n, height_field=None, x0=0.0, x1=1.0):
+    """An n x n quad grid over [x0, x1] x [0, 1] in z = height_field(x, y), split into triangles.
+
+    Returns dict positions (V, 3), faces (F, 3), normals (V, 3) analytic unit normals,
+    uv (V, 2) = planar (x, y) mapped to [0, 1]^2, tangents (V, 4) along +x (w = +1).
+    """
+    i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
+    x = x0 + (x1 - x0) * j.ravel() / n
+    y = i.ravel() / n
+    if height_field is None:
+        z, zx, zy = np.zeros_like(x), np.zeros_like(x), np.zeros_like(x)
+    else:
+        z, zx, zy = height_field(x, y)
+    a = (i[:-1, :-1] * (n + 1) + j[:-1, :-1]).ravel()
+    faces = np.concatenate([np.stack([a, a + 1, a + n + 2], -1), np.stack([a, a + n + 2, a + n + 1], -1)])
+    normals = np.stack([-zx, -zy, np.ones_like(x)], -1)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    tangent = np.stack([np.ones_like(x), np.zeros_like(x), zx], -1)
+    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
+    return dict(positions=np.stack([x, y, z], -1), faces=faces, normals=normals,
+                uv=np.stack([(x - x0) / (x1 - x0), y], -1), tangents=np.concatenate([tangent, np.ones((len(x), 1))], 1))
+
+
+def sines(x, y, amplitude=0.02):
+    """A smooth height field and its derivatives: h, dh/dx, dh/dy."""
+    k1, k2 = 2 * np.pi * 2, 2 * np.pi * 3
+    h = amplitude * (np.sin(k1 * x) * np.cos(k2 * y) + 0.5 * np.sin(k2 * x + 1.0))
+    hx = amplitude * (k1 * np.cos(k1 * x) * np.cos(k2 * y) + 0.5 * k2 * np.cos(k2 * x + 1.0))
+    hy = amplitude * (-k2 * np.sin(k1 * x) * np.sin(k2 * y))
+    return h, hx, hy
+
+
+def bump(x, y):
+    """A gentle bump for a curved low-poly (non-trivial tangent frames)."""
+    h = 0.15 * np.sin(np.pi * x) * np.sin(np.pi * y)
+    return h, 0.15 * np.pi * np.cos(np.pi * x) * np.sin(np.pi * y), 0.15 * np.pi * np.sin(np.pi * x) * np.cos(np.pi * y)
+
+
+def angles_deg(a, b):
+    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
+    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
+    return np.degrees(np.arccos(np.clip(np.sum(a * b, axis=-1), -1.0, 1.0)))
+
+
+def texel_centres(height, width):
+    """Texel-centre UVs, (H, W, 2)."""
+    from baker.conventions import texel_centers_uv
+
+    return texel_centers_uv(height, width)
+
+
+@pytest.fixture(scope="module")
+def flat_low():
+    return grid(4)
+
+
+@pytest.fixture(scope="module")
+def displaced_high():
+    return grid(300, sines)
+
+
+def test_displaced_grid_matches_analytic_normals(flat_low, displaced_high):
+    size = 512
+    image, covered, metrics = bake_normal_map(flat_low, displaced_high, height=size, width=size,
+                                              supersample=2, front=0.1, back=0.1)
+    assert covered.all() and metrics["miss_fraction"] == 0
+    baked = decode_normals(image)
+    uv = texel_centres(size, size)
+    _, hx, hy = sines(uv[..., 0], uv[..., 1])
+    expected = np.stack([-hx, -hy, np.ones_like(hx)], -1)  # tangent frame = world frame here
+    inner = (slice(4, -4), slice(4, -4))
+    err = angles_deg(baked[inner], expected[inner])
+    assert err.mean() <= MEAN_DEG, err.mean()
+    assert np.percentile(err, 99) <= P99_DEG, np.percentile(err, 99)
+
+
+def test_identity_bake_is_flat():
+    low = grid(12, bump)
+    image, covered, metrics = bake_normal_map(low, low, height=96, width=96, supersample=2,
+                                              front=0.01, back=0.01)
+    assert covered.all() and metrics["miss_fraction"] == 0
+    assert np.abs(image - np.array([0.5, 0.5, 1.0])).max() < ENCODE_TOL
+
+
+def test_tangent_map_decodes_to_object_map():
+    low = grid(10, bump)
+    high = grid(120, lambda x, y: tuple(a + b for a, b in zip(bump(x, y), sines(x, y, 0.01))))
+    size = 128
+    kwargs = dict(height=size, width=size, supersample=2, front=0.05, back=0.05)
+    tangent_map, covered, _ = bake_normal_map(low, high, space="tangent", **kwargs)
+    object_map, _, _ = bake_normal_map(low, high, space="object", **kwargs)
+    # the frame at each texel centre, built from the exported vertex tangents as an engine does
+    tile = next(rasterize_uv(low["uv"], low["faces"], size, size, supersample=1, tile=size))
+    face, bary = tile.face[..., 0].ravel(), tile.bary[..., 0, :].reshape(-1, 2)
+    n = interpolate(low["normals"], low["faces"], face, bary)
+    t = interpolate(low["tangents"][:, :3], low["faces"], face, bary)
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    t -= np.sum(t * n, axis=1, keepdims=True) * n
+    t /= np.linalg.norm(t, axis=1, keepdims=True)
+    b = np.cross(n, t)  # w = +1
+    ts = decode_normals(tangent_map).reshape(-1, 3)
+    decoded = ts[:, :1] * t + ts[:, 1:2] * b + ts[:, 2:] * n
+    err = angles_deg(decoded, decode_normals(object_map).reshape(-1, 3))
+    assert err.mean() <= 0.5 and err.max() < 3.0, (err.mean(), err.max())
+
+
+def test_directx_is_opengl_with_green_inverted(flat_low):
+    high = grid(60, sines)
+    kwargs = dict(height=64, width=64, supersample=1, front=0.1, back=0.1)
+    gl, _, _ = bake_normal_map(flat_low, high, convention="opengl", **kwargs)
+    dx, _, _ = bake_normal_map(flat_low, high, convention="directx", **kwargs)
+    assert np.array_equal(gl[..., [0, 2]], dx[..., [0, 2]])
+    assert np.abs(dx[..., 1] - (1.0 - gl[..., 1])).max() < 1e-6
+    assert np.abs(gl[..., 1] - 0.5).max() > 0.1  # the map is not trivially flat
+
+
+def test_half_covering_high_reports_half_misses(flat_low):
+    high = grid(20, None, 0.0, 0.5)  # covers x in [0, 0.5] only
+    image, covered, metrics = bake_normal_map(flat_low, high, height=64, width=64, supersample=2,
+                                              front=0.05, back=0.05)
+    assert abs(metrics["miss_fraction"] - 0.5) < 0.02
+    assert abs(metrics["missed_texel_fraction"] - 0.5) < 0.02
+    assert metrics["unfilled_texels"] == 0
+    # missed texels are filled from the hit ones: flat everywhere
+    assert np.abs(image - np.array([0.5, 0.5, 1.0])).max() < ENCODE_TOL
+
+
+def test_reproducible_across_threads_tiles_and_runs(flat_low, tmp_path):
+    from baker.io.images import write_image
+
+    high = grid(80, sines)
+    kwargs = dict(height=96, width=80, supersample=2, front=0.1, back=0.1)
+    runs = [bake_normal_map(flat_low, high, threads=1, **kwargs),
+            bake_normal_map(flat_low, high, threads=2, tile=17, **kwargs),
+            bake_normal_map(flat_low, high, threads=2, **kwargs)]
+    files = []
+    for k, (image, _, _) in enumerate(runs):
+        assert np.array_equal(image, runs[0][0])
+        path = tmp_path / f"normal{k}.png"
+        write_image(path, image, fmt="png16")
+        files.append(path.read_bytes())
+    assert files[0] == files[1] == files[2]
+
+
+def test_nearest_rule_ignores_outlying_geometry(flat_low):
+    """A base plane just under the low plus a tilted plate high above half of it: the 'nearest'
+    rule keeps the base normal, 'first' (a Blender-style extrusion) picks the plate up."""
+    base = grid(4)
+    base["positions"] = base["positions"] - [0.0, 0.0, 0.005]
+    plate = grid(4, None, 0.0, 0.5)
+    tilt = np.radians(30)
+    plate["positions"] = plate["positions"] + np.c_[np.zeros(25), np.zeros(25), 0.06 + 0.02 * plate["positions"][:, 0]]
+    plate["normals"] = np.tile([-np.sin(tilt), 0.0, np.cos(tilt)], (25, 1))
+    high = dict(positions=np.concatenate([base["positions"], plate["positions"]]),
+                faces=np.concatenate([base["faces"], plate["faces"] + 25]),
+                normals=np.concatenate([base["normals"], plate["normals"]]))
+    kwargs = dict(height=32, width=32, supersample=1, front=0.1, back=0.1, padding=0)
+    nearest, _, _ = bake_normal_map(flat_low, high, rule="nearest", **kwargs)
+    first, _, _ = bake_normal_map(flat_low, high, rule="first", **kwargs)
+    assert np.abs(nearest - [0.5, 0.5, 1.0]).max() < ENCODE_TOL
+    left = decode_normals(first[:, :15])
+    assert np.allclose(left, plate["normals"][0], atol=1e-5)
+
+
+def test_cage_casts_from_the_cage(flat_low):
+    high = grid(60, sines)
+    cage = flat_low["positions"] + [0.0, 0.0, 0.1]
+    kwargs = dict(height=48, width=48, supersample=1, back=0.1)
+    with_cage, _, metrics = bake_normal_map(flat_low, high, front=0.0, cage_positions=cage, **kwargs)
+    first, _, _ = bake_normal_map(flat_low, high, front=0.1, rule="first", **kwargs)
+    assert metrics["rule"] == "cage"
+    assert np.abs(with_cage - first).max() < 1e-5
+
+
+def test_face_normals_option_on_a_faceted_high(flat_low):
+    """A two-facet roof: 'face' gives exactly the facet normals, 'smooth' blends them at the ridge."""
+    positions = np.array([[0, 0, 0], [0.5, 0, 0.1], [1, 0, 0], [0, 1, 0], [0.5, 1, 0.1], [1, 1, 0]], float)
+    positions[:, 2] -= 0.05
+    faces = np.array([[0, 1, 4], [0, 4, 3], [1, 2, 5], [1, 5, 4]])
+    high = dict(positions=positions, faces=faces)
+    image, _, _ = bake_normal_map(flat_low, high, height=32, width=32, supersample=1, front=0.2,
+                                  back=0.2, high_normals="face", padding=0)
+    n = decode_normals(image)
+    left = np.array([-0.1, 0.0, 0.5]) / np.linalg.norm([-0.1, 0.0, 0.5])
+    assert np.allclose(n[:, :15], left, atol=1e-5) and np.allclose(n[:, 17:] * [-1, 1, 1], left, atol=1e-5)
+
+
+def test_padding_and_background():
+    """A UV layout on the left half only: `padding` texels beyond it are filled, the rest is flat."""
+    low = grid(4)
+    low["uv"] = low["uv"] * [0.5, 1.0]
+    high = grid(40, sines)
+    image, covered, metrics = bake_normal_map(low, high, height=32, width=64, supersample=1,
+                                              front=0.1, back=0.1, padding=4)
+    assert covered[:, :32].all() and not covered[:, 32:].any()
+    assert metrics["covered_texels"] == 32 * 32
+    assert np.array_equal(image[:, 32:36], np.repeat(image[:, 31:32], 4, axis=1))
+    assert np.all(image[:, 36:] == np.array([0.5, 0.5, 1.0], np.float32))
+
+
+def test_metrics_and_options(flat_low):
+    high = grid(20, sines)
+    _, _, metrics = bake_normal_map(flat_low, high, height=16, width=16, supersample=2, front=0.1, back=0.1)
+    assert metrics["sample_rays"] == 16 * 16 * 4 and metrics["rays"] == 2 * metrics["sample_rays"]
+    assert metrics["covered_texels"] == 256 and metrics["overlap_fraction"] == 0.0
+    assert metrics["embree_time_s"] > 0 and metrics["rays_per_s"] > 0
+    for bad in (dict(space="world"), dict(convention="metal"), dict(high_normals="flat"),
+                dict(space="object", convention="directx"), dict(rule="closest"),
+                dict(rule="first", cage_positions=flat_low["positions"])):
+        with pytest.raises(ValueError):
+            bake_normal_map(flat_low, high, height=8, width=8, front=0.1, back=0.1, **bad)
+    with pytest.raises(ValueError, match="tangents"):
+        bake_normal_map({k: v for k, v in flat_low.items() if k != "tangents"}, high, height=8,
+                        width=8, front=0.1, back=0.1)
