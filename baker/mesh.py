@@ -136,3 +136,13 @@ def smooth_normals(positions, faces):
     normals = accumulated[welded]
     length = np.linalg.norm(normals, axis=1, keepdims=True)
     return np.where(length > 1e-12, normals / np.maximum(length, 1e-300), np.array([0.0, 0.0, 1.0]))
+
+
+def weld(mesh: Mesh) -> Mesh:
+    """Merge vertices with identical positions (UV and normal seams disappear); drops UVs and normals.
+
+    For the high-poly, which is only ray-cast: its shading normals are computed over the welded
+    surface, so a file that splits every vertex per face (OBJ with per-face ``vn``) still shades smooth.
+    """
+    unique, inverse = np.unique(mesh.positions, axis=0, return_inverse=True)
+    return mesh.with_(positions=unique, faces=inverse.reshape(-1)[mesh.faces], normals=None, uv=None, tangents=None)

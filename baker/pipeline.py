@@ -90,11 +90,11 @@ def _run_bake(job: BakeJob, inputs, out_dir, run: JobRun):
     from baker import tangents, unwrap
     from baker.io.gltf import write_glb
     from baker.io.mesh import load_mesh
-    from baker.mesh import smooth_normals
+    from baker.mesh import smooth_normals, weld
 
     with run.stage("load"):
         low = load_mesh(inputs["low"])
-        high = load_mesh(inputs["high"]) if "high" in inputs else None
+        high = weld(load_mesh(inputs["high"])) if "high" in inputs else None
         run.counts.update(low_vertices_loaded=len(low.positions), low_faces=len(low.faces),
                           removed_degenerate_faces=low.counts["degenerate_faces"],
                           removed_duplicate_faces=low.counts["duplicate_faces"])
@@ -131,6 +131,7 @@ def _run_bake(job: BakeJob, inputs, out_dir, run: JobRun):
                            degenerate_uv_faces=tangent_counts["degenerate_uv_faces"])
 
     with run.stage("uv_metrics"):
+        run.counts["uv_charts"] = unwrap.count_uv_charts(faces, uv)
         run.metrics.update(uv_layout_metrics(uv, faces, job.width_height))
         _warn_uv_metrics(run)
 
@@ -157,9 +158,8 @@ def _unwrap(job, low, run):
 
 
 def uv_layout_metrics(uv, faces, width_height):
-    """UV overlap fraction (at the job's map size), out-of-[0, 1] fraction and UV chart count."""
+    """UV overlap fraction (at the job's map size), out-of-[0, 1] fraction, covered fraction."""
     from baker.texels import uv_overlap_stats
-    from baker.unwrap import count_uv_charts
 
     width, height = width_height
     corners = uv[faces]
@@ -169,7 +169,6 @@ def uv_layout_metrics(uv, faces, width_height):
         "uv_overlap_fraction": float(stats["overlap_fraction"]),
         "uv_out_of_unit_fraction": float(outside.mean()),
         "uv_covered_fraction": float(stats["covered_texels"] / (width * height)),
-        "uv_charts": count_uv_charts(faces, uv),
     }
 
 

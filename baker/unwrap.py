@@ -36,7 +36,7 @@ def keep_uv(uv, faces, *, source="<mesh>"):
                           "(use uv.method: xatlas or spherical to generate them)")
     if not np.all(np.isfinite(uv)):
         raise UnwrapError(f"{source}: authored UVs contain NaN/inf values")
-    return Unwrap(np.asarray(uv, np.float64), faces, np.arange(len(uv)), {"uv_charts": count_uv_charts(faces, uv)})
+    return Unwrap(np.asarray(uv, np.float64), faces, np.arange(len(uv)))
 
 
 # ---------------------------------------------------------------------------------------------- xatlas
@@ -76,11 +76,11 @@ def unwrap_xatlas(positions, faces, *, chart, pack, timeout_s, source="<mesh>"):
         raise UnwrapError(_xatlas_failure(source, faces, how))
     if isinstance(result, str):
         raise UnwrapError(_xatlas_failure(source, faces, f"failed: {result}"))
-    vertex_map, new_faces, uv, charts = result
+    vertex_map, new_faces, uv = result
     uv = uv.astype(np.float64)
     uv[:, 1] = 1.0 - uv[:, 1]  # xatlas lays atlases out top-down; keep charts upright in bottom-left UVs
     return Unwrap(uv, new_faces.astype(np.int64), vertex_map.astype(np.int64),
-                  {"uv_charts": int(charts), "xatlas_s": round(time.perf_counter() - start, 3)})
+                  {"xatlas_s": round(time.perf_counter() - start, 3)})
 
 
 def _xatlas_failure(source, faces, how):
@@ -90,7 +90,7 @@ def _xatlas_failure(source, faces, how):
 
 
 def _xatlas_child(sender, positions, faces, chart, pack):
-    """Runs in the child process: unwrap and send (vertex_map, faces, uv, chart count) or an error string."""
+    """Runs in the child process: unwrap and send (vertex_map, faces, uv) or an error string."""
     try:
         import xatlas
 
@@ -102,7 +102,7 @@ def _xatlas_child(sender, positions, faces, chart, pack):
                 setattr(options, name, value)
         atlas.generate(chart_options=chart_options, pack_options=pack_options)
         vertex_map, new_faces, uv = atlas[0]
-        sender.send((vertex_map, new_faces, uv, atlas.chart_count))
+        sender.send((vertex_map, new_faces, uv))
     except Exception as exc:  # noqa: BLE001 - reported to the parent as text
         sender.send(f"{type(exc).__name__}: {exc}")
     finally:
@@ -166,7 +166,7 @@ def unwrap_spherical(positions, faces, *, center=None, projection="longlat"):
     vertex_map = unique_keys[:, 0].astype(np.int64)
     uv = np.stack([unique_keys[:, 1], v_vertex[vertex_map]], axis=1)
     uv[:, 0] /= max(1.0, uv[:, 0].max())
-    counts = {"pole_faces": int(encloses_pole.sum()), "wrap_faces": int((u.max(axis=1) > 1.0).sum()), "uv_charts": 1}
+    counts = {"pole_faces": int(encloses_pole.sum()), "wrap_faces": int((u.max(axis=1) > 1.0).sum())}
     return Unwrap(uv, new_faces.reshape(-1, 3).astype(np.int64), vertex_map, counts)
 
 

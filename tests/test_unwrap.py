@@ -35,7 +35,7 @@ def test_xatlas_unwrap_maps_back_to_input_vertices():
     # every output vertex is an input vertex; every face is the same triangle re-indexed
     np.testing.assert_array_equal(result.vertex_map[result.faces], sphere.faces)
     assert result.uv.min() >= 0.0 and result.uv.max() <= 1.0
-    assert result.counts["uv_charts"] >= 1
+    assert count_uv_charts(result.faces, result.uv) > 1  # a sphere cannot be one flat chart
     assert uv_overlap_stats(result.uv, result.faces, 256, 256)["overlap_fraction"] == 0.0
 
 
