@@ -4,11 +4,13 @@ Errors name the file, the line and the YAML path, e.g.
 ``configs/spot.yaml:7: jobs[1].uv.method: 'xatals' is not one of keep, xatlas, spherical``.
 """
 
+import re
 from pathlib import Path
 from typing import Annotated, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
+from pydantic import (BaseModel, ConfigDict, Field, PlainValidator, ValidationError, WithJsonSchema, field_validator,
+                      model_validator)
 
 from baker.errors import ConfigError
 
@@ -74,10 +76,62 @@ class UVSpherical(Strict):
 UV = Annotated[UVKeep | UVXatlas | UVSpherical, Field(discriminator="method")]
 
 
-# ----------------------------------------------------------------------------------------------- jobs
-class BakeMaps(Strict):
-    """Maps to bake. Empty = UVs, tangents and the GLB only."""
+# ------------------------------------------------------------------------------------------ projection
+PERCENT = re.compile(r"[0-9]+(\.[0-9]*)?%")
 
+
+def _check_distance(value):
+    if isinstance(value, (int, float)) and not isinstance(value, bool) and value >= 0:
+        return float(value)
+    if isinstance(value, str) and PERCENT.fullmatch(value):
+        return value
+    raise ValueError(f"{value!r} is not a distance: a number >= 0 in mesh units, "
+                     "or a percentage of the high-poly's bounding-box diagonal like '1.5%'")
+
+
+Distance = Annotated[float | str, PlainValidator(_check_distance), WithJsonSchema(
+    {"anyOf": [{"type": "number", "minimum": 0}, {"type": "string", "pattern": "^[0-9]+(\\.[0-9]*)?%$"}]})]
+
+
+def resolve_distance(value, diagonal: float) -> float:
+    """A config distance in mesh units: a number as is, '1.5%' as 1.5% of ``diagonal``."""
+    return float(value[:-1]) / 100.0 * diagonal if isinstance(value, str) else float(value)
+
+
+class Ray(Strict):
+    """High-to-low projection rays: from the low-poly surface pushed out by ``front`` along its
+    interpolated normal, towards the inside, up to ``front + back``. Distances in mesh units, or a
+    string like '2%' = percent of the high-poly's bounding-box diagonal."""
+
+    front: Distance = Field("2%", description="Distance outside the low-poly the rays start from.")
+    back: Distance = Field("2%", description="Distance inside the low-poly the rays reach.")
+    rule: Literal["nearest", "first"] = Field(
+        "nearest", description="nearest: the hit closest to the low-poly surface; first: the first hit from the ray start.")
+
+
+# ----------------------------------------------------------------------------------------------- maps
+class NormalMap(Strict):
+    """Normal map of the high-poly in the low-poly's tangent frames (or object space): normal.png/.exr."""
+
+    space: Literal["tangent", "object"] = Field("tangent", description="tangent: in the exported TANGENT frames; object: mesh axes.")
+    convention: Literal["opengl", "directx"] = Field("opengl", description="Green = +v (opengl, glTF, Blender) or -v (directx).")
+    format: Literal["png8", "png16", "exr"] = Field("png16", description="Stored linear; exr is half float.")
+    high_normals: Literal["smooth", "face"] = Field("smooth", description="High-poly shading normal: interpolated vertex normals, or face normals for faceted high-polys.")
+
+
+class BakeMaps(Strict):
+    """Maps to bake; a key given with no value (``normal:``) bakes that map with its defaults.
+    Empty = UVs, tangents and the GLB only."""
+
+    normal: NormalMap | None = None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _empty_means_defaults(cls, data):
+        return {key: {} if value is None else value for key, value in data.items()} if isinstance(data, dict) else data
+
+
+# ----------------------------------------------------------------------------------------------- jobs
 
 class BakeJob(Strict):
     """High-to-low bake: UVs, tangent frames, the low-poly as GLB, and the maps asked for."""
@@ -86,8 +140,12 @@ class BakeJob(Strict):
     type: Literal["bake"]
     low: str = Field(description="Low-poly mesh (OBJ, PLY, STL, OFF, glTF, GLB), relative to the YAML file.")
     high: str | None = Field(None, description="High-poly mesh to project from; none = the low-poly itself.")
+    cage: str | None = Field(None, description="Optional cage mesh (same topology as the low-poly) the rays start from, instead of ray.front.")
     uv: UV = Field(UVKeep(), description="How the low-poly gets its UVs.")
     size: int | tuple[int, int] = Field(1024, description="Map size in texels: an int (square) or [width, height].")
+    supersample: int = Field(2, ge=1, le=8, description="S: S x S stratified samples per texel.")
+    padding: int = Field(16, ge=0, description="Texels of dilation outside the UV islands (mip-map bleeding guard).")
+    ray: Ray = Ray()
     seed: int = Field(0, ge=0, description="Seed for every random choice; equal seeds give bit-identical outputs.")
     maps: BakeMaps = BakeMaps()
 
@@ -104,7 +162,7 @@ class BakeJob(Strict):
         return (self.size, self.size) if isinstance(self.size, int) else tuple(self.size)
 
     def input_files(self) -> dict[str, str]:
-        return {key: path for key, path in (("low", self.low), ("high", self.high)) if path}
+        return {key: path for key, path in (("low", self.low), ("high", self.high), ("cage", self.cage)) if path}
 
 
 Job = Annotated[BakeJob, Field(discriminator="type")]

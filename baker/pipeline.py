@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 import baker
-from baker.config import BakeJob
+from baker.config import BakeJob, resolve_distance
 from baker.errors import BakerError
 from baker.io.files import sha256_file, write_bytes_atomic
 
@@ -135,10 +135,57 @@ def _run_bake(job: BakeJob, inputs, out_dir, run: JobRun):
         run.metrics.update(uv_layout_metrics(uv, faces, job.width_height))
         _warn_uv_metrics(run)
 
+    low_arrays = dict(positions=positions, faces=faces, normals=normals, uv=uv, tangents=frames)
+    textures = {}
+    if job.maps.normal is not None:
+        cage = _load_cage(inputs["cage"], low, layout.vertex_map[vertex_map]) if "cage" in inputs else None
+        target = high if high is not None else low
+        diagonal = target.diagonal
+        front, back = (resolve_distance(d, diagonal) for d in (job.ray.front, job.ray.back))
+        run.counts.update(ray_front=front, ray_back=back)
+        with run.stage("normal"):
+            textures.update(_bake_normal(job, low_arrays, target, cage, front, back, out_dir, run))
+
     with run.stage("write_mesh"):
-        write_glb(out_dir / "mesh.glb", positions=positions, faces=faces, normals=normals, uv=uv, tangents=frames,
-                  name=job.name)
+        write_glb(out_dir / "mesh.glb", **low_arrays, textures=textures, name=job.name)
         run.outputs["mesh"] = "mesh.glb"
+
+
+def _load_cage(path, low, vertex_map):
+    """Cage positions for the output vertices; the cage must have the low-poly's faces (same topology)."""
+    from baker.errors import MeshError
+    from baker.io.mesh import load_mesh
+
+    cage = load_mesh(path)
+    if len(cage.positions) != len(low.positions) or not np.array_equal(cage.faces, low.faces):
+        raise MeshError(f"{path}: the cage must have the low-poly's topology ({len(low.positions)} vertices, "
+                        f"{len(low.faces)} faces in the same order); it has {len(cage.positions)} vertices, "
+                        f"{len(cage.faces)} faces")
+    return cage.positions[vertex_map]
+
+
+def _bake_normal(job, low_arrays, high, cage, front, back, out_dir, run):
+    """Bake, encode and write the normal map; returns {glTF texture slot: file} for the GLB."""
+    from baker.bakes.normal import bake_normal_map
+    from baker.io.images import EXTENSIONS, write_image
+
+    options = job.maps.normal
+    width, height = job.width_height
+    image, covered, metrics = bake_normal_map(
+        low_arrays, {"positions": high.positions, "faces": high.faces}, height=height, width=width,
+        supersample=job.supersample, space=options.space, convention=options.convention, front=front, back=back,
+        cage_positions=cage, high_normals=options.high_normals, padding=job.padding, rule=job.ray.rule,
+        progress=run.progress)
+    run.metrics["normal"] = metrics
+    if metrics["miss_fraction"] > 0:
+        run.warn(f"normal map: {100 * metrics['miss_fraction']:.2f}% of projection rays missed the high-poly "
+                 f"({metrics['missed_texels']} texels filled from neighbours); raise ray.front/ray.back if this is large")
+    name = "normal" + EXTENSIONS[options.format]
+    write_image(out_dir / name, image, fmt=options.format, metadata={
+        "baker:map": "normal", "baker:space": options.space, "baker:convention": options.convention,
+        "baker:encoding": "rgb = (n + 1) / 2, linear", "baker:tangents": "mesh.glb TANGENT (MikkTSpace-compatible)"})
+    run.outputs["normal"] = name
+    return {"normalTexture": out_dir / name} if name.endswith(".png") else {}
 
 
 def _unwrap(job, low, run):
