@@ -136,12 +136,15 @@ class EmbreeCaster:
 
     def _embree_inputs(self, origins, directions, tnear, tfar):
         """float32 origins moved to tnear, directions, and the remaining extent (Embree: tnear = 0)."""
+        if tnear.strides == (0,) and tfar.strides == (0,):  # scalar bounds: no per-ray work
+            extent = np.full(len(origins), min(max(tfar[0] - tnear[0], 0.0), np.finfo(np.float32).max),
+                             dtype=np.float32)
+        else:
+            extent = np.minimum(np.maximum(tfar - tnear, 0.0), np.finfo(np.float32).max).astype(np.float32)
         if tnear.any():
             origins = origins + tnear[:, None] * directions.astype(np.float64)
-        extent = np.minimum(np.maximum(tfar - tnear, 0.0), np.finfo(np.float32).max)
         return (np.ascontiguousarray(origins, dtype=np.float32),
-                np.ascontiguousarray(directions, dtype=np.float32),
-                extent.astype(np.float32))
+                np.ascontiguousarray(directions, dtype=np.float32), extent)
 
     def _intersect_chunk(self, rays, out):
         origins, directions, tnear, tfar = rays
@@ -152,10 +155,12 @@ class EmbreeCaster:
         seconds = time.perf_counter() - began
         prim = result["primID"]
         np.greater_equal(prim, 0, out=hit)
-        hit &= tfar >= tnear
+        if not (tfar.strides == (0,) and tnear.strides == (0,) and tfar[0] >= tnear[0]):
+            hit &= tfar >= tnear
         miss = ~hit
         t[:] = result["tfar"]
-        t += tnear
+        if tnear.any():
+            t += tnear
         t[miss] = np.inf
         face[:] = prim
         face[miss] = -1

@@ -40,7 +40,7 @@ class TexelTile:
                 uncovered (computed on first use: the overlap metric does not need them).
     """
 
-    def __init__(self, row0, col0, supersample, face, coverage, claims, bary_maps):
+    def __init__(self, row0, col0, supersample, face, coverage, claims, bary_maps, samples):
         self.row0 = row0
         self.col0 = col0
         self.supersample = supersample
@@ -48,6 +48,7 @@ class TexelTile:
         self.coverage = coverage
         self.claims = claims
         self._bary_maps = bary_maps
+        self._samples = samples
         self._bary = None
 
     @property
@@ -69,20 +70,13 @@ class TexelTile:
         return np.stack(np.broadcast_arrays(x, y), axis=-1)
 
     def covered_samples(self):
-        """The covered sub-samples as flat arrays (in (texel, sample) order).
+        """The covered sub-samples as flat arrays, in a deterministic order that does not depend on
+        the tiling (by face, then row, then column: spatially coherent for ray casting).
 
-        Returns index (N,) int64 into face.ravel() (texel = index // (S*S) in row-major tile order),
-        face (N,) int64, px, py (N,) float64 pixel coordinates of the samples.
+        Returns index (N,) int64 into face.ravel() (texel = index // (S*S) in row-major tile order,
+        sub-sample = index % (S*S)), face (N,) int64, px, py (N,) float64 sample pixel coordinates.
         """
-        s = self.supersample
-        flat = self.face.reshape(-1)
-        index = np.flatnonzero(flat >= 0)
-        texel, k = np.divmod(index, s * s)
-        row, col = np.divmod(texel, self.shape[1])
-        b, a = np.divmod(k, s)
-        px = self.col0 + col + (a + 0.5) / s
-        py = self.row0 + row + (b + 0.5) / s
-        return index, flat[index].astype(np.int64), px, py
+        return self._samples
 
     @property
     def bary(self):
@@ -233,47 +227,47 @@ def _row_spans(table, gy0, gx0, nsy, nsx):
 
 def _rasterize_tile(row0, col0, h, w, s, table):
     """Rasterise the faces overlapping one tile. Returns a TexelTile (see rasterize_uv)."""
-    nsx, nsy = w * s, h * s
+    nsx, nsy, s2 = w * s, h * s, s * s
     row, lo, hi, face = _row_spans(table, row0 * s, col0 * s, nsy, nsx)
 
-    # 1. claims and the (single) claiming face per sample, by difference arrays along each row
-    stride = nsx + 1
-    n = nsy * stride
-    diff = np.bincount(row * stride + lo, minlength=n) - np.bincount(row * stride + hi + 1, minlength=n)
-    claims = np.cumsum(diff.reshape(nsy, stride), axis=1)[:, :nsx]
-    fsum = (np.bincount(row * stride + lo, weights=face + 1.0, minlength=n)
-            - np.bincount(row * stride + hi + 1, weights=face + 1.0, minlength=n))
-    winner = np.rint(np.cumsum(fsum.reshape(nsy, stride), axis=1)[:, :nsx]).astype(np.int64) - 1
-    winner[claims == 0] = -1
+    # 1. expand the spans into samples (in face order: spatially coherent), texel-major indices
+    length = hi - lo + 1
+    start = np.cumsum(length) - length
+    gy = np.repeat(row, length)
+    gx = np.arange(int(length.sum())) + np.repeat(lo - start, length)
+    span_face = np.repeat(face, length)
+    ty, by = np.divmod(gy, s)
+    tx, bx = np.divmod(gx, s)
+    index = (ty * w + tx) * s2 + by * s + bx
 
-    # 2. samples claimed by several faces take the lowest face index (rows with overlaps only)
-    if claims.max(initial=0) >= 2:
-        busy = np.flatnonzero((claims >= 2).any(axis=1))
-        sel = np.isin(row, busy)
-        length = hi[sel] - lo[sel] + 1
-        span_face = np.repeat(face[sel], length)
-        col = np.repeat(lo[sel], length) + (np.arange(length.sum()) - np.repeat(np.cumsum(length) - length, length))
-        idx = np.repeat(row[sel], length) * nsx + col
-        best = np.full(nsy * nsx, np.iinfo(np.int64).max)
-        np.minimum.at(best, idx, span_face)
-        over = claims.ravel() >= 2
-        winner.ravel()[over] = best[over]
+    # 2. claims per sample; a sample claimed by several faces takes the lowest face index
+    claims = np.bincount(index, minlength=h * w * s2)
+    winner = np.full(h * w * s2, -1, dtype=np.int32)
+    if len(index) and claims.max() >= 2:
+        best = np.full(h * w * s2, np.iinfo(np.int32).max, dtype=np.int32)
+        np.minimum.at(best, index, span_face.astype(np.int32))
+        winner = np.where(claims > 0, best, -1).astype(np.int32)
+        index = np.flatnonzero(winner >= 0)
+        span_face = winner[index].astype(np.int64)
+        texel, k = np.divmod(index, s2)
+        ty, tx = np.divmod(texel, w)
+        by, bx = np.divmod(k, s)
+        gy, gx = ty * s + by, tx * s + bx
+    else:
+        winner[index] = span_face
 
-    # 3. (sample grid) -> (texel, sub-sample) axis order
-    def to_texels(a):
-        a = a.reshape((h, s, w, s) + a.shape[1:])
-        a = np.moveaxis(a, 2, 1)  # (h, w, s_b, s_a, ...)
-        return np.ascontiguousarray(a.reshape((h, w, s * s) + a.shape[4:]))
-
-    face_t = to_texels(winner.ravel().astype(np.int32))
+    # 3. per texel: coverage and overlap
+    face_t = winner.reshape(h, w, s2)
+    samples = (index, span_face, (col0 * s + gx + 0.5) / s, (row0 * s + gy + 0.5) / s)
     return TexelTile(
         row0=row0,
         col0=col0,
         supersample=s,
         face=face_t,
-        coverage=np.count_nonzero(face_t >= 0, axis=2).astype(np.float32) / (s * s),
-        claims=to_texels(claims.astype(np.int16).ravel()).max(axis=2),
+        coverage=np.count_nonzero(face_t >= 0, axis=2).astype(np.float32) / s2,
+        claims=claims.reshape(h, w, s2).max(axis=2).astype(np.int16),
         bary_maps=table["bary"],
+        samples=samples,
     )
 
 
@@ -381,34 +375,33 @@ def dilate(image, covered, *, pixels=16, within=None):
     # each ring texel records the covered texel it copies (padded flat index)
     index_type = np.int32 if len(state) < 2**31 else np.int64
     source = np.arange(len(state), dtype=index_type)
-    scratch = np.empty(len(state), dtype=np.int64)
     grown = []
     ring = 0
     while len(front) and (pixels is None or ring < pixels):
-        neighbour = front[:, None] + offsets[None, :]  # (N, 8)
+        neighbour = offsets[:, None] + front[None, :]  # (8, N): 8 sorted runs
         status = state[neighbour]
-        first = np.argmax(status == 1, axis=1)  # every front texel touches a filled one
-        source[front] = source[neighbour[np.arange(len(front)), first]]
+        first = np.argmax(status == 1, axis=0)  # every front texel touches a filled one
+        source[front] = source[neighbour[first, np.arange(len(front))]]
         state[front] = 1
         grown.append(front)
-        front = _next_front(neighbour[status == 0], state, scratch)
+        front = _next_front(neighbour[status == 0], state)
         ring += 1
 
-    # copy the values once, from each grown texel's source
+    # copy the values once, from each grown texel's source (each texel's C values as one item)
     grown = np.concatenate(grown)
-    padded = np.zeros((h + 2, wp, c), dtype=image.dtype)
-    padded[1:-1, 1:-1] = image.reshape(h, w, c)
-    flat = padded.reshape(-1, c)
-    flat[grown] = flat[source[grown]]
-    out = padded[1:-1, 1:-1]
+    src_row, src_col = np.divmod(source[grown], wp)
+    dst_row, dst_col = np.divmod(grown, wp)
+    out = np.array(image.reshape(h, w, c), copy=True, order="C")
+    texels = out.reshape(h * w, c).view(np.dtype((np.void, c * out.itemsize))).reshape(-1)
+    texels[(dst_row - 1) * w + (dst_col - 1)] = texels[(src_row - 1) * w + (src_col - 1)]
     filled = grid[1:-1, 1:-1] == 1
-    return (out[..., 0].copy() if squeeze else out.copy()), filled
+    return (out[..., 0] if squeeze else out), filled
 
 
-def _next_front(candidates, state, scratch):
-    """The still-fillable (state 0) texels among candidates (flat indices), each once, sorted.
-    (No sort to deduplicate: scratch (len(state),) records one candidate per texel.)"""
-    candidates = candidates[state[candidates] == 0]
-    order = np.arange(len(candidates))
-    scratch[candidates] = order
-    return np.sort(candidates[scratch[candidates] == order])
+def _next_front(candidates, state):
+    """The still-fillable (state 0) texels among candidates (flat indices, a few sorted runs), each
+    once, sorted (a stable sort merges the runs in near-linear time)."""
+    candidates = np.sort(candidates[state[candidates] == 0], kind="stable")
+    keep = np.ones(len(candidates), dtype=bool)
+    np.not_equal(candidates[1:], candidates[:-1], out=keep[1:])
+    return candidates[keep]

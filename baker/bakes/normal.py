@@ -287,36 +287,37 @@ def _bake_tile(window, ctx):
 
     # 1. the low-poly at each covered sample (affine in the sample's pixel position)
     low = ctx["low"]
+    layout = low["layout"]
 
     def low_attribute(rows):
-        return [low["k0"][r][f] + px * low["kx"][r][f] + py * low["ky"][r][f]
+        return [np.take(low["k0"][r], f) + px * np.take(low["kx"][r], f) + py * np.take(low["ky"][r], f)
                 for r in range(rows.start, rows.stop)]
 
-    layout = low["layout"]
-    position = np.stack(low_attribute(layout["position"]), axis=-1)  # (N, 3)
-    nx, ny, nz = _unit3(*low_attribute(layout["normal"]))
-    n = np.stack([nx, ny, nz], axis=-1)
+    position = low_attribute(layout["position"])  # 3 x (N,)
+    normal = _unit3(*low_attribute(layout["normal"]))  # 3 x (N,), unit
 
     # 2. projection rays and the chosen hit
-    cage = np.stack(low_attribute(layout["cage"]), axis=-1) if "cage" in layout else None
-    hit, high_face, high_bary = _project(position, n, cage, ctx)
+    cage = low_attribute(layout["cage"]) if "cage" in layout else None
+    hit, high_face, high_bary = _project(position, normal, cage, ctx)
     del position, cage
 
     # 3. the high-poly's normal at the hit
     hf = np.where(hit, high_face, 0)
     n0, n1, n2 = ctx["high_normals"]
     if n1 is None:
-        hx, hy, hz = (n0[c][hf] for c in range(3))
+        hx, hy, hz = (np.take(n0[c], hf) for c in range(3))
     else:
         b1, b2 = high_bary[:, 0], high_bary[:, 1]
-        hx, hy, hz = _unit3(*(n0[c][hf] + b1 * n1[c][hf] + b2 * n2[c][hf] for c in range(3)))
+        hx, hy, hz = _unit3(*(np.take(n0[c], hf) + b1 * np.take(n1[c], hf) + b2 * np.take(n2[c], hf)
+                              for c in range(3)))
 
     # 4. into the low's tangent frame (Gram-Schmidt of the interpolated frame), or keep object space
+    nx, ny, nz = normal
     if ctx["space"] == "tangent":
         tx, ty, tz = low_attribute(layout["tangent"])
         along = tx * nx + ty * ny + tz * nz
         tx, ty, tz = _unit3(tx - along * nx, ty - along * ny, tz - along * nz)
-        w_sign = low["sign"][f]
+        w_sign = np.take(low["sign"], f)
         bx = w_sign * (ny * tz - nz * ty)
         by = w_sign * (nz * tx - nx * tz)
         bz = w_sign * (nx * ty - ny * tx)
@@ -332,30 +333,49 @@ def _bake_tile(window, ctx):
     return window, normals, hit_count, texels.coverage, texels.claims, len(index), int(np.count_nonzero(~hit))
 
 
-def _project(position, n, cage, ctx):
+def _rays(components, scale=1.0, offset=None, offset_scale=0.0):
+    """(N, 3) float32 C-contiguous rays from component arrays: scale * a (+ offset_scale * b)."""
+    out = np.empty((len(components[0]), 3), dtype=np.float32)
+    for k in range(3):
+        if offset is None:
+            out[:, k] = components[k] if scale == 1.0 else scale * components[k]
+        else:
+            out[:, k] = scale * components[k] + offset_scale * offset[k]
+    return out
+
+
+def _project(position, normal, cage, ctx):
     """Cast the projection rays of N samples and pick one hit each (see RAY RULES).
 
-    position, n : (N, 3) float64 (n unit); cage : (N, 3) interpolated cage points or None.
+    position, normal : 3 x (N,) float64 components (normal unit); cage : 3 x (N,) or None.
     Returns hit (N,) bool, face (N,) int64, bary (N, 2) float64.
     """
     caster, front, back = ctx["caster"], ctx["front"], ctx["back"]
     if ctx["rule"] == "cage":
-        offset = position - cage
-        depth = np.sqrt(np.einsum("nk,nk->n", offset, offset))
-        direction = np.where(depth[:, None] > 0, offset / np.maximum(depth, 1e-300)[:, None], -n)
-        hit, _, face, bary = caster.intersect(cage, direction, 0.0, depth + back, threads=1)
+        offset = [p - c for p, c in zip(position, cage)]
+        depth = np.sqrt(sum(o * o for o in offset))
+        ok = depth > 0
+        inv = 1.0 / np.where(ok, depth, 1.0)
+        direction = [np.where(ok, o * inv, -n) for o, n in zip(offset, normal)]
+        hit, _, face, bary = caster.intersect(_rays(cage), _rays(direction), 0.0, depth + back, threads=1)
         return hit, face, bary
+    inward = _rays(normal, -1.0)
     if ctx["rule"] == "first":
-        hit, _, face, bary = caster.intersect(position + front * n, -n, 0.0, front + back, threads=1)
+        origin = _rays(position, 1.0, normal, front)
+        hit, _, face, bary = caster.intersect(origin, inward, 0.0, front + back, threads=1)
         return hit, face, bary
     # nearest: inward and outward from the surface point, the smaller distance wins
-    origin = position.astype(np.float32)
-    inward = (-n).astype(np.float32)
-    hit, t_in, face, bary = caster.intersect(origin, inward, 0.0, back, threads=1)
+    origin = _rays(position)
+    if back > 0:
+        hit, t_in, face, bary = caster.intersect(origin, inward, 0.0, back, threads=1)
+    else:
+        hit, t_in, face, bary = (np.zeros(len(origin), bool), np.full(len(origin), np.inf),
+                                 np.full(len(origin), -1, np.int64), np.zeros((len(origin), 2)))
     if front > 0:
-        hit_out, t_out, face_out, bary_out = caster.intersect(origin, -inward, 0.0, front, threads=1)
+        np.negative(inward, out=inward)
+        hit_out, t_out, face_out, bary_out = caster.intersect(origin, inward, 0.0, front, threads=1)
         outward = hit_out & (t_out < t_in)  # t = inf on a miss
-        hit = hit | hit_out
-        face = np.where(outward, face_out, face)
-        bary = np.where(outward[:, None], bary_out, bary)
+        hit |= hit_out
+        face[outward] = face_out[outward]
+        bary[outward] = bary_out[outward]
     return hit, face, bary
