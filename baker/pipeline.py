@@ -174,7 +174,8 @@ def _bake_normal(job, low_arrays, high, cage, front, back, out_dir, run):
     image, covered, metrics = bake_normal_map(
         low_arrays, {"positions": high.positions, "faces": high.faces}, height=height, width=width,
         supersample=job.supersample, space=options.space, convention=options.convention, front=front, back=back,
-        cage_positions=cage, high_normals=options.high_normals, padding=job.padding, rule=job.ray.rule,
+        cage_positions=cage, high_normals=options.high_normals, padding=job.padding,
+        rule=None if cage is not None else job.ray.rule,
         progress=run.progress)
     run.metrics["normal"] = metrics
     if metrics["miss_fraction"] > 0:

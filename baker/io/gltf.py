@@ -88,3 +88,50 @@ def write_glb(path, *, positions, faces, normals, uv, tangents, textures=None, n
     glb = (struct.pack("<4sII", b"glTF", 2, total) + struct.pack("<I4s", len(json_bytes), b"JSON") + json_bytes
            + struct.pack("<I4s", len(binary), b"BIN\0") + binary)
     write_bytes_atomic(path, glb)
+
+
+def read_glb(path) -> dict:
+    """Read back a GLB written by ``write_glb`` (one primitive, float32 attributes, uint32 indices).
+
+    Returns positions, normals, uv (bottom-left origin), tangents, faces as float64/int64 arrays, and
+    ``textures`` {slot: PNG bytes}. Raises MeshError naming the file if it is not such a GLB.
+    """
+    from baker.errors import MeshError
+
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+        magic, version, length = struct.unpack_from("<4sII", data)
+        if magic != b"glTF" or version != 2 or length != len(data):
+            raise ValueError("not a complete glTF 2.0 binary (bad header or truncated)")
+        json_length, _ = struct.unpack_from("<I4s", data, 12)
+        document = json.loads(data[20:20 + json_length])
+        binary_length, _ = struct.unpack_from("<I4s", data, 20 + json_length)
+        binary = data[28 + json_length:28 + json_length + binary_length]
+        views = document["bufferViews"]
+
+        def view_bytes(index):
+            view = views[index]
+            return binary[view.get("byteOffset", 0):view.get("byteOffset", 0) + view["byteLength"]]
+
+        def accessor(index):
+            acc = document["accessors"][index]
+            dtype = np.float32 if acc["componentType"] == FLOAT else np.uint32
+            width = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}[acc["type"]]
+            return np.frombuffer(view_bytes(acc["bufferView"]), dtype, count=acc["count"] * width).reshape(acc["count"], width)
+
+        primitive = document["meshes"][0]["primitives"][0]
+        attributes = primitive["attributes"]
+        material = document.get("materials", [{}])[primitive.get("material", 0)] if document.get("materials") else {}
+        textures = {slot: view_bytes(document["images"][document["textures"][material[slot]["index"]]["source"]]["bufferView"])
+                    for slot in TEXTURE_SLOTS if slot in material}
+        return {
+            "positions": accessor(attributes["POSITION"]).astype(np.float64),
+            "normals": accessor(attributes["NORMAL"]).astype(np.float64),
+            "uv": flip_v(accessor(attributes["TEXCOORD_0"])),
+            "tangents": accessor(attributes["TANGENT"]).astype(np.float64),
+            "faces": accessor(primitive["indices"]).reshape(-1, 3).astype(np.int64),
+            "textures": textures,
+        }
+    except (OSError, ValueError, KeyError, IndexError, struct.error) as exc:
+        raise MeshError(f"{path}: cannot read baked GLB ({type(exc).__name__}: {exc})") from exc

@@ -1,0 +1,220 @@
+"""Metrics on baked outputs and their budgets: shared by ``baker verify``, ``baker run --verify`` and tests.
+
+Everything here works from the files on disk (mesh.glb, the maps, report.json) plus the job's input
+meshes, so a bake can be checked without re-baking it.
+
+Normal maps are checked three ways:
+- re-render: orthographic cameras on the six axis directions ray-cast the high-poly and the baked
+  low-poly; the low-poly is shaded with the normal map decoded through the GLB's own tangents
+  (n = normalize(N), t = normalize(T - (T.n) n), b = w n x t, as an engine's pixel shader does), and
+  each pixel where both surfaces are hit within the projection distance compares that normal with
+  the high-poly's interpolated normal: mean, p95, max angle (degrees).
+- texels: NaN, non-unit after decoding (beyond the format's quantisation), negative z in tangent space.
+- seams: points along every UV seam edge (an edge whose two faces give it different UVs) are decoded
+  from both sides; the object-space angle between the two is the seam discontinuity.
+"""
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from baker.conventions import decode_normals
+from baker.errors import BakerError
+from baker.mesh import smooth_normals, weld_index
+
+VIEW_DIRECTIONS = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
+VIEW_NAMES = ("px", "nx", "py", "ny", "pz", "nz")  # the camera looks along -direction, from the +direction side
+# largest |length - 1| of a decoded normal that quantisation explains, per stored format
+UNIT_TOLERANCE = {"png8": 0.02, "png16": 1e-3, "exr": 4e-3}
+# pixels seen at a grazing angle (|n.view| below this) compare different surface points: skipped
+GRAZING_COS = 0.25
+
+
+# ---------------------------------------------------------------------------------------- sampling
+def sample_bilinear(image, uv):
+    """Bilinear texture lookup with clamp-to-edge; texel centres at +0.5 (baker.conventions).
+
+    image : (H, W, C) float; uv : (N, 2) bottom-left origin. Returns (N, C) float64.
+    """
+    height, width = image.shape[:2]
+    x = np.asarray(uv[:, 0], np.float64) * width - 0.5
+    y = (1.0 - np.asarray(uv[:, 1], np.float64)) * height - 0.5
+    x0, y0 = np.floor(x), np.floor(y)
+    fx, fy = (x - x0)[:, None], (y - y0)[:, None]
+    x0 = x0.astype(np.int64)
+    y0 = y0.astype(np.int64)
+    xs = np.clip([x0, x0 + 1], 0, width - 1)
+    ys = np.clip([y0, y0 + 1], 0, height - 1)
+    image = np.asarray(image, np.float64)
+    return ((1 - fx) * (1 - fy) * image[ys[0], xs[0]] + fx * (1 - fy) * image[ys[0], xs[1]]
+            + (1 - fx) * fy * image[ys[1], xs[0]] + fx * fy * image[ys[1], xs[1]])
+
+
+def shading_normals(low, face, bary, normal_map, *, space, convention):
+    """Object-space normals of the low-poly shaded with its normal map, at (face, barycentrics).
+
+    low : dict positions, faces, normals, uv, tangents (V, 4); face (N,), bary (N, 2) = (b1, b2).
+    normal_map : (H, W, 3) stored colours in [0, 1]. Returns (N, 3) unit normals.
+    """
+    weights = np.column_stack([1.0 - bary[:, 0] - bary[:, 1], bary[:, 0], bary[:, 1]])[:, :, None]
+    corners = low["faces"][face]
+    lerp = lambda values: (values[corners] * weights).sum(axis=1)  # noqa: E731
+    decoded = decode_normals(sample_bilinear(normal_map, lerp(low["uv"]))[:, :3], convention=convention)
+    if space == "object":
+        return decoded
+    n = _unit(lerp(low["normals"]))
+    t = lerp(low["tangents"][:, :3])
+    t = _unit(t - (t * n).sum(1, keepdims=True) * n)
+    b = low["tangents"][corners[:, 0], 3:4] * np.cross(n, t)
+    return _unit(decoded[:, :1] * t + decoded[:, 1:2] * b + decoded[:, 2:3] * n)
+
+
+# ---------------------------------------------------------------------------------------- re-render
+def rerender_normal_check(low, high, normal_map, *, space, convention, max_gap, resolution=192):
+    """Ray-cast both meshes from six cameras and compare the baked shading with the high-poly.
+
+    low : dict from baker.io.gltf.read_glb; high : dict positions, faces, normals (V, 3).
+    max_gap : largest |depth(low) - depth(high)| (mesh units) at which a pixel shows the same surface.
+    Returns (metrics dict, views {name: dict(high=(R,R,3), low=(R,R,3), error=(R,R) degrees, NaN off-mesh)}).
+    """
+    from baker.raycast import EmbreeCaster
+
+    everything = np.concatenate([low["positions"], high["positions"]])
+    center = 0.5 * (everything.min(axis=0) + everything.max(axis=0))
+    radius = 0.5 * float(np.linalg.norm(np.ptp(everything, axis=0)))
+    low_caster = EmbreeCaster(low["positions"], low["faces"])
+    high_caster = EmbreeCaster(high["positions"], high["faces"])
+    ticks = ((np.arange(resolution) + 0.5) / resolution * 2.0 - 1.0) * radius
+    errors, views, compared, pixels_on_mesh = [], {}, 0, 0
+    try:
+        for name, direction in zip(VIEW_NAMES, VIEW_DIRECTIONS):
+            # an orthographic camera on the +direction side looking along -direction; image row 0 at the top
+            look = -direction
+            up = np.array([0.0, 0.0, -1.0]) if abs(direction[1]) == 1 else np.array([0.0, 1.0, 0.0])
+            right = np.cross(look, up)
+            x, y = np.meshgrid(ticks, ticks[::-1])
+            origins = center - 2.0 * radius * look + x.reshape(-1, 1) * right + y.reshape(-1, 1) * up
+            directions = np.broadcast_to(look, origins.shape)
+            low_hit, low_t, low_face, low_bary = low_caster.intersect(origins, directions, 0.0, 4.0 * radius)
+            high_hit, high_t, high_face, high_bary = high_caster.intersect(origins, directions, 0.0, 4.0 * radius)
+
+            n_high = np.zeros(origins.shape)
+            n_high[high_hit] = _unit(_lerp(high["normals"], high["faces"], high_face[high_hit], high_bary[high_hit]))
+            n_low = np.zeros(origins.shape)
+            n_low[low_hit] = shading_normals(low, low_face[low_hit], low_bary[low_hit], normal_map,
+                                             space=space, convention=convention)
+            # the same surface: both hit, at nearly the same depth, not at a grazing angle
+            gap = np.abs(np.where(low_hit & high_hit, low_t - high_t, np.inf))
+            same_surface = (gap <= max_gap) & ((n_high @ look) < -GRAZING_COS)
+            angle = np.full(len(origins), np.nan)
+            angle[same_surface] = np.degrees(np.arccos(np.clip((n_low[same_surface] * n_high[same_surface]).sum(1), -1, 1)))
+            errors.append(angle[same_surface])
+            compared += int(same_surface.sum())
+            pixels_on_mesh += int((low_hit | high_hit).sum())
+            shape = (resolution, resolution)
+            views[name] = {"high": (0.5 + 0.5 * n_high).reshape(shape + (3,)) * high_hit.reshape(shape + (1,)),
+                           "low": (0.5 + 0.5 * n_low).reshape(shape + (3,)) * low_hit.reshape(shape + (1,)),
+                           "error": angle.reshape(shape)}
+    finally:
+        low_caster.close()
+        high_caster.close()
+    error = np.concatenate(errors)
+    if not len(error):
+        raise BakerError("re-render check: the low- and high-poly never show the same surface from any camera "
+                         "(are they in the same place and scale?)")
+    metrics = {"rerender_mean_deg": float(error.mean()), "rerender_p95_deg": float(np.percentile(error, 95)),
+               "rerender_max_deg": float(error.max()), "rerender_pixels": compared,
+               "rerender_compared_fraction": compared / max(pixels_on_mesh, 1)}
+    return metrics, views
+
+
+# ---------------------------------------------------------------------------------------- texels
+def coverage_mask(uv, faces, height, width):
+    """(H, W) bool: texels whose centre some face covers."""
+    from baker.texels import rasterize_uv
+
+    covered = np.zeros((height, width), bool)
+    for tile in rasterize_uv(uv, faces, height, width, supersample=1):
+        h, w = tile.shape
+        covered[tile.row0:tile.row0 + h, tile.col0:tile.col0 + w] = tile.covered
+    return covered
+
+
+def normal_texel_check(normal_map, covered, *, space, convention, fmt):
+    """Invalid texels among the covered ones: NaN, non-unit after decoding, negative tangent-space z."""
+    colors = np.asarray(normal_map[..., :3], np.float64)[covered]
+    nan = ~np.isfinite(colors).all(axis=1)
+    vectors = np.where(nan[:, None], 0.5, colors) * 2.0 - 1.0
+    if convention == "directx":
+        vectors[:, 1] = -vectors[:, 1]
+    non_unit = np.abs(np.linalg.norm(vectors, axis=1) - 1.0) > UNIT_TOLERANCE[fmt]
+    negative_z = (vectors[:, 2] < 0) if space == "tangent" else np.zeros(len(vectors), bool)
+    invalid = nan | non_unit | negative_z
+    count = max(len(colors), 1)
+    return {"nan_texels": int(nan.sum()), "non_unit_texels": int(non_unit.sum()),
+            "negative_z_texels": int(negative_z.sum()), "invalid_fraction": float(invalid.sum() / count),
+            "covered_texels": int(len(colors))}
+
+
+def seam_check(low, normal_map, *, space, convention, points_per_edge=8):
+    """Object-space angle between the two sides of every UV seam edge (degrees): mean, p95, max."""
+    faces, uv = low["faces"], low["uv"]
+    welded = weld_index(low["positions"])
+    # every edge of every face, keyed by its welded endpoints (smaller first)
+    local = np.array([[0, 1], [1, 2], [2, 0]])
+    face_of = np.repeat(np.arange(len(faces)), 3)
+    corners = local[np.tile(np.arange(3), len(faces))]  # (3F, 2) corner indices within the face
+    ends = faces[face_of[:, None], corners]  # (3F, 2) vertex indices
+    keys = welded[ends]
+    swap = keys[:, 0] > keys[:, 1]
+    ends = np.where(swap[:, None], ends[:, ::-1], ends)
+    corners = np.where(swap[:, None], corners[:, ::-1], corners)
+    keys = np.sort(keys, axis=1)
+    order = np.lexsort((keys[:, 1], keys[:, 0]))
+    keys, ends, corners, face_of = keys[order], ends[order], corners[order], face_of[order]
+    # edges shared by exactly two faces, whose UVs differ across the edge: seams
+    same_as_next = (keys[1:] == keys[:-1]).all(axis=1)
+    first = np.flatnonzero(same_as_next)
+    first = first[~np.isin(first, first + 1) & ~np.isin(first + 1, first)]  # drop edges of 3+ faces
+    second = first + 1
+    seam = ~np.isclose(uv[ends[first]], uv[ends[second]], atol=1e-7).all(axis=(1, 2))
+    first, second = first[seam], second[seam]
+    if not len(first):
+        return {"seam_edges": 0, "seam_mean_deg": 0.0, "seam_p95_deg": 0.0, "seam_max_deg": 0.0}
+    t = (np.arange(points_per_edge) + 0.5) / points_per_edge
+
+    def side(rows):
+        # barycentrics of the points along the edge within that face
+        bary3 = np.zeros((len(rows), points_per_edge, 3))
+        r = np.arange(len(rows))[:, None]
+        bary3[r, :, corners[rows, 0][:, None]] = 1.0 - t
+        bary3[r, :, corners[rows, 1][:, None]] = t
+        face = np.repeat(face_of[rows], points_per_edge)
+        bary3 = bary3.reshape(-1, 3)
+        return shading_normals(low, face, bary3[:, 1:], normal_map, space=space, convention=convention)
+
+    angle = np.degrees(np.arccos(np.clip((side(first) * side(second)).sum(1), -1.0, 1.0)))
+    return {"seam_edges": int(len(first)), "seam_mean_deg": float(angle.mean()),
+            "seam_p95_deg": float(np.percentile(angle, 95)), "seam_max_deg": float(angle.max())}
+
+
+# ---------------------------------------------------------------------------------------- budgets
+def compare(metrics, budgets, *, map_name):
+    """[{map, metric, value, budget, passed}] for every budget whose metric was measured."""
+    checks = []
+    for metric, budget in budgets.items():
+        if metric in metrics:
+            value = metrics[metric]
+            checks.append({"map": map_name, "metric": metric, "value": value, "budget": budget,
+                           "passed": bool(np.isfinite(value) and value <= budget)})
+    return checks
+
+
+def _lerp(values, faces, face, bary):
+    corners = values[faces[face]]
+    return corners[:, 0] + bary[:, :1] * (corners[:, 1] - corners[:, 0]) + bary[:, 1:2] * (corners[:, 2] - corners[:, 0])
+
+
+def _unit(v):
+    return v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-300)
