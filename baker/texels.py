@@ -381,10 +381,10 @@ def dilate(image, covered, *, pixels=16, within=None):
         neighbour = offsets[:, None] + front[None, :]  # (8, N): 8 sorted runs
         status = state[neighbour]
         first = np.argmax(status == 1, axis=0)  # every front texel touches a filled one
-        source[front] = source[neighbour[first, np.arange(len(front))]]
+        source[front] = source[np.take(neighbour, first * len(front) + np.arange(len(front)))]
         state[front] = 1
         grown.append(front)
-        front = _next_front(neighbour[status == 0], state)
+        front = _next_front(np.compress((status == 0).ravel(), neighbour.ravel()), state)
         ring += 1
 
     # copy the values once, from each grown texel's source (each texel's C values as one item)
@@ -401,7 +401,7 @@ def dilate(image, covered, *, pixels=16, within=None):
 def _next_front(candidates, state):
     """The still-fillable (state 0) texels among candidates (flat indices, a few sorted runs), each
     once, sorted (a stable sort merges the runs in near-linear time)."""
-    candidates = np.sort(candidates[state[candidates] == 0], kind="stable")
+    candidates = np.sort(np.compress(state[candidates] == 0, candidates), kind="stable")
     keep = np.ones(len(candidates), dtype=bool)
     np.not_equal(candidates[1:], candidates[:-1], out=keep[1:])
     return candidates[keep]

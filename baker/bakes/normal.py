@@ -44,7 +44,7 @@ SPACES = ("tangent", "object")
 CONVENTIONS = ("opengl", "directx")
 HIGH_NORMALS = ("smooth", "face")
 RULES = ("nearest", "first")
-SAMPLES_PER_TILE = 1 << 18  # tile edge = sqrt(this) / supersample texels
+SAMPLES_PER_TILE = 1 << 16  # tile edge = sqrt(this) / supersample texels (small tiles balance workers)
 
 
 def bake_normal_map(low, high, *, height, width, supersample=2, space="tangent", convention="opengl",

@@ -1,0 +1,195 @@
+"""Benchmark: tangent-space normal map of the bunny pair, against Blender's recorded times.
+
+    python bench/bench_normal.py                  # 1024^2 and 2048^2, 1/4/16 samples, 64-sample refs
+    python bench/bench_normal.py --quick          # 1024^2 only
+    python bench/bench_normal.py --sizes 2048 --samples 4,16 --rules first
+
+The pair: stanford-bunny_full.obj (69k faces) onto bunny_low_1k_uv.obj (1,040 faces, UVs kept),
+ray distances as Blender's bake (cage extrusion 0.00438 -> front, max ray distance 0.00876 ->
+front + back), padding 16. Blender 5.2.4 Cycles on a 2-core machine like ours: 1.03 s at 1024^2,
+3.87 s at 2048^2, "16 samples" (Cycles casts one projection ray per texel and shades 16 samples;
+for a normal pass the samples agree, so its geometry is 1 ray per texel). Its time covers scene
+sync, BVH build and rays; ours covers bake_normal_map with the BVH build inside it.
+
+Printed per row: wall time, rays cast (the 'nearest' rule casts 2 per sample), rays/s, the
+share of the wall time the workers spent inside Embree calls (summed worker time in Embree /
+(wall x workers)), the angular error against a 64-sample bake of the same size (mean and 99th
+percentile over covered texels), and ratios: against Blender's recorded time, and against a
+baseline measured in this run (the time the same number of rays takes in bare Embree calls from
+the same thread pool: 1.0 would mean the rest of the bake costs nothing).
+Peak memory at 4096^2 is measured in a child process (ru_maxrss, so it includes Python and the
+meshes) with the memory before the bake for comparison.
+The machine is shared with other jobs: the load average is printed with the figures.
+"""
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "meshes" / "bunny"
+HIGH = DATA / "stanford-bunny_full.obj"
+LOW = DATA / "bunny_low_1k_uv.obj"
+FRONT, BACK = 0.00438, 0.00876 - 0.00438
+BLENDER_S = {1024: 1.03, 2048: 3.87}  # 16 samples, recorded (see the module doc)
+
+
+def load_pair():
+    """(low dict with tangents, high dict) as bake_normal_map takes them."""
+    from baker.io.mesh import load_mesh
+    from baker.mesh import smooth_normals
+
+    low, high = load_mesh(LOW), load_mesh(HIGH)
+    normals = low.normals if low.normals is not None else smooth_normals(low.positions, low.faces)
+    try:
+        from baker.tangents import compute_tangents
+    except ImportError:  # the foundation's tangents not there yet: simple per-vertex UV-delta frames
+        compute_tangents = simple_tangents
+    tangents, faces, vertex_map, _ = compute_tangents(low.positions, low.faces, normals, low.uv)
+    low_arrays = dict(positions=low.positions[vertex_map], faces=faces, normals=normals[vertex_map],
+                      uv=low.uv[vertex_map], tangents=tangents)
+    high_normals = high.normals if high.normals is not None else smooth_normals(high.positions, high.faces)
+    return low_arrays, dict(positions=high.positions, faces=high.faces, normals=high_normals)
+
+
+def simple_tangents(positions, faces, normals, uv):
+    """Area-weighted per-vertex tangents from UV deltas, Gram-Schmidt against N; w from the UV
+    winding (no vertex splits). Same return layout as baker.tangents.compute_tangents."""
+    e1 = positions[faces[:, 1]] - positions[faces[:, 0]]
+    e2 = positions[faces[:, 2]] - positions[faces[:, 0]]
+    d1 = uv[faces[:, 1]] - uv[faces[:, 0]]
+    d2 = uv[faces[:, 2]] - uv[faces[:, 0]]
+    det = d1[:, 0] * d2[:, 1] - d2[:, 0] * d1[:, 1]
+    t_face = (d2[:, 1:2] * e1 - d1[:, 1:2] * e2) * np.sign(det)[:, None]
+    t = np.zeros_like(positions)
+    w = np.zeros(len(positions))
+    for k in range(3):
+        np.add.at(t, faces[:, k], t_face)
+        np.add.at(w, faces[:, k], np.sign(det))
+    t -= np.sum(t * normals, axis=1, keepdims=True) * normals
+    t /= np.maximum(np.linalg.norm(t, axis=1, keepdims=True), 1e-300)
+    tangents = np.concatenate([t, np.where(w < 0, -1.0, 1.0)[:, None]], axis=1)
+    return tangents, faces, np.arange(len(positions)), {}
+
+
+def baseline_rays_per_s(low, high, threads):
+    """Bare Embree throughput on 2M coherent projection rays of this pair (same pool, same chunks)."""
+    from baker.raycast import EmbreeCaster
+    from baker.texels import interpolate, rasterize_uv
+
+    caster = EmbreeCaster(high["positions"], high["faces"], threads=threads)
+    origins, directions = [], []
+    for tile in rasterize_uv(low["uv"], low["faces"], 2048, 2048, supersample=1, tile=512):
+        index, face, _, _ = tile.covered_samples()
+        bary = tile.bary.reshape(-1, 2)[index]
+        n = interpolate(low["normals"], low["faces"], face, bary)
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        origins.append(interpolate(low["positions"], low["faces"], face, bary) + FRONT * n)
+        directions.append(-n)
+    origins = np.concatenate(origins).astype(np.float32)[:2_000_000]
+    directions = np.concatenate(directions).astype(np.float32)[:2_000_000]
+    caster.intersect(origins[:100_000], directions[:100_000], 0.0, FRONT + BACK)  # warm up
+    began = time.perf_counter()
+    caster.intersect(origins, directions, 0.0, FRONT + BACK)
+    return len(origins) / (time.perf_counter() - began)
+
+
+def bake(low, high, size, samples, rule, threads):
+    from baker.bakes.normal import bake_normal_map
+
+    s = int(round(np.sqrt(samples)))
+    return bake_normal_map(low, high, height=size, width=size, supersample=s, space="tangent",
+                           front=FRONT, back=BACK, padding=16, rule=rule, threads=threads)
+
+
+def angle_error(image, reference, covered):
+    """Mean and 99th percentile (degrees) of the angle between two encoded maps on covered texels."""
+    from baker.conventions import decode_normals
+
+    a, b = decode_normals(image[covered]), decode_normals(reference[covered])
+    angle = np.degrees(np.arccos(np.clip(np.sum(a * b, axis=1), -1.0, 1.0)))
+    return float(angle.mean()), float(np.percentile(angle, 99))
+
+
+def peak_child(size, samples, rule, threads):
+    """Run one bake in a child process; returns its RSS before the bake and its peak (MiB)."""
+    code = (f"import sys; sys.path.insert(0, {str(Path(__file__).parent)!r}); import bench_normal as b; "
+            f"b._peak_main({size}, {samples}, {rule!r}, {threads})")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _peak_main(size, samples, rule, threads):
+    low, high = load_pair()
+    before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    began = time.perf_counter()
+    _, _, metrics = bake(low, high, size, samples, rule, threads)
+    print(json.dumps(dict(rss_before_mib=before, peak_mib=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+                          wall_s=time.perf_counter() - began, rays=metrics["rays"])))
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--sizes", default="1024,2048")
+    parser.add_argument("--samples", default="1,4,16")
+    parser.add_argument("--rules", default="nearest,first")
+    parser.add_argument("--reference-samples", type=int, default=64)
+    parser.add_argument("--threads", type=int, default=os.cpu_count())
+    parser.add_argument("--peak-size", type=int, default=4096, help="0 to skip the memory run")
+    parser.add_argument("--quick", action="store_true", help="1024^2 only, no memory run")
+    args = parser.parse_args(argv)
+    sizes = [1024] if args.quick else [int(x) for x in args.sizes.split(",")]
+    samples = [int(x) for x in args.samples.split(",")]
+    rules = args.rules.split(",")
+
+    low, high = load_pair()
+    print(f"bunny pair: high {len(high['faces'])} faces, low {len(low['faces'])} faces; "
+          f"front {FRONT}, back {BACK}; threads {args.threads}; load {os.getloadavg()[0]:.2f}")
+    baseline = baseline_rays_per_s(low, high, args.threads)
+    print(f"baseline (bare Embree, this run): {baseline / 1e6:.2f} M rays/s")
+
+    rows = []
+    for size in sizes:
+        reference, covered, ref_metrics = bake(low, high, size, args.reference_samples, rules[0], args.threads)
+        print(f"reference {size}^2 @ {args.reference_samples} samples ({rules[0]}): {ref_metrics['wall_s']:.1f} s")
+        for rule in rules:
+            for n in samples:
+                image, _, m = bake(low, high, size, n, rule, args.threads)
+                mean, p99 = angle_error(image, reference, covered)
+                share = m["embree_time_s"] / (m["wall_s"] * m["threads"])
+                bare = m["rays"] / baseline
+                rows.append(dict(size=size, samples=n, rule=rule, wall_s=m["wall_s"], rays=m["rays"],
+                                 rays_per_s=m["rays"] / m["wall_s"], embree_share=share,
+                                 err_mean=mean, err_p99=p99, miss=m["miss_fraction"],
+                                 vs_blender=m["wall_s"] / BLENDER_S[size] if size in BLENDER_S else None,
+                                 vs_baseline=m["wall_s"] / bare, load=os.getloadavg()[0]))
+                r = rows[-1]
+                print(f"  {size}^2 {n:>2} samples {rule:7s} {r['wall_s']:6.2f} s  {r['rays'] / 1e6:6.1f} M rays "
+                      f"{r['rays_per_s'] / 1e6:5.2f} M/s  embree {share * 100:4.0f}%  err {mean:.3f} / {p99:.2f} deg  "
+                      f"x{r['vs_blender'] or float('nan'):.2f} Blender  x{r['vs_baseline']:.2f} bare  load {r['load']:.1f}",
+                      flush=True)
+
+    print("\n| size | samples | rule | wall s | M rays | M rays/s | in Embree | err mean / p99 (deg, vs 64) "
+          "| / Blender 16-sample time | / bare-Embree time | load |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|")
+    for r in rows:
+        blender = f"{r['vs_blender']:.2f}" if r["vs_blender"] is not None else "-"
+        print(f"| {r['size']}² | {r['samples']} | {r['rule']} | {r['wall_s']:.2f} | {r['rays'] / 1e6:.1f} | "
+              f"{r['rays_per_s'] / 1e6:.2f} | {r['embree_share'] * 100:.0f}% | {r['err_mean']:.3f} / {r['err_p99']:.2f} | "
+              f"{blender} | {r['vs_baseline']:.2f} | {r['load']:.1f} |")
+
+    if args.peak_size and not args.quick:
+        peak = peak_child(args.peak_size, 4, rules[0], args.threads)
+        print(f"\npeak memory {args.peak_size}² @ 4 samples ({rules[0]}): {peak['peak_mib']:.0f} MiB "
+              f"(before the bake {peak['rss_before_mib']:.0f} MiB), {peak['wall_s']:.1f} s, "
+              f"{peak['rays'] / 1e6:.0f} M rays")
+
+
+if __name__ == "__main__":
+    main()
