@@ -1,6 +1,8 @@
 """The command line; exit codes; the only place that prints.
 
-    baker run CONFIG.yaml [--only NAME ...] [--out DIR] [--quiet]   exit 0 all ok, 1 a job failed, 2 usage/config
+    baker run CONFIG.yaml [--only NAME ...] [--out DIR] [--quiet] [--verify]
+                                        exit 0 all ok, 1 a job failed (or a budget was exceeded), 2 usage/config
+    baker verify CONFIG.yaml [--only NAME ...] [--out DIR]    exit 0 within budgets, 1 a budget exceeded, 2 usage
     baker validate CONFIG.yaml                                     exit 0 valid, 2 invalid
     baker schema                                                   JSON Schema of the config
 """
@@ -13,6 +15,7 @@ from pathlib import Path
 
 from rich.console import Console
 from rich.progress import BarColumn, Progress, SpinnerColumn, TextColumn, TimeElapsedColumn
+from rich.table import Table
 
 import baker
 from baker.config import config_schema, load_config
@@ -40,7 +43,15 @@ def _parser():
     run.add_argument("--only", nargs="+", metavar="NAME", help="run only these jobs")
     run.add_argument("--out", type=Path, help="output folder (overrides the config's output:)")
     run.add_argument("--quiet", action="store_true", help="print only the summary and errors")
+    run.add_argument("--verify", action="store_true", help="verify each successful job against its budgets")
     run.set_defaults(handler=cmd_run)
+
+    verify = commands.add_parser("verify", help="check outputs already on disk against the config's budgets")
+    verify.add_argument("config", type=Path, help="YAML config file")
+    verify.add_argument("--only", nargs="+", metavar="NAME", help="verify only these jobs")
+    verify.add_argument("--out", type=Path, help="output folder (overrides the config's output:)")
+    verify.add_argument("--quiet", action="store_true", help="print only the tables, summary and errors")
+    verify.set_defaults(handler=cmd_verify)
 
     validate = commands.add_parser("validate", help="check a config and that its input files exist and load")
     validate.add_argument("config", type=Path)
@@ -91,52 +102,124 @@ def _check_inputs(config, base_dir, config_path):
         raise ConfigError("\n".join(problems))
 
 
-def cmd_run(args) -> int:
-    from baker.pipeline import run_job_isolated
+def _select(args, console):
+    """Config, base folder, the jobs --only picks, and the output folder; ConfigError on bad input."""
+    config, base_dir = load_config(args.config)
+    jobs = config.jobs
+    if args.only:
+        unknown = sorted(set(args.only) - {job.name for job in jobs})
+        if unknown:
+            raise ConfigError(f"--only: no job named {', '.join(unknown)} in {args.config} "
+                              f"(jobs: {', '.join(job.name for job in jobs)})")
+        jobs = [job for job in jobs if job.name in args.only]
+    output = args.out.resolve() if args.out else base_dir / config.output
+    return base_dir, jobs, output
 
+
+def cmd_run(args) -> int:
     console = Console(stderr=True, soft_wrap=True)
     try:
-        config, base_dir = load_config(args.config)
-        jobs = config.jobs
-        if args.only:
-            unknown = sorted(set(args.only) - {job.name for job in jobs})
-            if unknown:
-                raise ConfigError(f"--only: no job named {', '.join(unknown)} in {args.config} "
-                                  f"(jobs: {', '.join(job.name for job in jobs)})")
-            jobs = [job for job in jobs if job.name in args.only]
+        base_dir, jobs, output = _select(args, console)
         _check_inputs_exist(jobs, base_dir, args.config)
     except BakerError as exc:
         return _usage_error(console, exc)
-    output = args.out.resolve() if args.out else base_dir / config.output
+    started = time.perf_counter()
+    reports = _run_tasks("bake", jobs, base_dir, output, console, args.quiet)
+    verified = _run_tasks("verify", [j for j in jobs if reports[j.name].get("status") == "ok"], base_dir, output,
+                          console, args.quiet) if args.verify else {}
+    return _finish(jobs, reports, verified, output, console, started)
 
-    failed, started = [], time.perf_counter()
+
+def cmd_verify(args) -> int:
+    console = Console(stderr=True, soft_wrap=True)
+    try:
+        base_dir, jobs, output = _select(args, console)
+    except BakerError as exc:
+        return _usage_error(console, exc)
+    started = time.perf_counter()
+    verified = _run_tasks("verify", jobs, base_dir, output, console, args.quiet)
+    reports = {job.name: _read_report(output / job.name) for job in jobs}
+    return _finish(jobs, reports, verified, output, console, started)
+
+
+def _run_tasks(task, jobs, base_dir, output, console, quiet):
+    """Bake or verify each job in its own process, with progress; returns {job name: result}."""
+    from baker.pipeline import run_job_isolated
+
+    results = {}
     with Progress(SpinnerColumn(), TextColumn("{task.description}"), BarColumn(), TextColumn("{task.fields[note]}"),
-                  TimeElapsedColumn(), console=console, disable=args.quiet, transient=True) as progress:
+                  TimeElapsedColumn(), console=console, disable=quiet, transient=True) as progress:
         for number, job in enumerate(jobs, 1):
             label = f"[{number}/{len(jobs)}] {job.name}"
-            task = progress.add_task(label, total=None, note="")
+            bar = progress.add_task(label, total=None, note="")
 
-            def on_event(kind, *fields, task=task, label=label):
+            def on_event(kind, *fields, bar=bar, label=label, job=job):
                 if kind == "stage":
-                    progress.update(task, description=f"{label}: {fields[0]}", total=None, completed=0, note="")
+                    progress.update(bar, description=f"{label}: {fields[0]}", total=None, completed=0, note="")
                 elif kind == "progress":
-                    progress.update(task, total=fields[2], completed=fields[1], note=f"{fields[1]}/{fields[2]}")
+                    progress.update(bar, total=fields[2], completed=fields[1], note=f"{fields[1]}/{fields[2]}")
                 elif kind == "warning":
                     progress.console.print(f"  [yellow]warning[/] {job.name}: {fields[0]}", highlight=False)
 
-            report = run_job_isolated(job, base_dir=base_dir, out_dir=output / job.name, on_event=on_event)
-            progress.remove_task(task)
-            if report["status"] == "ok":
-                if not args.quiet:
-                    total = sum(report["timings_s"].values())
-                    console.print(f"[green]ok[/]     {job.name}  ({total:.2f} s) -> {output / job.name}", highlight=False)
+            result = run_job_isolated(job, base_dir=base_dir, out_dir=output / job.name, on_event=on_event, task=task)
+            progress.remove_task(bar)
+            results[job.name] = result
+            if task == "bake":
+                if result["status"] == "ok":
+                    if not quiet:
+                        seconds = sum(result["timings_s"].values())
+                        console.print(f"[green]ok[/]     {job.name}  ({seconds:.2f} s) -> {output / job.name}", highlight=False)
+                else:
+                    console.print(f"[red]FAILED[/] {job.name}: {result['error']}", highlight=False)
             else:
-                failed.append((job.name, report["error"]))
-                console.print(f"[red]FAILED[/] {job.name}: {report['error']}", highlight=False)
+                _print_checks(console, job.name, result)
+    return results
 
+
+def _print_checks(console, name, result):
+    if result.get("status") == "failed":  # the verify process itself failed (crash, internal error)
+        console.print(f"[red]FAILED[/] verify {name}: {result['error']}", highlight=False)
+        return
+    table = Table(title=f"verify {name}: {'[green]pass[/]' if result['passed'] else '[red]FAIL[/]'}", title_justify="left")
+    for column in ("map", "metric", "value", "budget", ""):
+        table.add_column(column)
+    for check in result["checks"]:
+        table.add_row(check["map"], check["metric"], f"{check['value']:.4g}", f"<= {check['budget']:.4g}",
+                      "[green]pass[/]" if check["passed"] else "[red]FAIL[/]")
+    console.print(table)
+    for error in result["errors"]:
+        console.print(f"  [red]error[/] {name}: {error}", highlight=False)
+
+
+def _read_report(job_dir):
+    try:
+        return json.loads((job_dir / "report.json").read_text())
+    except (OSError, ValueError):
+        return {"status": "failed", "error": f"{job_dir / 'report.json'}: no readable bake report"}
+
+
+def _finish(jobs, reports, verified, output, console, started) -> int:
+    """Summary, report.html, exit code."""
+    from baker.io.html import write_html_report
+
+    failed = []
+    for job in jobs:
+        report, check = reports.get(job.name, {}), verified.get(job.name)
+        if report.get("status") != "ok":
+            failed.append((job.name, report.get("error", "not run")))
+        elif check is not None and check.get("status") == "failed":
+            failed.append((job.name, f"verify: {check['error']}"))
+        elif check is not None and not check["passed"]:
+            over = [f"{c['map']}.{c['metric']} {c['value']:.3g} > {c['budget']:.3g}" for c in check["checks"] if not c["passed"]]
+            failed.append((job.name, "verify: " + "; ".join(over + check["errors"])))
+    entries = [{"job": job.name, "report": reports.get(job.name, {}),
+                "verify": verified.get(job.name) if verified.get(job.name, {}).get("status") != "failed" else None}
+               for job in jobs]
+    output.mkdir(parents=True, exist_ok=True)
+    write_html_report(output, entries)
     elapsed = time.perf_counter() - started
-    console.print(f"\n{len(jobs) - len(failed)} of {len(jobs)} jobs succeeded in {elapsed:.1f} s; outputs in {output}",
-                  highlight=False)
+    console.print(f"\n{len(jobs) - len(failed)} of {len(jobs)} jobs succeeded in {elapsed:.1f} s; "
+                  f"outputs in {output} (report.html)", highlight=False)
     for name, error in failed:
         console.print(f"  [red]failed[/] {name}: {error}", highlight=False)
     return EXIT_JOB_FAILED if failed else EXIT_OK

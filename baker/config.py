@@ -131,6 +131,28 @@ class BakeMaps(Strict):
         return {key: {} if value is None else value for key, value in data.items()} if isinstance(data, dict) else data
 
 
+# --------------------------------------------------------------------------------------------- verify
+class NormalBudgets(Strict):
+    """Budgets for a normal map; ``baker verify`` fails the job when a metric exceeds its budget.
+    Defaults measured on the shipped samples: correct bakes re-render at 0.4-1.5 deg mean, 2-6 deg p95;
+    a flipped green channel or random tangents at 4-16 deg mean, 19-48 deg p95."""
+
+    rerender_mean_deg: float = Field(3.0, ge=0, description="Mean angle, baked low-poly vs high-poly, over the re-rendered pixels (degrees).")
+    rerender_p95_deg: float = Field(12.0, ge=0, description="95th percentile of that angle (degrees).")
+    seam_p95_deg: float = Field(15.0, ge=0, description="95th percentile of the angle across UV seams (degrees).")
+    miss_fraction: float = Field(0.01, ge=0, le=1, description="Share of projection rays that missed the high-poly.")
+    overlap_fraction: float = Field(0.001, ge=0, le=1, description="Share of covered texels claimed by two or more faces.")
+    invalid_fraction: float = Field(0.001, ge=0, le=1, description="Share of covered texels that are NaN, not unit length, or point inwards (z < 0).")
+
+
+class Verify(Strict):
+    """How ``baker verify`` (and ``baker run --verify``) checks this job's outputs."""
+
+    normal: NormalBudgets = NormalBudgets()
+    rerender_resolution: int = Field(192, ge=16, le=2048, description="Pixels per side of each of the six re-render views.")
+    rerender_gap: Distance = Field("0.5%", description="Largest depth difference at which a low- and a high-poly pixel count as the same surface.")
+
+
 # ----------------------------------------------------------------------------------------------- jobs
 
 class BakeJob(Strict):
@@ -148,6 +170,7 @@ class BakeJob(Strict):
     ray: Ray = Ray()
     seed: int = Field(0, ge=0, description="Seed for every random choice; equal seeds give bit-identical outputs.")
     maps: BakeMaps = BakeMaps()
+    verify: Verify = Verify()
 
     @field_validator("size")
     @classmethod

@@ -255,8 +255,10 @@ def failure_report(job, error: str, stage: str | None) -> dict:
 
 
 # ---------------------------------------------------------------------------------- crash isolation
-def run_job_isolated(job, *, base_dir: Path, out_dir: Path, on_event=None) -> dict:
-    """Run ``run_job`` in a spawned child process; returns its report, or a failure report.
+def run_job_isolated(job, *, base_dir: Path, out_dir: Path, on_event=None, task="bake") -> dict:
+    """Run ``run_job`` (task "bake") or ``verify_job`` ("verify") in a spawned child process.
+
+    Returns the bake report / the verify result, or a failure report (``status: failed``).
 
     on_event(kind, *fields) receives the child's stage/progress/warning events as they happen.
     A BakerError becomes ``status: failed`` with its message; a native crash becomes ``status: failed``
@@ -267,7 +269,7 @@ def run_job_isolated(job, *, base_dir: Path, out_dir: Path, on_event=None) -> di
     receiver, sender = context.Pipe(duplex=False)  # unbuffered: events sent before a crash still arrive
     out_dir.mkdir(parents=True, exist_ok=True)
     trace_path = out_dir / ".crash-trace.txt"
-    child = context.Process(target=_child, args=(sender, job, base_dir, out_dir, trace_path))
+    child = context.Process(target=_child, args=(sender, task, job, base_dir, out_dir, trace_path))
     child.start()
     sender.close()
     stage, result = None, None
@@ -292,12 +294,12 @@ def run_job_isolated(job, *, base_dir: Path, out_dir: Path, on_event=None) -> di
         if trace_path.is_file():
             result["crash_trace"] = trace_path.read_text(errors="replace")
     trace_path.unlink(missing_ok=True)
-    if result["status"] == "failed":
+    if result.get("status") == "failed" and task == "bake":
         write_report(out_dir / "report.json", result)
     return result
 
 
-def _child(sender, job, base_dir, out_dir, trace_path):
+def _child(sender, task, job, base_dir, out_dir, trace_path):
     trace = open(trace_path, "w")  # noqa: SIM115 - must stay open until the process ends
     faulthandler.enable(file=trace)  # a native crash writes the Python stack here
     stage = [None]
@@ -308,7 +310,13 @@ def _child(sender, job, base_dir, out_dir, trace_path):
         sender.send((kind, *fields))
 
     try:
-        report = run_job(job, base_dir=base_dir, out_dir=out_dir, events=events)
+        if task == "verify":
+            from baker.verify import verify_job
+
+            events("stage", "verify")
+            report = verify_job(job, base_dir=base_dir, out_dir=out_dir)
+        else:
+            report = run_job(job, base_dir=base_dir, out_dir=out_dir, events=events)
     except BakerError as exc:
         report = failure_report(job, str(exc), stage[0])
     except Exception as exc:  # noqa: BLE001 - an internal error must still not stop the batch

@@ -105,7 +105,9 @@ def rerender_normal_check(low, high, normal_map, *, space, convention, max_gap, 
             n_low[low_hit] = shading_normals(low, low_face[low_hit], low_bary[low_hit], normal_map,
                                              space=space, convention=convention)
             # the same surface: both hit, at nearly the same depth, not at a grazing angle
-            gap = np.abs(np.where(low_hit & high_hit, low_t - high_t, np.inf))
+            both = low_hit & high_hit
+            gap = np.full(len(origins), np.inf)
+            gap[both] = np.abs(low_t[both] - high_t[both])
             same_surface = (gap <= max_gap) & ((n_high @ look) < -GRAZING_COS)
             angle = np.full(len(origins), np.nan)
             angle[same_surface] = np.degrees(np.arccos(np.clip((n_low[same_surface] * n_high[same_surface]).sum(1), -1, 1)))
@@ -218,3 +220,95 @@ def _lerp(values, faces, face, bary):
 
 def _unit(v):
     return v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-300)
+
+
+# ---------------------------------------------------------------------------------------- a job
+def verify_job(job, *, base_dir: Path, out_dir: Path) -> dict:
+    """Check a job's outputs on disk against its ``verify:`` budgets.
+
+    Returns {"passed": bool, "checks": [...], "metrics": {...}, "images": {...}, "errors": [...]} and
+    writes it into ``out_dir/report.json`` under "verify"; re-render views go to ``out_dir/verify/``.
+    A missing or unreadable output is an error (a failed check), never an exception.
+    """
+    from baker.pipeline import write_report
+
+    result = {"passed": False, "checks": [], "metrics": {}, "images": {}, "errors": []}
+    report_path = out_dir / "report.json"
+    try:
+        report = json.loads(report_path.read_text())
+    except (OSError, ValueError) as exc:
+        result["errors"].append(f"{report_path}: no readable bake report ({type(exc).__name__}); run the job first")
+        return result
+    if report.get("status") != "ok":
+        result["errors"].append(f"{job.name}: the bake failed: {report.get('error')}")
+        return _store(report_path, report, result, write_report)
+    try:
+        if job.maps.normal is not None:
+            _verify_normal(job, base_dir, out_dir, report, result)
+    except BakerError as exc:
+        result["errors"].append(str(exc))
+    result["passed"] = not result["errors"] and all(check["passed"] for check in result["checks"])
+    return _store(report_path, report, result, write_report)
+
+
+def _store(report_path, report, result, write_report):
+    report["verify"] = result
+    write_report(report_path, report)
+    return result
+
+
+def _verify_normal(job, base_dir, out_dir, report, result):
+    from baker.config import resolve_distance
+    from baker.io.gltf import read_glb
+    from baker.io.images import read_image, read_metadata, write_image
+    from baker.io.mesh import load_mesh
+    from baker.mesh import weld
+
+    options, budgets = job.maps.normal, job.verify.normal
+    name = report["outputs"].get("normal")
+    if name is None:
+        raise BakerError(f"{job.name}: report.json lists no normal map output")
+    normal_map = read_image(out_dir / name)
+    stored = read_metadata(out_dir / name)
+    space = stored.get("baker:space", options.space)
+    convention = stored.get("baker:convention", options.convention)
+    low = read_glb(out_dir / "mesh.glb")
+    high_mesh = weld(load_mesh(base_dir / (job.high or job.low)))
+    high = {"positions": high_mesh.positions, "faces": high_mesh.faces,
+            "normals": smooth_normals(high_mesh.positions, high_mesh.faces)}
+    if options.high_normals == "face":
+        high = _faceted(high)
+
+    metrics = dict(report["metrics"]["normal"])  # bake-time: miss and overlap fractions
+    rerender, views = rerender_normal_check(low, high, normal_map, space=space, convention=convention,
+                                            max_gap=resolve_distance(job.verify.rerender_gap, high_mesh.diagonal),
+                                            resolution=job.verify.rerender_resolution)
+    metrics.update(rerender)
+    covered = coverage_mask(low["uv"], low["faces"], *normal_map.shape[:2])
+    metrics.update(normal_texel_check(normal_map, covered, space=space, convention=convention, fmt=options.format))
+    metrics.update(seam_check(low, normal_map, space=space, convention=convention))
+    result["metrics"]["normal"] = metrics
+    result["checks"] += compare(metrics, budgets.model_dump(), map_name="normal")
+
+    # the views, for the HTML report: high-poly normals | baked low-poly normals | error heat map
+    for view, images in views.items():
+        for kind in ("high", "low", "error"):
+            path = f"verify/normal_{view}_{kind}.png"
+            pixels = heat_map(images["error"], budgets.rerender_p95_deg) if kind == "error" else images[kind]
+            write_image(out_dir / path, pixels, fmt="png8")
+            result["images"].setdefault("normal", {}).setdefault(view, {})[kind] = path
+
+
+def heat_map(error_deg, scale_deg):
+    """(R, R) angles (NaN = not compared) -> (R, R, 3) colours: black 0 -> red -> yellow at ``scale_deg``; grey NaN."""
+    x = np.clip(np.nan_to_num(error_deg, nan=0.0) / max(scale_deg, 1e-9), 0.0, 1.0)
+    rgb = np.stack([np.clip(2 * x, 0, 1), np.clip(2 * x - 1, 0, 1), np.zeros_like(x)], axis=-1)
+    return np.where(np.isnan(error_deg)[..., None], 0.25, rgb)
+
+
+def _faceted(high):
+    """Split every face's corners so that interpolated normals are the face normals."""
+    corners = high["positions"][high["faces"]]
+    face_normals = _unit(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]))
+    return {"positions": corners.reshape(-1, 3), "faces": np.arange(corners.shape[0] * 3).reshape(-1, 3),
+            "normals": np.repeat(face_normals, 3, axis=0)}

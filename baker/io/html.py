@@ -1,0 +1,114 @@
+"""report.html for a run: per job its status, maps (thumbnails), re-render views, metrics against
+budgets, timings and warnings. Viewable offline: images are files beside it, paths are relative."""
+
+import html
+from pathlib import Path
+
+import numpy as np
+
+from baker.io.files import write_bytes_atomic
+from baker.io.images import read_image, write_image
+
+THUMBNAIL = 256  # pixels on the longest side
+
+STYLE = """
+body { font: 14px system-ui, sans-serif; margin: 24px; color: #222; }
+h1 { font-size: 22px; } h2 { font-size: 18px; margin-top: 32px; border-bottom: 1px solid #ccc; }
+table { border-collapse: collapse; margin: 8px 0; } td, th { padding: 3px 10px; border: 1px solid #ddd; text-align: left; }
+.ok { color: #176617; font-weight: bold; } .failed { color: #b00020; font-weight: bold; }
+.pass { background: #e6f4e6; } .fail { background: #fbe3e6; }
+figure { display: inline-block; margin: 4px 8px 8px 0; } figcaption { font-size: 12px; color: #555; }
+img { image-rendering: pixelated; border: 1px solid #ccc; background: #888; }
+.warning { color: #8a5a00; }
+"""
+
+
+def write_html_report(output_dir: Path, entries):
+    """Write ``output_dir/report.html``.
+
+    entries : [{"job": name, "report": report.json dict (may be a failure report), "verify": verify
+    result or None}], in run order. Thumbnails of the maps go to ``<job>/thumbs/``.
+    """
+    output_dir = Path(output_dir)
+    failed = [e["job"] for e in entries if _status(e) != "ok"]
+    parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>baker report</title><style>{STYLE}</style></head><body>",
+             "<h1>baker report</h1>",
+             f"<p>{len(entries) - len(failed)} of {len(entries)} jobs passed"
+             + (f"; failed: {_e(', '.join(failed))}" if failed else "") + "</p>"]
+    for entry in entries:
+        parts.append(_job_section(output_dir, entry))
+    parts.append("</body></html>")
+    write_bytes_atomic(output_dir / "report.html", "\n".join(parts).encode())
+
+
+def _status(entry):
+    if entry["report"].get("status") != "ok":
+        return "failed"
+    verify = entry.get("verify")
+    return "ok" if verify is None or verify["passed"] else "failed"
+
+
+def _job_section(output_dir, entry):
+    name, report, verify = entry["job"], entry["report"], entry.get("verify")
+    job_dir = output_dir / name
+    status = _status(entry)
+    out = [f"<h2 id='{_e(name)}'>{_e(name)} <span class='{status}'>{status}</span></h2>"]
+    if report.get("status") != "ok":
+        out.append(f"<p class='failed'>bake failed in stage {_e(report.get('stage'))}: {_e(report.get('error'))}</p>")
+    for error in (verify or {}).get("errors", []):
+        out.append(f"<p class='failed'>verify: {_e(error)}</p>")
+
+    # maps
+    figures = []
+    for key, file in report.get("outputs", {}).items():
+        if key == "mesh" or not (job_dir / file).is_file():
+            continue
+        thumb = _thumbnail(job_dir, file)
+        figures.append(f"<figure><a href='{_e(name)}/{_e(file)}'><img src='{_e(name)}/{_e(thumb)}' width='{THUMBNAIL}'></a>"
+                       f"<figcaption>{_e(key)}: {_e(file)}</figcaption></figure>")
+    if figures:
+        out += ["<h3>maps</h3>", "".join(figures)]
+
+    # metrics against budgets
+    if verify and verify.get("checks"):
+        rows = ["<tr><th>map</th><th>metric</th><th>value</th><th>budget</th><th></th></tr>"]
+        for check in verify["checks"]:
+            css = "pass" if check["passed"] else "fail"
+            rows.append(f"<tr class='{css}'><td>{_e(check['map'])}</td><td>{_e(check['metric'])}</td>"
+                        f"<td>{check['value']:.4g}</td><td>&le; {check['budget']:.4g}</td><td>{'pass' if check['passed'] else 'FAIL'}</td></tr>")
+        out += ["<h3>metrics against budgets</h3>", f"<table>{''.join(rows)}</table>"]
+
+    # re-render views
+    for map_name, views in (verify or {}).get("images", {}).items():
+        out.append(f"<h3>{_e(map_name)} re-render: high-poly | baked low-poly | error</h3>")
+        for view, images in views.items():
+            cells = "".join(f"<figure><img src='{_e(name)}/{_e(images[k])}' width='192'><figcaption>{_e(view)} {k}</figcaption></figure>"
+                            for k in ("high", "low", "error") if k in images)
+            out.append(f"<div>{cells}</div>")
+
+    # timings and warnings
+    timings = report.get("timings_s", {})
+    if timings:
+        rows = "".join(f"<tr><td>{_e(stage)}</td><td>{seconds:.3f} s</td></tr>" for stage, seconds in timings.items())
+        out += ["<h3>timings</h3>", f"<table>{rows}</table>"]
+    for warning in report.get("warnings", []):
+        out.append(f"<p class='warning'>warning: {_e(warning)}</p>")
+    return "\n".join(out)
+
+
+def _thumbnail(job_dir, file):
+    """A small linear PNG preview of a map (EXR/HDR tone-mapped by clamping to [0, 1])."""
+    pixels = read_image(job_dir / file)
+    height, width = pixels.shape[:2]
+    step = max(1, int(np.ceil(max(height, width) / THUMBNAIL)))
+    small = pixels[: height // step * step, : width // step * step]
+    small = small.reshape(height // step, step, width // step, step, -1).mean(axis=(1, 3))  # box filter
+    if small.shape[2] == 2:  # two-channel maps (e.g. a BRDF LUT): show as RG
+        small = np.concatenate([small, np.zeros_like(small[..., :1])], axis=2)
+    name = f"thumbs/{Path(file).stem}.png"
+    write_image(job_dir / name, np.clip(small[..., :4], 0.0, 1.0), fmt="png8")
+    return name
+
+
+def _e(text):
+    return html.escape(str(text), quote=True)
