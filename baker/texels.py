@@ -62,11 +62,16 @@ class TexelTile:
         return self.coverage > 0
 
     def sample_pixels(self):
-        """(h, w, S*S, 2) float64 pixel coordinates (x, y) of every sub-sample."""
+        """(h, w, S*S, 2) float64 pixel coordinates (x, y) of every sub-sample.
+
+        Computed as (g + 0.5) / S from the global integer sample index g = texel * S + a, the same
+        arithmetic as covered_samples, so both give bit-identical coordinates.
+        """
         h, w = self.shape
-        offsets = sample_offsets(self.supersample)
-        x = self.col0 + np.arange(w)[None, :, None] + offsets[None, None, :, 0]
-        y = self.row0 + np.arange(h)[:, None, None] + offsets[None, None, :, 1]
+        s = self.supersample
+        b, a = np.divmod(np.arange(s * s), s)
+        x = ((self.col0 + np.arange(w))[None, :, None] * s + a[None, None, :] + 0.5) / s
+        y = ((self.row0 + np.arange(h))[:, None, None] * s + b[None, None, :] + 0.5) / s
         return np.stack(np.broadcast_arrays(x, y), axis=-1)
 
     def covered_samples(self):

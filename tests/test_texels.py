@@ -186,3 +186,15 @@ def test_dilate_rings_follow_the_island_shape():
     gr, gc = rows[filled & ~covered], cols[filled & ~covered]
     assert covered[sr, sc].all()
     assert np.array_equal(np.maximum(abs(gr - sr), abs(gc - sc)), dist[filled & ~covered])
+
+
+def test_covered_samples_match_the_dense_arrays():
+    uv, faces = grid_layout(3)
+    uv = uv * 0.8 + 0.05  # leave uncovered texels round the layout
+    for tile in rasterize_uv(uv, faces, 21, 18, supersample=3, tile=8):
+        index, face, px, py = tile.covered_samples()
+        flat = tile.face.reshape(-1)
+        assert np.array_equal(np.sort(index), np.flatnonzero(flat >= 0))
+        assert np.array_equal(face, flat[index])
+        xy = tile.sample_pixels().reshape(-1, 2)[index]
+        assert np.array_equal(px, xy[:, 0]) and np.array_equal(py, xy[:, 1])
