@@ -57,6 +57,15 @@ def _parser():
     validate.add_argument("config", type=Path)
     validate.set_defaults(handler=cmd_validate)
 
+    chart = commands.add_parser("chart", help="re-bake a job over a range of one option; chart time vs error")
+    chart.add_argument("config", type=Path, help="YAML config file")
+    chart.add_argument("--job", required=True, metavar="NAME", help="the job to sweep")
+    chart.add_argument("--sweep", required=True, metavar="KEY=V1,V2,...",
+                       help="dotted option and values, the last = the reference, e.g. supersample=1,2,4,8")
+    chart.add_argument("--out", type=Path, help="output folder (overrides the config's output:)")
+    chart.add_argument("--quiet", action="store_true")
+    chart.set_defaults(handler=cmd_chart)
+
     schema = commands.add_parser("schema", help="print the JSON Schema of the config")
     schema.set_defaults(handler=cmd_schema)
     return parser
@@ -140,6 +149,38 @@ def cmd_verify(args) -> int:
     verified = _run_tasks("verify", jobs, base_dir, output, console, args.quiet)
     reports = {job.name: _read_report(output / job.name) for job in jobs}
     return _finish(jobs, reports, verified, output, console, started)
+
+
+def cmd_chart(args) -> int:
+    from baker.chart import parse_sweep, record_chart, sweep_job
+
+    console = Console(stderr=True, soft_wrap=True)
+    try:
+        args.only = [args.job]
+        base_dir, jobs, output = _select(args, console)
+        _check_inputs_exist(jobs, base_dir, args.config)
+        key, values = parse_sweep(args.sweep)
+        job = jobs[0]
+        with Progress(SpinnerColumn(), TextColumn("{task.description}"), TimeElapsedColumn(), console=console,
+                      disable=args.quiet, transient=True) as progress:
+            bar = progress.add_task(f"sweep {args.sweep}", total=None)
+            chart = sweep_job(job, key, values, base_dir=base_dir, out_dir=output / job.name,
+                              on_event=lambda kind, *f: kind == "stage" and progress.update(bar, description=f"sweep {args.sweep}: {f[0]}"))
+    except BakerError as exc:
+        return _usage_error(console, exc)
+    table = Table(title=f"{job.name}: {chart['key']} (reference {chart['key']}={chart['reference']})", title_justify="left")
+    table.add_column(chart["key"])
+    table.add_column("bake s")
+    for name in chart["errors"]:
+        table.add_column(f"{name} {chart['error_units'][name]}")
+    for i, value in enumerate(chart["values"]):
+        table.add_row(str(value), f"{chart['seconds'][i]:.2f}", *(f"{chart['errors'][n][i]:.4g}" for n in chart["errors"]))
+    console.print(table)
+    report = output / job.name / "report.json"
+    if report.is_file():
+        record_chart(report, chart)
+    console.print(f"chart: {output / job.name / chart['png']}", highlight=False)
+    return EXIT_OK
 
 
 def _run_tasks(task, jobs, base_dir, output, console, quiet):

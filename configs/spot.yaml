@@ -1,4 +1,5 @@
-# The README's main job: Crane's Spot, authored UVs kept, high-poly remesh projected onto it.
+# The README's main job: Crane's Spot, authored UVs kept, the high-poly remesh projected onto it.
+# The remesh lies up to 3.8% of the diagonal from the low-poly, so the rays reach 4% each way.
 output: out
 jobs:
   - name: spot
@@ -7,3 +8,6 @@ jobs:
     high: ../sample_meshes/spot/spot_highres_remesh.obj
     uv: {method: keep}
     size: 1024
+    ray: {front: 4%, back: 4%}
+    maps:
+      normal: {space: tangent, convention: opengl, format: png16}

@@ -86,6 +86,10 @@ def _job_section(output_dir, entry):
                             for k in ("high", "low", "error") if k in images)
             out.append(f"<div>{cells}</div>")
 
+    # speed-vs-accuracy charts (baker chart)
+    for chart in report.get("charts", []):
+        out.append(f"<h3>time vs error: {_e(chart['key'])}</h3><img src='{_e(name)}/{_e(chart['png'])}' width='600'>")
+
     # timings and warnings
     timings = report.get("timings_s", {})
     if timings:

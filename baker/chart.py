@@ -1,0 +1,124 @@
+"""Speed-vs-accuracy sweeps: re-bake one job with each value of one option, measure each map's error
+against the highest-quality setting (the last value given) and the bake's wall time, and chart them.
+
+    baker chart CONFIG.yaml --job NAME --sweep supersample=1,2,3,4
+
+Errors: normal maps, mean angle (degrees) between decoded normals over texels covered by the UVs;
+other maps, RMSE of the stored values over those texels.
+"""
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+from baker.config import Config
+from baker.conventions import decode_normals
+from baker.errors import ConfigError
+from baker.io.files import atomic_path
+from baker.io.gltf import read_glb
+from baker.io.images import read_image
+from baker.verify import coverage_mask
+
+
+def parse_sweep(text):
+    """'maps.ao.samples=8,16,32' -> (['maps', 'ao', 'samples'], [8, 16, 32]) (YAML scalars)."""
+    import yaml
+
+    if "=" not in text:
+        raise ConfigError(f"--sweep {text!r}: expected KEY=V1,V2,... (e.g. supersample=1,2,4)")
+    key, values = text.split("=", 1)
+    parsed = [yaml.safe_load(value) for value in values.split(",") if value.strip()]
+    if len(parsed) < 2:
+        raise ConfigError(f"--sweep {text!r}: give at least two values")
+    return key.split("."), parsed
+
+
+def sweep_job(job, key, values, *, base_dir: Path, out_dir: Path, on_event=None):
+    """Bake ``job`` once per value of the dotted ``key`` into ``out_dir/chart/<key>=<value>/``.
+
+    Returns {"key", "values", "seconds", "errors": {map: [error per value]}, "png"} and writes the
+    chart PNG into ``out_dir``. The last value is the reference (error 0 by definition).
+    """
+    from baker.pipeline import run_job_isolated
+
+    dotted = ".".join(key)
+    runs = []
+    for value in values:
+        data = job.model_dump(mode="json")
+        node = data
+        for part in key[:-1]:
+            node = node.setdefault(part, {}) if isinstance(node.get(part), dict) or part not in node else node[part]
+        node[key[-1]] = value
+        try:
+            variant = Config.model_validate({"jobs": [data]}).jobs[0]
+        except Exception as exc:  # a pydantic ValidationError
+            raise ConfigError(f"--sweep {dotted}={value!r}: {exc}") from None
+        folder = out_dir / "chart" / f"{dotted}={value}"
+        start = time.perf_counter()
+        report = run_job_isolated(variant, base_dir=base_dir, out_dir=folder, on_event=on_event)
+        if report["status"] != "ok":
+            raise ConfigError(f"--sweep {dotted}={value!r}: the bake failed: {report['error']}")
+        bake_seconds = sum(report["timings_s"].values())
+        runs.append((value, folder, report, bake_seconds, time.perf_counter() - start))
+
+    reference_value, reference_folder, reference_report, *_ = runs[-1]
+    maps = [name for name in reference_report["outputs"] if name != "mesh"]
+    mesh = read_glb(reference_folder / "mesh.glb")
+    width, height = job.width_height
+    covered = coverage_mask(mesh["uv"], mesh["faces"], height, width)
+    errors = {name: [map_error(folder / report["outputs"][name], reference_folder / reference_report["outputs"][name],
+                               covered, normal=name == "normal") for _, folder, report, *_ in runs] for name in maps}
+    result = {"key": dotted, "values": values, "seconds": [run[3] for run in runs], "errors": errors,
+              "error_units": {name: "mean angle (deg)" if name == "normal" else "RMSE" for name in maps},
+              "reference": reference_value}
+    result["png"] = plot_sweep(result, out_dir / f"chart_{dotted}.png", title=f"{job.name}: {dotted}")
+    return result
+
+
+def map_error(path, reference_path, covered, *, normal):
+    """Error of one stored map against the reference map over the ``covered`` (H, W) texels."""
+    image, reference = read_image(path), read_image(reference_path)
+    if image.shape != reference.shape:
+        raise ConfigError(f"{path}: size {image.shape[:2]} differs from the reference {reference.shape[:2]}: "
+                          "sweep options that do not change the map size")
+    if normal:
+        a, b = decode_normals(image[..., :3]), decode_normals(reference[..., :3])
+        return float(np.degrees(np.arccos(np.clip((a * b).sum(-1), -1, 1)))[covered].mean())
+    return float(np.sqrt(((image - reference) ** 2)[covered].mean()))
+
+
+def plot_sweep(result, path, *, title):
+    """Time (x) vs error (y) for each map, points labelled with the swept value; returns the file name."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axis = plt.subplots(figsize=(6, 4), dpi=100)
+    for name, errors in result["errors"].items():
+        seconds, values = result["seconds"][:-1], result["values"][:-1]  # the reference has error 0
+        axis.plot(seconds, errors[:-1], marker="o", label=f"{name} ({result['error_units'][name]})")
+        for x, y, value in zip(seconds, errors[:-1], values):
+            axis.annotate(str(value), (x, y), textcoords="offset points", xytext=(4, 4), fontsize=8)
+    axis.set_xlabel("bake wall time (s)")
+    axis.set_ylabel(f"error vs {result['key']}={result['reference']}")
+    axis.set_yscale("log")
+    axis.set_title(title)
+    axis.grid(True, which="both", alpha=0.3)
+    axis.legend()
+    figure.tight_layout()
+    with atomic_path(path) as tmp:
+        figure.savefig(tmp, format="png", metadata={"Software": None})
+    plt.close(figure)
+    return Path(path).name
+
+
+def record_chart(report_path, chart):
+    """Add (or replace) a chart in the job's report.json, for report.html."""
+    from baker.pipeline import write_report
+
+    report = json.loads(Path(report_path).read_text())
+    report["charts"] = [c for c in report.get("charts", []) if c["key"] != chart["key"]] + [chart]
+    write_report(report_path, report)
