@@ -104,3 +104,13 @@ def test_readme_documents_every_config_field():
     collect(schema)
     readme = (ROOT / "README.md").read_text()
     assert names and not sorted(name for name in names if f"`{name}`" not in readme and f"{name}:" not in readme)
+
+
+def test_ci_example_config_is_valid(tmp_path):
+    """docs/ci.md's bake.yaml validates against the schema (paths aside), so the documented example stays true."""
+    from conftest import ROOT
+
+    text = (ROOT / "docs" / "ci.md").read_text()
+    block = text.split("`bake.yaml`:\n\n```yaml\n", 1)[1].split("```", 1)[0]
+    config, _ = load_config(write(tmp_path, block))
+    assert config.jobs[0].verify.normal.overlap_fraction == 0.0
