@@ -73,11 +73,13 @@ def test_report_contents(tmp_path):
 
 
 def test_reruns_are_bit_identical(tmp_path):
-    path = config(tmp_path, [("spot", SAMPLES / "spot" / "spot_triangulated.obj", ["uv: {method: spherical}", "size: 128"])])
+    high = SAMPLES / "spot" / "spot_highres_remesh.obj"
+    path = config(tmp_path, [("spot", SAMPLES / "spot" / "spot_triangulated.obj",
+                              ["uv: {method: spherical}", "size: 128", f"high: {high}", "maps: {normal: {}}"])])
     assert baker("run", path, "--quiet").returncode == 0
-    first = digest(tmp_path / "out" / "spot" / "mesh.glb")
+    first = {name: digest(tmp_path / "out" / "spot" / name) for name in ("mesh.glb", "normal.png")}
     assert baker("run", path, "--quiet", "--out", tmp_path / "again").returncode == 0
-    assert digest(tmp_path / "again" / "spot" / "mesh.glb") == first
+    assert {name: digest(tmp_path / "again" / "spot" / name) for name in first} == first
 
 
 def test_native_crash_in_a_job_is_a_failed_job_not_a_dead_batch(tmp_path):
