@@ -136,6 +136,7 @@ def test_half_covering_high_reports_half_misses(flat_low):
     assert abs(metrics["miss_fraction"] - 0.5) < 0.02
     assert abs(metrics["missed_texel_fraction"] - 0.5) < 0.02
     assert metrics["unfilled_texels"] == 0
+    assert metrics["missed_texels"] <= metrics["texels_with_misses"] <= metrics["missed_texels"] + 64
     # missed texels are filled from the hit ones: flat everywhere
     assert np.abs(image - np.array([0.5, 0.5, 1.0])).max() < ENCODE_TOL
 

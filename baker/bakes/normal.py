@@ -16,8 +16,9 @@ A bake, step by step (per tile of texels, tiles in parallel):
 7. Encode RGB = (n + 1)/2 (baker.conventions.encode_normals; 'directx' flips green).
 
 RAY RULES (``rule``; distances in mesh units, the config layer converts % of the diagonal):
-- ``'nearest'`` (default): two casts from P along the low's normal, outward (+n) up to ``front`` and
-  inward (-n) up to ``back``; the hit closer to P wins (inward on a tie). This is the hit of smallest
+- ``'nearest'`` (default): two casts from P along the low's normal, inward (-n) up to ``back``, then
+  outward (+n) up to ``front`` (capped at the inward hit's distance, since only a closer outward hit
+  can win); the hit closer to P wins (inward on a tie). This is the hit of smallest
   |signed distance| along the normal line: the high-poly surface nearest the low-poly surface, so
   other parts of the high-poly that lie within ``front`` (an ear over a head, a leg beside a belly)
   cannot capture the ray. Measured on the spot pair (front = back = 0.1, 3.8% of its diagonal), see
@@ -66,15 +67,20 @@ def bake_normal_map(low, high, *, height, width, supersample=2, space="tangent",
     progress : optional callable(done_tiles, total_tiles), called from this thread.
     threads : tile workers (default: one per core); results do not depend on it.
     caster : optional EmbreeCaster already built over high (positions, faces), to share it.
-    tile : tile edge in texels (default: 2^18 samples per tile); results do not depend on it.
+    tile : tile edge in texels (default: 2^16 samples per tile); results do not depend on it.
 
     Returns
       map     : (H, W, 3) float32 encoded colours in [0, 1] (row 0 = top = v near 1);
       covered : (H, W) bool, texels the UV layout covers (any sub-sample);
-      metrics : dict covered_texels, overlapping_texels, overlap_fraction, rays, missed_rays,
-                miss_fraction (missed / cast sample rays), missed_texels (covered texels with no
-                hit, filled from neighbours), missed_texel_fraction, unfilled_texels, rays_per_s,
-                embree_time_s (summed over workers), wall_s, threads, supersample, rule.
+      metrics : dict covered_texels, overlapping_texels, overlap_fraction (UV texels claimed twice,
+                at any sub-sample), rays (cast into Embree: 2 per sample with 'nearest'),
+                sample_rays (covered sub-samples), missed_rays (sub-samples without a hit),
+                miss_fraction (missed_rays / sample_rays), missed_texels (covered texels with no
+                hit, filled from neighbours), missed_texel_fraction, texels_with_misses (covered
+                texels where at least one sub-sample missed), unfilled_texels (covered texels no fill
+                reached: only when nothing hit), rays_per_s (rays / wall_s), embree_time_s (time
+                inside Embree calls summed over workers), wall_s (including the BVH build when no
+                caster is given), threads, supersample, rule ('nearest' | 'first' | 'cage').
     """
     began = time.perf_counter()
     _check_options(space, convention, high_normals, rule, cage_positions, supersample, padding,
@@ -140,6 +146,7 @@ def bake_normal_map(low, high, *, height, width, supersample=2, space="tangent",
     valid = hits > 0
     normals, filled = dilate(normals, valid, pixels=None, within=covered)
     missed_texels = int(np.count_nonzero(covered & ~valid))
+    texels_with_misses = int(np.count_nonzero(covered & (hits < np.rint(coverage * s * s))))
     unfilled = int(np.count_nonzero(covered & ~filled))
     if padding:
         normals, filled = dilate(normals, filled, pixels=int(padding))
@@ -163,6 +170,7 @@ def bake_normal_map(low, high, *, height, width, supersample=2, space="tangent",
         miss_fraction=counts["missed_rays"] / counts["rays"] if counts["rays"] else 0.0,
         missed_texels=missed_texels,
         missed_texel_fraction=missed_texels / covered_texels if covered_texels else 0.0,
+        texels_with_misses=texels_with_misses,
         unfilled_texels=unfilled,
         embree_time_s=float(caster.embree_seconds - embree_before),
         wall_s=wall,
@@ -372,8 +380,11 @@ def _project(position, normal, cage, ctx):
         hit, t_in, face, bary = (np.zeros(len(origin), bool), np.full(len(origin), np.inf),
                                  np.full(len(origin), -1, np.int64), np.zeros((len(origin), 2)))
     if front > 0:
+        # an outward hit only wins when closer than the inward one: cap the ray there (shorter
+        # rays traverse less of the BVH)
         np.negative(inward, out=inward)
-        hit_out, t_out, face_out, bary_out = caster.intersect(origin, inward, 0.0, front, threads=1)
+        hit_out, t_out, face_out, bary_out = caster.intersect(origin, inward, 0.0, np.minimum(t_in, front),
+                                                              threads=1)
         outward = hit_out & (t_out < t_in)  # t = inf on a miss
         hit |= hit_out
         face[outward] = face_out[outward]
