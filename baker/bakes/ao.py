@@ -151,21 +151,13 @@ def sobol_2d(n):
     return out.astype(np.uint32)
 
 
-@lru_cache(maxsize=1)
-def _reverse16_table():
-    """(65536,) uint32: the 16-bit reversal of every 16-bit value."""
-    x = np.arange(1 << 16, dtype=np.uint32)
-    r = np.zeros_like(x)
-    for k in range(16):
-        r |= ((x >> k) & 1) << (15 - k)
-    return r
-
-
 def reverse_bits(x):
-    """Reverse the 32 bits of uint32 values (two 16-bit table look-ups)."""
-    table = _reverse16_table()
+    """Reverse the 32 bits of uint32 values (swap bits, pairs, nibbles; then the byte order)."""
     x = np.asarray(x, dtype=np.uint32)
-    return (table[x & 0xFFFF] << 16) | table[x >> 16]
+    x = ((x >> np.uint32(1)) & np.uint32(0x55555555)) | ((x & np.uint32(0x55555555)) << np.uint32(1))
+    x = ((x >> np.uint32(2)) & np.uint32(0x33333333)) | ((x & np.uint32(0x33333333)) << np.uint32(2))
+    x = ((x >> np.uint32(4)) & np.uint32(0x0F0F0F0F)) | ((x & np.uint32(0x0F0F0F0F)) << np.uint32(4))
+    return x.byteswap()
 
 
 def _owen_reversed(x, seed):
