@@ -59,7 +59,7 @@ METHODS = ("sobol", "r2", "jittered", "random")
 RAYS_PER_CHUNK = 1 << 16  # rays per worker task (points x samples); results do not depend on it
 OFFSET_DIAGONAL = 1e-6    # self-intersection offset, relative part (fraction of the bbox diagonal)
 OFFSET_ULPS = 16          # self-intersection offset, float32 part (ulps of the largest coordinate)
-SAMPLES_PER_TILE = 1 << 16  # map tiles hold this many texel sub-samples (tile edge 256 at S = 1)
+SAMPLES_PER_TILE = 1 << 14  # map tiles hold this many texel sub-samples (tile edge 128 at S = 1)
 
 _PHI64 = 0x9E3779B97F4A7C15  # 2^64 / golden ratio, odd
 _TO_UNIT = np.float32(2.0 ** -24)  # 24-bit fixed point -> float32 in [0, 1), exact
@@ -462,53 +462,43 @@ def bake_ao_map(low, high=None, *, height, width, supersample=1, samples=64, dis
         offset = self_intersection_offset(np.concatenate([occ_positions, low_positions]))
     embree_before, rays_before = caster.embree_seconds, caster.rays_cast
 
-    # 2. tiles in order; rays within a tile go to the pool in chunks
+    # 2. tiles in parallel (each end to end: raster, points, projection, AO); each fills its window
     sums = np.zeros((height, width), np.float64)
     counts = np.zeros((height, width), np.int32)
     coverage = np.zeros((height, width), np.float32)
     tally = dict(sample_points=0, ao_points=0, missed_points=0, visible=0, projection_rays=0)
+    context = dict(raster=raster, width=width, s=s, low=(low_positions, low_faces, low_normals),
+                   high=(occ_positions, occ_faces, high_normals),
+                   project=None if project is None else (front, back), caster=caster,
+                   samples=int(samples), distance=float(distance), seed=seed, method=method,
+                   offset=float(offset))
     tiles = tile_grid(height, width, tile)
-    pool = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="ao") if threads > 1 else None
-    try:
-        for k, (row0, col0, h, w) in enumerate(tiles):
-            texels = raster.tile(row0, col0, h, w)
-            window = (slice(row0, row0 + h), slice(col0, col0 + w))
-            coverage[window] = texels.coverage
-            index, face, px, py = texels.covered_samples()  # (N,) each
-            if len(index):
-                # 2a. the low-poly at each covered sub-sample, and its id
-                m = raster.bary_maps[face]  # (N, 2, 3)
-                bary = m[:, :, 0] * px[:, None] + m[:, :, 1] * py[:, None] + m[:, :, 2]
-                points = interpolate(low_positions, low_faces, face, bary)
-                normals = _unit(interpolate(low_normals, low_faces, face, bary))
-                texel, sub = np.divmod(index, s * s)
-                row, col = np.divmod(texel, w)
-                ids = ((row0 + row) * width + (col0 + col)) * (s * s) + sub
-                # 2b. optionally onto the high-poly
-                valid = np.ones(len(index), dtype=bool)
-                if project is not None:
-                    valid, points, normals = _project_nearest(points, normals, caster, occ_positions,
-                                                              occ_faces, high_normals, front, back)
-                    tally["projection_rays"] += len(index) * (2 if front > 0 and back > 0 else 1)
-                valid &= np.linalg.norm(normals, axis=1) > 0
-                # 2c. AO at the valid points, averaged per texel
-                visible = _visible_counts(points[valid], normals[valid], ids[valid], caster,
-                                          samples=int(samples), distance=float(distance), seed=seed,
-                                          method=method, offset=float(offset), chunk=RAYS_PER_CHUNK,
-                                          pool=pool)
-                ao = visible / float(samples)
-                t = texel[valid]
-                sums[window] = np.bincount(t, weights=ao, minlength=h * w).reshape(h, w)
-                counts[window] = np.bincount(t, minlength=h * w).reshape(h, w)
-                tally["sample_points"] += len(index)
-                tally["ao_points"] += int(valid.sum())
-                tally["missed_points"] += int((~valid).sum())
-                tally["visible"] += int(visible.sum())
+
+    def store(result):
+        (row0, col0, h, w), tile_sums, tile_counts, tile_coverage, tile_tally = result
+        window = (slice(row0, row0 + h), slice(col0, col0 + w))
+        sums[window], counts[window], coverage[window] = tile_sums, tile_counts, tile_coverage
+        for key, value in tile_tally.items():
+            tally[key] += value
+
+    if threads == 1:
+        for k, t in enumerate(tiles):
+            store(_bake_tile(t, context))
             if progress:
                 progress(k + 1, len(tiles))
-    finally:
-        if pool is not None:
-            pool.shutdown()
+    else:
+        with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="ao") as pool:
+            pending = []  # bounded look-ahead: memory stays at a few tiles whatever the map size
+            for k, t in enumerate(tiles):
+                pending.append(pool.submit(_bake_tile, t, context))
+                if len(pending) > 2 * threads:
+                    store(pending.pop(0).result())
+                    if progress:
+                        progress(k + 1 - len(pending), len(tiles))
+            for f in pending:
+                store(f.result())
+            if progress:
+                progress(len(tiles), len(tiles))
 
     # 3. texel means; misses filled from neighbours inside the islands; then padding outside them
     covered = coverage > 0
@@ -536,6 +526,49 @@ def bake_ao_map(low, high=None, *, height, width, supersample=1, samples=64, dis
     return ao_map, covered, metrics
 
 
+def _bake_tile(window, ctx):
+    """One map tile, in one thread. Returns the window, per-texel AO sums (h, w) float64 and baked
+    point counts (h, w) int32, coverage (h, w) float32 and a tally dict."""
+    row0, col0, h, w = window
+    s, width = ctx["s"], ctx["width"]
+    texels = ctx["raster"].tile(row0, col0, h, w)
+    index, face, px, py = texels.covered_samples()  # (N,) each
+    tally = dict(sample_points=len(index), ao_points=0, missed_points=0, visible=0, projection_rays=0)
+    if len(index) == 0:
+        return window, np.zeros((h, w)), np.zeros((h, w), np.int32), texels.coverage, tally
+
+    # 1. the low-poly at each covered sub-sample, and its id
+    positions, faces, vertex_normals = ctx["low"]
+    m = ctx["raster"].bary_maps[face]  # (N, 2, 3)
+    bary = m[:, :, 0] * px[:, None] + m[:, :, 1] * py[:, None] + m[:, :, 2]
+    points = interpolate(positions, faces, face, bary)
+    normals = _unit(interpolate(vertex_normals, faces, face, bary))
+    texel, sub = np.divmod(index, s * s)
+    row, col = np.divmod(texel, w)
+    ids = ((row0 + row) * width + (col0 + col)) * (s * s) + sub
+
+    # 2. optionally onto the high-poly
+    valid = np.ones(len(index), dtype=bool)
+    if ctx["project"] is not None:
+        front, back = ctx["project"]
+        valid, points, normals = _project_nearest(points, normals, ctx["caster"], *ctx["high"],
+                                                  front, back)
+        tally["projection_rays"] = len(index) * ((front > 0) + (back > 0))
+    valid &= np.linalg.norm(normals, axis=1) > 0
+
+    # 3. AO at the valid points, summed per texel (bincount: a fixed order)
+    visible = _visible_counts(points[valid], normals[valid], ids[valid], ctx["caster"],
+                              samples=ctx["samples"], distance=ctx["distance"], seed=ctx["seed"],
+                              method=ctx["method"], offset=ctx["offset"], chunk=RAYS_PER_CHUNK,
+                              pool=None)
+    t = texel[valid]
+    sums = np.bincount(t, weights=visible / float(ctx["samples"]), minlength=h * w).reshape(h, w)
+    counts = np.bincount(t, minlength=h * w).astype(np.int32).reshape(h, w)
+    tally.update(ao_points=int(valid.sum()), missed_points=int((~valid).sum()),
+                 visible=int(visible.sum()))
+    return window, sums, counts, texels.coverage, tally
+
+
 def _unit(v):
     """Normalise rows of (N, 3); zero rows stay zero."""
     length = np.linalg.norm(v, axis=1, keepdims=True)
@@ -553,9 +586,9 @@ def _project_nearest(points, normals, caster, positions, faces, vertex_normals, 
     n = len(points)
     hit, t, face, bary = np.zeros(n, bool), np.full(n, np.inf), np.full(n, -1), np.zeros((n, 2))
     if back > 0:
-        hit, t, face, bary = caster.intersect(points, -normals, 0.0, back)
+        hit, t, face, bary = caster.intersect(points, -normals, 0.0, back, threads=1)
     if front > 0:
-        hit_out, t_out, face_out, bary_out = caster.intersect(points, normals, 0.0, front)
+        hit_out, t_out, face_out, bary_out = caster.intersect(points, normals, 0.0, front, threads=1)
         outward = hit_out & (t_out < t)  # t = inf on a miss
         hit = hit | hit_out
         face = np.where(outward, face_out, face)
