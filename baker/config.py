@@ -118,6 +118,12 @@ class NormalMap(Strict):
     format: Literal["png8", "png16", "exr"] = Field("png16", description="Stored linear; exr is half float.")
     high_normals: Literal["smooth", "face"] = Field("smooth", description="High-poly shading normal: interpolated vertex normals, or face normals for faceted high-polys.")
 
+    @model_validator(mode="after")
+    def _convention_needs_tangent_space(self):
+        if self.space == "object" and self.convention == "directx":
+            raise ValueError("convention: 'directx' flips the tangent-space green axis; with space: object leave it out")
+        return self
+
 
 class BakeMaps(Strict):
     """Maps to bake; a key given with no value (``normal:``) bakes that map with its defaults.

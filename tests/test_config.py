@@ -44,6 +44,9 @@ def test_size_as_width_height(tmp_path):
     ("    uv: {method: xatlas, pack: {padding: -1}}\n", "jobs[0].uv.pack.padding: Input should be greater than or equal to 0"),
     ("    size: 0\n", "jobs[0].size: 0 is not between 1 and 16384"),
     ("    uv: {method: keep, projection: longlat}\n", "jobs[0].uv.projection: unknown key"),
+    ("    ray: {front: 1.5 %}\n", "jobs[0].ray.front: '1.5 %' is not a distance"),
+    ("    maps: {normal: {space: object, convention: directx}}\n", "jobs[0].maps.normal: convention: 'directx' flips"),
+    ("    maps: {normal: {format: tiff}}\n", "jobs[0].maps.normal.format: 'tiff' is not one of png8, png16, exr"),
 ])
 def test_bad_values_name_their_path(tmp_path, extra, message):
     with pytest.raises(ConfigError) as error:
