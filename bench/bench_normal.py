@@ -134,15 +134,35 @@ def _peak_main(size, samples, rule, threads):
                           wall_s=time.perf_counter() - began, rays=metrics["rays"])))
 
 
+def blender_bake(bpy_python, size, out_dir):
+    """Run the Blender anchor (16 samples, same distances and margin, repeat 3) in this run.
+
+    Returns (median wall seconds of the bake call, its normal map (H, W, 3) read from normal.exr).
+    """
+    from baker.io.images import read_image
+
+    script = Path(__file__).resolve().parents[2] / "shared" / "anchors" / "blender" / "bake.py"
+    out = Path(out_dir) / f"blender_{size}"
+    subprocess.run([bpy_python, str(script), "--high", str(HIGH), "--low", str(LOW), "--out", str(out),
+                    "--res", str(size), "--maps", "normal", "--normal-samples", "16",
+                    "--extrusion", str(FRONT), "--max-ray", str(FRONT + BACK), "--margin", "16",
+                    "--repeat", "3"], check=True, capture_output=True, text=True)
+    summary = json.loads((out / "bake_summary.json").read_text())
+    return summary["bakes"]["normal"]["median_s"], read_image(out / "normal.exr")[..., :3]
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--sizes", default="1024,2048")
     parser.add_argument("--samples", default="1,4,16")
     parser.add_argument("--rules", default="nearest,first")
-    parser.add_argument("--reference-samples", type=int, default=64)
+    parser.add_argument("--reference-samples", type=int, default=64, help="0: no reference, no error column")
     parser.add_argument("--threads", type=int, default=os.cpu_count())
     parser.add_argument("--peak-size", type=int, default=4096, help="0 to skip the memory run")
     parser.add_argument("--quick", action="store_true", help="1024^2 only, no memory run")
+    parser.add_argument("--blender", default=os.environ.get("BPY_PYTHON"),
+                        help="Blender's Python (bpy): bake the anchor in this run for same-load ratios")
+    parser.add_argument("--blender-out", default="/tmp/baker_bench_blender")
     args = parser.parse_args(argv)
     sizes = [1024] if args.quick else [int(x) for x in args.sizes.split(",")]
     samples = [int(x) for x in args.samples.split(",")]
@@ -156,33 +176,52 @@ def main(argv=None):
 
     rows = []
     for size in sizes:
-        reference, covered, ref_metrics = bake(low, high, size, args.reference_samples, rules[0], args.threads)
-        print(f"reference {size}^2 @ {args.reference_samples} samples ({rules[0]}): {ref_metrics['wall_s']:.1f} s")
+        blender_s = blender_map = None
+        if args.blender:
+            blender_s, blender_map = blender_bake(args.blender, size, args.blender_out)
+            print(f"Blender {size}^2 @ 16 samples, this run: {blender_s:.2f} s (median of 3), load {os.getloadavg()[0]:.1f}")
+        if args.reference_samples:
+            reference, covered, ref_metrics = bake(low, high, size, args.reference_samples, rules[0], args.threads)
+            print(f"reference {size}^2 @ {args.reference_samples} samples ({rules[0]}): {ref_metrics['wall_s']:.1f} s")
         for rule in rules:
             for n in samples:
                 image, _, m = bake(low, high, size, n, rule, args.threads)
-                mean, p99 = angle_error(image, reference, covered)
+                mean, p99 = angle_error(image, reference, covered) if args.reference_samples else (np.nan, np.nan)
+                if blender_map is not None and n == samples[-1]:
+                    from baker.texels import rasterize_uv
+
+                    cov = np.zeros((size, size), bool)
+                    for t in rasterize_uv(low["uv"], low["faces"], size, size, supersample=1, tile=512):
+                        cov[t.row0:t.row0 + t.shape[0], t.col0:t.col0 + t.shape[1]] = t.covered
+                    flips = {"as stored": blender_map, "rows flipped": blender_map[::-1]}
+                    name, other = min(flips.items(), key=lambda kv: angle_error(image, kv[1], cov)[0])
+                    b_mean, b_p99 = angle_error(image, other, cov)
+                    print(f"  vs Blender's map ({name}): mean {b_mean:.2f} deg, p99 {b_p99:.2f} deg on covered texels")
                 share = m["embree_time_s"] / (m["wall_s"] * m["threads"])
                 bare = m["rays"] / baseline
                 rows.append(dict(size=size, samples=n, rule=rule, wall_s=m["wall_s"], rays=m["rays"],
                                  rays_per_s=m["rays"] / m["wall_s"], embree_share=share,
                                  err_mean=mean, err_p99=p99, miss=m["miss_fraction"],
                                  vs_blender=m["wall_s"] / BLENDER_S[size] if size in BLENDER_S else None,
-                                 vs_baseline=m["wall_s"] / bare, load=os.getloadavg()[0]))
+                                 vs_baseline=m["wall_s"] / bare, load=os.getloadavg()[0],
+                                 vs_blender_run=m["wall_s"] / blender_s if blender_s else None))
                 r = rows[-1]
                 print(f"  {size}^2 {n:>2} samples {rule:7s} {r['wall_s']:6.2f} s  {r['rays'] / 1e6:6.1f} M rays "
                       f"{r['rays_per_s'] / 1e6:5.2f} M/s  embree {share * 100:4.0f}%  err {mean:.3f} / {p99:.2f} deg  "
-                      f"x{r['vs_blender'] or float('nan'):.2f} Blender  x{r['vs_baseline']:.2f} bare  load {r['load']:.1f}",
+                      f"x{r['vs_blender'] or float('nan'):.2f} Blender recorded  "
+                      f"x{r['vs_blender_run'] or float('nan'):.2f} Blender this run  x{r['vs_baseline']:.2f} bare  "
+                      f"load {r['load']:.1f}",
                       flush=True)
 
     print("\n| size | samples | rule | wall s | M rays | M rays/s | in Embree | err mean / p99 (deg, vs 64) "
-          "| / Blender 16-sample time | / bare-Embree time | load |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|")
+          "| / Blender recorded | / Blender this run | / bare-Embree time | load |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         blender = f"{r['vs_blender']:.2f}" if r["vs_blender"] is not None else "-"
+        blender_run = f"{r['vs_blender_run']:.2f}" if r["vs_blender_run"] is not None else "-"
         print(f"| {r['size']}² | {r['samples']} | {r['rule']} | {r['wall_s']:.2f} | {r['rays'] / 1e6:.1f} | "
               f"{r['rays_per_s'] / 1e6:.2f} | {r['embree_share'] * 100:.0f}% | {r['err_mean']:.3f} / {r['err_p99']:.2f} | "
-              f"{blender} | {r['vs_baseline']:.2f} | {r['load']:.1f} |")
+              f"{blender} | {blender_run} | {r['vs_baseline']:.2f} | {r['load']:.1f} |")
 
     if args.peak_size and not args.quick:
         peak = peak_child(args.peak_size, 4, rules[0], args.threads)
