@@ -1,0 +1,115 @@
+"""GGX microfacet terms and the split-sum BRDF table (Karis 2013) with height-correlated Smith.
+
+Roughness r is perceptual; the GGX width is alpha = r^2 (DESIGN.md). For view v, light l,
+normal n and half vector h = normalize(v + l):
+
+    D(h)   = alpha^2 / (pi ((n.h)^2 (alpha^2 - 1) + 1)^2)                      (GGX / Trowbridge-Reitz)
+    V(v,l) = 0.5 / (n.l sqrt((n.v)^2 (1 - alpha^2) + alpha^2) + n.v sqrt((n.l)^2 (1 - alpha^2) + alpha^2))
+             (height-correlated Smith visibility, Heitz 2014, = G2 / (4 n.l n.v))
+    f      = D V F,  F = F0 + (1 - F0) (1 - v.h)^5                              (Schlick)
+
+The split-sum table stores, for each (n.v, r), scale A and bias B with
+int f (n.l) dl = F0 A + B (for F90 = 1):
+
+    A = int D V (1 - Fc) (n.l) dl,   B = int D V Fc (n.l) dl,   Fc = (1 - v.h)^5.
+
+Estimator: h is drawn with pdf_h = D (n.h), so pdf_l = D (n.h) / (4 v.h) and each sample adds
+D V (n.l) / pdf_l = 4 V (n.l) (v.h) / (n.h) times (1 - Fc) or Fc. Samples are a Hammersley set
+(deterministic). A + B is the directional albedo, <= 1 by energy conservation.
+"""
+
+import numpy as np
+
+
+def ggx_d(n_dot_h, alpha):
+    """GGX normal distribution D: (...) float64 per steradian of half vector."""
+    a2 = np.asarray(alpha, dtype=np.float64) ** 2
+    denominator = np.asarray(n_dot_h, dtype=np.float64) ** 2 * (a2 - 1.0) + 1.0
+    return a2 / (np.pi * denominator * denominator)
+
+
+def smith_ggx_correlated(n_dot_v, n_dot_l, alpha):
+    """Height-correlated Smith visibility V = G2 / (4 n.l n.v): (...) float64."""
+    a2 = np.asarray(alpha, dtype=np.float64) ** 2
+    lambda_v = n_dot_l * np.sqrt(n_dot_v * n_dot_v * (1.0 - a2) + a2)
+    lambda_l = n_dot_v * np.sqrt(n_dot_l * n_dot_l * (1.0 - a2) + a2)
+    return 0.5 / np.maximum(lambda_v + lambda_l, 1e-300)
+
+
+def hammersley(count):
+    """(count, 2) float64 Hammersley points: (i + 0.5)/count and the base-2 radical inverse of i."""
+    index = np.arange(count, dtype=np.uint64)
+    bits = index.copy()
+    bits = ((bits << np.uint64(16)) | (bits >> np.uint64(16))) & np.uint64(0xFFFFFFFF)
+    bits = ((bits & np.uint64(0x55555555)) << np.uint64(1)) | ((bits & np.uint64(0xAAAAAAAA)) >> np.uint64(1))
+    bits = ((bits & np.uint64(0x33333333)) << np.uint64(2)) | ((bits & np.uint64(0xCCCCCCCC)) >> np.uint64(2))
+    bits = ((bits & np.uint64(0x0F0F0F0F)) << np.uint64(4)) | ((bits & np.uint64(0xF0F0F0F0)) >> np.uint64(4))
+    bits = ((bits & np.uint64(0x00FF00FF)) << np.uint64(8)) | ((bits & np.uint64(0xFF00FF00)) >> np.uint64(8))
+    return np.stack([(index + 0.5) / count, bits.astype(np.float64) / 2.0**32], axis=-1)
+
+
+def sample_ggx_half(xi, alpha):
+    """GGX half vectors in the local frame (n = +z) from uniform xi (S, 2): (S, 3) float64 and their pdf_h.
+
+    cos^2 theta_h = (1 - xi0) / (1 + (alpha^2 - 1) xi0), phi = 2 pi xi1; pdf_h = D (n.h) per sr.
+    Invert: xi0 = tan^2 theta / (alpha^2 + tan^2 theta) (``ggx_half_cdf``).
+    """
+    alpha = np.asarray(alpha, dtype=np.float64)
+    a2 = alpha**2
+    xi0, xi1 = xi[..., 0], xi[..., 1]
+    cos2 = (1.0 - xi0) / (1.0 + (a2 - 1.0) * xi0)
+    cos_t = np.sqrt(np.clip(cos2, 0.0, 1.0))
+    sin_t = np.sqrt(np.clip(1.0 - cos2, 0.0, 1.0))
+    phi = 2.0 * np.pi * xi1
+    half = np.stack([sin_t * np.cos(phi), sin_t * np.sin(phi), cos_t], axis=-1)
+    return half, ggx_d(cos_t, alpha) * cos_t
+
+
+def ggx_half_cdf(cos_theta_h, alpha):
+    """Inverse of the theta part of sample_ggx_half: P(theta_h' < theta_h) = tan^2 / (alpha^2 + tan^2)."""
+    cos2 = np.asarray(cos_theta_h, dtype=np.float64) ** 2
+    tan2 = (1.0 - cos2) / np.maximum(cos2, 1e-300)
+    a2 = np.asarray(alpha, dtype=np.float64) ** 2
+    return tan2 / (a2 + tan2)
+
+
+def split_sum_lut(size=128, *, samples=1024, chunk_rows=16):
+    """Split-sum scale/bias table: (size, size, 2) float32, R = scale A, G = bias B.
+
+    Texel (row i, column j) holds n.v = (j + 0.5)/size and roughness r = 1 - (i + 0.5)/size
+    (bottom-left UV origin: look it up at uv = (n.v, r)), so the last row is the smoothest.
+    samples : Hammersley samples per texel (deterministic; 1024 gives ~1e-3 error at r >= 0.1).
+    """
+    n_dot_v = (np.arange(size) + 0.5) / size
+    roughness = 1.0 - (np.arange(size) + 0.5) / size
+    xi = hammersley(samples)
+    table = np.zeros((size, size, 2), dtype=np.float32)
+    for first in range(0, size, chunk_rows):
+        rows = slice(first, min(size, first + chunk_rows))
+        table[rows] = integrate_split_sum(n_dot_v[None, :], roughness[rows, None], xi).astype(np.float32)
+    return table
+
+
+def integrate_split_sum(n_dot_v, roughness, xi):
+    """(A, B) of the split sum for broadcastable n.v (...) and roughness (...), over samples xi (S, 2).
+
+    Returns (..., 2) float64. The view is v = (sqrt(1 - nv^2), 0, nv) in the local frame.
+    """
+    n_dot_v, roughness = np.broadcast_arrays(np.asarray(n_dot_v, np.float64), np.asarray(roughness, np.float64))
+    alpha = roughness[..., None] ** 2  # (..., 1)
+    nv = n_dot_v[..., None]
+    # 1. half vectors per texel and sample: (..., S, 3)
+    half, _ = sample_ggx_half(xi, alpha)
+    # 2. reflect v about h: l = 2 (v.h) h - v
+    v_dot_h = np.sqrt(np.clip(1.0 - nv * nv, 0.0, 1.0)) * half[..., 0] + nv * half[..., 2]
+    n_dot_l = 2.0 * v_dot_h * half[..., 2] - nv
+    n_dot_h = half[..., 2]
+    lit = (n_dot_l > 0.0) & (v_dot_h > 0.0)
+    n_dot_l = np.where(lit, n_dot_l, 0.0)
+    # 3. weight 4 V (n.l)(v.h)/(n.h) split by the Fresnel factor
+    visibility = smith_ggx_correlated(nv, n_dot_l, alpha)
+    weight = np.where(lit, 4.0 * visibility * n_dot_l * v_dot_h / np.maximum(n_dot_h, 1e-300), 0.0)
+    fresnel = (1.0 - np.clip(v_dot_h, 0.0, 1.0)) ** 5
+    scale = (weight * (1.0 - fresnel)).mean(axis=-1)
+    bias = (weight * fresnel).mean(axis=-1)
+    return np.stack([scale, bias], axis=-1)
