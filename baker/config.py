@@ -101,10 +101,10 @@ def resolve_distance(value, diagonal: float) -> float:
 class Ray(Strict):
     """High-to-low projection rays: from the low-poly surface pushed out by ``front`` along its
     interpolated normal, towards the inside, up to ``front + back``. Distances in mesh units, or a
-    string like '2%' = percent of the high-poly's bounding-box diagonal."""
+    string like '4%' = percent of the high-poly's bounding-box diagonal."""
 
-    front: Distance = Field("2%", description="Distance outside the low-poly the rays start from.")
-    back: Distance = Field("2%", description="Distance inside the low-poly the rays reach.")
+    front: Distance = Field("4%", description="Distance outside the low-poly the rays start from.")
+    back: Distance = Field("4%", description="Distance inside the low-poly the rays reach.")
     rule: Literal["nearest", "first"] = Field(
         "nearest", description="nearest: the hit closest to the low-poly surface; first: the first hit from the ray start.")
 
