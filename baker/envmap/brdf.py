@@ -13,9 +13,13 @@ int f (n.l) dl = F0 A + B (for F90 = 1):
 
     A = int D V (1 - Fc) (n.l) dl,   B = int D V Fc (n.l) dl,   Fc = (1 - v.h)^5.
 
-Estimator: h is drawn with pdf_h = D (n.h), so pdf_l = D (n.h) / (4 v.h) and each sample adds
-D V (n.l) / pdf_l = 4 V (n.l) (v.h) / (n.h) times (1 - Fc) or Fc. Samples are a Hammersley set
-(deterministic). A + B is the directional albedo, <= 1 by energy conservation.
+Estimator: h is drawn from the distribution of visible normals (Heitz 2018),
+pdf_h = G1(v) max(0, v.h) D(h) / (n.v), so pdf_l = pdf_h / (4 v.h) and each sample adds
+f (n.l) / pdf_l / F = G2(v, l) / G1(v) (0 where n.l <= 0), times (1 - Fc) or Fc. With
+G1(v) = 1/(1 + Lambda_v) and G2 = 1/(1 + Lambda_v + Lambda_l) every sample weight is <= 1, so the
+table's A + B <= 1 holds sample by sample, and the variance at grazing n.v is far lower than
+with D (n.h) sampling (which overshoots 1 by 1% at n.v = 0.004 with 1024 samples).
+Samples are a Hammersley set (deterministic).
 """
 
 import numpy as np
@@ -73,6 +77,54 @@ def ggx_half_cdf(cos_theta_h, alpha):
     return tan2 / (a2 + tan2)
 
 
+def smith_lambda(n_dot_x, alpha):
+    """GGX Smith Lambda(x) = (-1 + sqrt(1 + alpha^2 tan^2 theta_x)) / 2: (...) float64."""
+    cos2 = np.maximum(np.asarray(n_dot_x, dtype=np.float64) ** 2, 1e-300)
+    a2 = np.asarray(alpha, dtype=np.float64) ** 2
+    return 0.5 * (-1.0 + np.sqrt(1.0 + a2 * (1.0 - cos2) / cos2))
+
+
+def sample_ggx_vndf(xi, view, alpha):
+    """Visible-normal samples (Heitz 2018) in the local frame (n = +z): (..., S, 3) float64.
+
+    xi : (S, 2) uniform; view : (..., 3) unit, view_z > 0; alpha : (...) or scalar.
+    pdf_h = G1(v) max(0, v.h) D(h) / (n.v) (``vndf_pdf``).
+    """
+    alpha = np.asarray(alpha, dtype=np.float64)[..., None]
+    vx, vy, vz = view[..., 0:1], view[..., 1:2], view[..., 2:3]  # (..., 1)
+    # 1. the view in the hemisphere configuration (stretch by alpha)
+    hx, hy, hz = alpha * vx, alpha * vy, vz
+    norm = np.sqrt(hx * hx + hy * hy + hz * hz)
+    hx, hy, hz = hx / norm, hy / norm, hz / norm
+    # 2. orthonormal basis around it
+    lensq = hx * hx + hy * hy
+    inv = np.where(lensq > 0, 1.0 / np.sqrt(np.maximum(lensq, 1e-300)), 0.0)
+    t1x, t1y = np.where(lensq > 0, -hy * inv, 1.0), np.where(lensq > 0, hx * inv, 0.0)
+    t2x, t2y, t2z = -hz * t1y, hz * t1x, hx * t1y - hy * t1x  # cross(h, t1), t1z = 0
+    # 3. a point on the projected disc, warped towards the visible half
+    r = np.sqrt(xi[:, 0])
+    phi = 2.0 * np.pi * xi[:, 1]
+    p1 = r * np.cos(phi)
+    p2 = r * np.sin(phi)
+    s = 0.5 * (1.0 + hz)
+    p2 = (1.0 - s) * np.sqrt(np.maximum(1.0 - p1 * p1, 0.0)) + s * p2
+    pz = np.sqrt(np.maximum(0.0, 1.0 - p1 * p1 - p2 * p2))
+    nx = p1 * t1x + p2 * t2x + pz * hx
+    ny = p1 * t1y + p2 * t2y + pz * hy
+    nz = p2 * t2z + pz * hz
+    # 4. back to the ellipsoid configuration
+    half = np.stack(np.broadcast_arrays(alpha * nx, alpha * ny, np.maximum(nz, 0.0)), axis=-1)
+    return half / np.linalg.norm(half, axis=-1, keepdims=True)
+
+
+def vndf_pdf(half, view, alpha):
+    """pdf_h of ``sample_ggx_vndf``: G1(v) max(0, v.h) D(h) / (n.v), per sr of half vector."""
+    n_dot_v = view[..., 2]
+    g1 = 1.0 / (1.0 + smith_lambda(n_dot_v, alpha))
+    v_dot_h = np.maximum(np.einsum("...i,...i->...", half, view), 0.0)
+    return g1 * v_dot_h * ggx_d(half[..., 2], alpha) / n_dot_v
+
+
 def split_sum_lut(size=128, *, samples=1024, chunk_rows=16):
     """Split-sum scale/bias table: (size, size, 2) float32, R = scale A, G = bias B.
 
@@ -96,19 +148,20 @@ def integrate_split_sum(n_dot_v, roughness, xi):
     Returns (..., 2) float64. The view is v = (sqrt(1 - nv^2), 0, nv) in the local frame.
     """
     n_dot_v, roughness = np.broadcast_arrays(np.asarray(n_dot_v, np.float64), np.asarray(roughness, np.float64))
-    alpha = roughness[..., None] ** 2  # (..., 1)
+    alpha = roughness**2
+    view = np.stack([np.sqrt(np.clip(1.0 - n_dot_v**2, 0.0, 1.0)), np.zeros_like(n_dot_v), n_dot_v], axis=-1)
+    # 1. visible half vectors per texel and sample: (..., S, 3)
+    half = sample_ggx_vndf(xi, view, alpha)
+    # 2. reflect v about h: n.l = 2 (v.h)(n.h) - n.v
     nv = n_dot_v[..., None]
-    # 1. half vectors per texel and sample: (..., S, 3)
-    half, _ = sample_ggx_half(xi, alpha)
-    # 2. reflect v about h: l = 2 (v.h) h - v
-    v_dot_h = np.sqrt(np.clip(1.0 - nv * nv, 0.0, 1.0)) * half[..., 0] + nv * half[..., 2]
+    v_dot_h = view[..., None, 0] * half[..., 0] + nv * half[..., 2]
     n_dot_l = 2.0 * v_dot_h * half[..., 2] - nv
-    n_dot_h = half[..., 2]
     lit = (n_dot_l > 0.0) & (v_dot_h > 0.0)
-    n_dot_l = np.where(lit, n_dot_l, 0.0)
-    # 3. weight 4 V (n.l)(v.h)/(n.h) split by the Fresnel factor
-    visibility = smith_ggx_correlated(nv, n_dot_l, alpha)
-    weight = np.where(lit, 4.0 * visibility * n_dot_l * v_dot_h / np.maximum(n_dot_h, 1e-300), 0.0)
+    # 3. weight G2 / G1(v), split by the Fresnel factor
+    a = alpha[..., None]
+    lambda_v = smith_lambda(nv, a)
+    lambda_l = smith_lambda(np.where(lit, n_dot_l, 1.0), a)
+    weight = np.where(lit, (1.0 + lambda_v) / (1.0 + lambda_v + lambda_l), 0.0)
     fresnel = (1.0 - np.clip(v_dot_h, 0.0, 1.0)) ** 5
     scale = (weight * (1.0 - fresnel)).mean(axis=-1)
     bias = (weight * fresnel).mean(axis=-1)

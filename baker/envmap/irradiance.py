@@ -18,6 +18,7 @@ Methods:
 import numpy as np
 
 from baker.envmap import projections as proj
+from baker.envmap.budgets import mean_relative_error as relative_error
 
 SH_BAND_SCALE = np.array([np.pi] + [2.0 * np.pi / 3.0] * 3 + [np.pi / 4.0] * 5)  # A_l per coefficient
 SH9_TOLERANCE = 0.005  # mean relative error vs 'direct' above which SH9 is rejected (direct is ~0.1%)
@@ -190,12 +191,6 @@ def flux_concentration(env, share=0.001):
     top = order[: int(np.searchsorted(covered, share * 4.0 * np.pi)) + 1]
     total = omega @ luminance
     return float(omega[top] @ luminance[top] / max(total, 1e-300))
-
-
-def relative_error(estimate, reference, weights=None):
-    """Mean over directions of |estimate - reference|_1 / |reference|_1 (RGB): float."""
-    error = np.abs(np.asarray(estimate) - reference).sum(axis=1) / np.maximum(np.abs(reference).sum(axis=1), 1e-300)
-    return float(np.average(error, weights=weights))
 
 
 def compute_irradiance(env, dirs, *, method="auto", validation_size=8):

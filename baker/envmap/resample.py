@@ -35,6 +35,7 @@ class EquirectMap:
             raise ValueError(f"equirect pixels must be (H, W, C), got shape {pixels.shape}")
         self.levels = [pixels]
         self._texels = {}
+        self._rip = {}
         while True:
             height, width = self.levels[-1].shape[:2]
             if height % 2 or width % 2 or height < 2:
@@ -60,18 +61,37 @@ class EquirectMap:
         return self._texels[level]
 
     def texel_solid_angle(self, dirs):
-        """Level-0 texel solid angle near unit directions (R, 3): (R,) float64, (2pi/W)(pi/H) sin(theta).
+        """Level-0 texel "solid angle" used to pick mips: (pi/H)^2 at every direction, (R,) float64.
 
-        sin(theta) is floored at the pole row's centre, so it never reaches 0 (used to pick mips).
+        Rows are pi/H apart everywhere, so the mip (``lod``) follows the row spacing; the columns,
+        which close in towards the poles, are widened separately (``sample``'s column levels).
         """
-        height, width = self.levels[0].shape[:2]
-        y = np.asarray(dirs)[..., 1]
-        sin_theta = np.sqrt(np.maximum(1.0 - y * y, math.sin(0.5 * math.pi / height) ** 2))
-        return (2.0 * math.pi / width) * (math.pi / height) * sin_theta
+        height = self.levels[0].shape[0]
+        return np.full(np.shape(dirs)[:-1], (math.pi / height) ** 2)
 
-    def sample_level(self, dirs, level):
+    def level(self, level, squeeze=0):
+        """Mip ``level`` with its columns further averaged in pairs ``squeeze`` times (cached rip-map)."""
+        key = (level, squeeze)
+        if squeeze == 0:
+            return self.levels[level]
+        if key not in self._rip:
+            wider = self.level(level, squeeze - 1)
+            height, width, channels = wider.shape
+            self._rip[key] = wider.reshape(height, width // 2, 2, channels).mean(axis=2, dtype=np.float32)
+        return self._rip[key]
+
+    def max_squeeze(self, level):
+        """How many times the columns of ``level`` can still be halved (width stays even, >= 2)."""
+        width = self.levels[level].shape[1]
+        count = 0
+        while width % 2 == 0 and width > 2:
+            width //= 2
+            count += 1
+        return count
+
+    def sample_level(self, dirs, level, squeeze=0):
         """Bilinear radiance at unit directions (R, 3) from one mip level: (R, C) float32."""
-        pixels = self.levels[level]
+        pixels = self.level(level, squeeze)
         height, width = pixels.shape[:2]
         u, v = proj.equirect_dir_to_uv(dirs, unit=True)
         x = u * width - 0.5
@@ -88,7 +108,34 @@ class EquirectMap:
         return _bilinear(pixels.reshape(-1, pixels.shape[2]), row0 + x0, row0 + x1, row1 + x0, row1 + x1, fx, fy)
 
     def sample(self, dirs, lod=0.0):
-        return _sample_trilinear(self, dirs, lod)
+        """Trilinear radiance with an anisotropic footprint: (R, C) float32.
+
+        lod : (R,) or scalar, in level-0 row spacings (log2). Towards the poles a row's texels narrow
+        to sin(theta) of their equator width, so reads there use columns averaged 2^k times,
+        k = round(log2((W / 2H) / sin theta)): the footprint stays square in angle along both axes.
+        """
+        dirs = np.asarray(dirs, dtype=np.float64).reshape(-1, 3)
+        lod = np.clip(np.broadcast_to(np.asarray(lod, dtype=np.float64), dirs.shape[:1]), 0.0, len(self.levels) - 1)
+        height, width = self.levels[0].shape[:2]
+        sin_theta = np.sqrt(np.maximum(1.0 - dirs[:, 1] ** 2, 1e-300))
+        squeeze = np.maximum(np.rint(np.log2(width / (2.0 * height) / sin_theta)), 0).astype(np.int64)
+        top = len(self.levels) - 1
+        base = np.minimum(np.floor(lod).astype(np.int64), max(top - 1, 0))
+        frac = (lod - base).astype(np.float32)[:, None] if top else np.zeros((dirs.shape[0], 1), np.float32)
+        out = np.empty((dirs.shape[0], self.channels), dtype=np.float32)
+        for level in range(int(base.min()), int(base.max()) + 1):
+            on_level = base == level
+            if not on_level.any():
+                continue
+            for k in np.unique(squeeze[on_level]):
+                sel = np.nonzero(on_level & (squeeze == k))[0]
+                lower = self.sample_level(dirs[sel], level, min(int(k), self.max_squeeze(level)))
+                if top == 0 or not frac[sel].any():
+                    out[sel] = lower
+                    continue
+                upper = self.sample_level(dirs[sel], level + 1, min(int(k), self.max_squeeze(level + 1)))
+                out[sel] = lower + (upper - lower) * frac[sel]
+        return out
 
 
 class CubeMap:

@@ -50,10 +50,21 @@ def mip_roughness(mips, mapping="linear"):
 
 
 def ggx_lobe(c, roughness):
-    """Prefilter weight w(c) = D(h) max(c, 0) for c = n . l: (...) float64 (alpha = roughness^2)."""
-    c = np.asarray(c, dtype=np.float64)
-    n_dot_h = np.sqrt(np.clip(0.5 * (1.0 + c), 0.0, 1.0))
-    return np.where(c > 0.0, ggx_d(n_dot_h, roughness**2) * c, 0.0)
+    """Prefilter weight w(c) = D(h) max(c, 0) for c = n . l: (...) float (alpha = roughness^2).
+
+    With n = v, (n . h)^2 = (1 + c)/2, so D = alpha^2 / (pi (1 + (1 + c)(alpha^2 - 1)/2)^2): no sqrt.
+    Keeps the dtype of ``c`` (float32 in, float32 out).
+    """
+    c = np.asarray(c)
+    a2 = (roughness * roughness) ** 2
+    half = 0.5 * (a2 - 1.0)
+    denominator = c * half
+    denominator += 1.0 + half
+    denominator *= denominator
+    out = np.maximum(c, 0.0)
+    out *= a2 / np.pi
+    out /= denominator
+    return out
 
 
 def band_limit_for(roughness, cap):
@@ -129,6 +140,25 @@ def _tangent_frames(normals):
     return tangent, bitangent
 
 
+def _splitmix64(values):
+    """The splitmix64 finaliser on uint64 arrays (a stateless, well-mixed integer hash)."""
+    with np.errstate(over="ignore"):
+        z = values + np.uint64(0x9E3779B97F4A7C15)
+        z = (z ^ (z >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+        z = (z ^ (z >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+        return z ^ (z >> np.uint64(31))
+
+
+def texel_random(texel_ids, seed, count):
+    """Uniform [0, 1) numbers derived from (seed, texel id) alone: (R, count) float64.
+
+    Results do not depend on chunking or on which other texels are evaluated.
+    """
+    ids = np.asarray(texel_ids, dtype=np.uint64)[:, None] * np.uint64(count) + np.arange(count, dtype=np.uint64)[None, :]
+    mixed = _splitmix64(ids ^ _splitmix64(np.array([seed], dtype=np.uint64)))
+    return (mixed >> np.uint64(11)).astype(np.float64) / float(1 << 53)
+
+
 def prefilter_importance(cube, dirs, roughness, *, samples=1024, seed=0, texel_ids=None, chunk=1 << 21):
     """'importance': filtered importance sampling at directions (R, 3) for one roughness > 0.
 
@@ -150,9 +180,8 @@ def prefilter_importance(cube, dirs, roughness, *, samples=1024, seed=0, texel_i
     for first in range(0, dirs.shape[0], per_chunk):
         sel = slice(first, min(dirs.shape[0], first + per_chunk))
         normals = dirs[sel]
-        # 1. per-texel Cranley-Patterson rotation of the Hammersley set, seeded by texel id
-        rng = np.random.default_rng([seed, int(texel_ids[sel][0]), normals.shape[0]])
-        shift = rng.random((normals.shape[0], 1, 2))
+        # 1. per-texel Cranley-Patterson rotation of the Hammersley set, from (seed, texel id) only
+        shift = texel_random(texel_ids[sel], seed, 2)[:, None, :]
         xi = np.mod(base[None] + shift, 1.0)
         # 2. half vectors to world space, reflect n about h
         half, pdf_h = sample_ggx_half(xi, alpha)
@@ -188,24 +217,28 @@ def prefilter_dense(cube, dirs, roughness, *, level=None):
     return _texel_sum(np.asarray(dirs, dtype=np.float64).reshape(-1, 3), src_dirs, src_omega, src_values, roughness)
 
 
-def prefilter_reference(env, dirs, roughness):
+def prefilter_reference(env, dirs, roughness, *, precise=True):
     """Brute force: the texel sum over every level-0 source texel at directions (R, 3): (R, 3) float64.
 
-    roughness 0 is not a lobe; use ``box_reference`` for mip 0.
+    roughness 0 is not a lobe; use ``box_reference`` for mip 0. precise=False sums in float32
+    (~1e-5 relative; used by the job's spot checks, 3x faster).
     """
     src_dirs, src_omega, src_values = env.texels(0)
-    return _texel_sum(np.asarray(dirs, dtype=np.float64).reshape(-1, 3), src_dirs, src_omega, src_values, roughness)
+    return _texel_sum(np.asarray(dirs, dtype=np.float64).reshape(-1, 3), src_dirs, src_omega, src_values, roughness,
+                      dtype=np.float64 if precise else np.float32)
 
 
-def _texel_sum(dirs, src_dirs, src_omega, src_values, roughness):
+def _texel_sum(dirs, src_dirs, src_omega, src_values, roughness, *, dtype=np.float64):
     """sum_j w(n . l_j) L_j dw_j / sum_j w(n . l_j) dw_j in chunks of directions: (R, 3) float64."""
     values = np.concatenate([src_values.astype(np.float64), np.ones((src_values.shape[0], 1))], axis=1)
+    values = (values * src_omega[:, None]).astype(dtype)
+    src_dirs_t = np.ascontiguousarray(src_dirs.T.astype(dtype))
     out = np.empty((dirs.shape[0], 3))
     per_chunk = max(1, REFERENCE_CHUNK // src_dirs.shape[0])
     for first in range(0, dirs.shape[0], per_chunk):
         sel = slice(first, min(dirs.shape[0], first + per_chunk))
-        weight = ggx_lobe(dirs[sel] @ src_dirs.T, roughness) * src_omega[None, :]
-        total = weight @ values
+        weight = ggx_lobe(dirs[sel].astype(dtype) @ src_dirs_t, roughness)
+        total = (weight @ values).astype(np.float64)
         out[sel] = total[:, :3] / total[:, 3:]
     return out
 
