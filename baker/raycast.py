@@ -109,6 +109,34 @@ class EmbreeCaster:
         self._map(self._intersect_chunk, (origins, directions, tnear, tfar), out, threads)
         return out
 
+    def intersect_raw(self, origins, directions, tfar):
+        """Closest hits in Embree's own types, traced in the calling thread (the bakes' per-tile
+        path: no conversions, no pool).
+
+        origins, directions : (R, 3) float32 C-contiguous (tnear is 0: move the origin instead).
+        tfar : (R,) float32 C-contiguous, **overwritten** with the hit distance (left as it was
+        where the ray missed), as embreex does.
+        Returns face (R,) int32 (-1: miss), t (the tfar array), b1, b2 (R,) float32 (the hit face's
+        vertex 1 and 2 weights; undefined where the ray missed).
+        """
+        n = len(origins)
+        if not (origins.dtype == directions.dtype == tfar.dtype == np.float32):
+            raise TypeError("intersect_raw takes float32 origins, directions and tfar")
+        face = np.empty(n, dtype=np.int32)
+        b1 = np.empty(n, dtype=np.float32)
+        b2 = np.empty(n, dtype=np.float32)
+        seconds = 0.0
+        for a in range(0, n, self.chunk):
+            s = slice(a, min(a + self.chunk, n))
+            began = time.perf_counter()
+            result = self._scene.run(origins[s], directions[s], dists=tfar[s], output=1)
+            seconds += time.perf_counter() - began
+            face[s], b1[s], b2[s] = result["primID"], result["u"], result["v"]
+        with self._lock:
+            self.embree_seconds += seconds
+            self.rays_cast += n
+        return face, tfar, b1, b2
+
     def occluded(self, origins, directions, tnear=0.0, tfar=np.inf, *, threads=None):
         """Any-hit test. Same inputs as intersect. Returns (R,) bool: something lies in [tnear, tfar]."""
         origins, directions, tnear, tfar = _ray_arrays(origins, directions, tnear, tfar)

@@ -30,36 +30,76 @@ from baker.conventions import uv_to_pixel
 _NEIGHBOURS = [(-1, 0), (0, -1), (0, 1), (1, 0), (-1, -1), (-1, 1), (1, -1), (1, 1)]
 
 
+class SampleSpans:
+    """The covered sub-samples of one tile as runs ("spans") of consecutive samples of one sample
+    row and one face: the layout the bakes evaluate per-face affine attributes on.
+
+    face    : (P,) int64, the low-poly face of each span.
+    row     : (P,) int64, the span's global sample row gy (sample centre y = (gy + 0.5) / S pixels).
+    length  : (P,) int64 >= 1, samples in the span (sum = N).
+    column  : (N,) int64, each sample's tile-local sample column (global gx = col0 * S + column).
+    texel   : (N,) int64, each sample's texel in the tile, row-major (i * w + j).
+    Samples are in the order of `TexelTile.covered_samples` (by face, then row, then column), so
+    anything summed per texel in this order does not depend on the tiling. Where UVs overlap (a
+    sample claimed twice goes to the lowest face), the tile's spans are single samples.
+    """
+
+    __slots__ = ("face", "row", "length", "column", "texel")
+
+    def __init__(self, face, row, length, column, texel):
+        self.face, self.row, self.length, self.column, self.texel = face, row, length, column, texel
+
+    def __len__(self):
+        return len(self.texel)
+
+
 class TexelTile:
     """The rasterised samples of one tile of the map: rows row0:row0+h, columns col0:col0+w.
 
-    face      : (h, w, S*S) int32, low-poly face of each sub-sample, -1 where uncovered.
     coverage  : (h, w) float32, fraction of the texel's sub-samples that some face covers.
     claims    : (h, w) int16, most faces claiming any one sub-sample (>= 2: overlapping UVs).
+    face      : (h, w, S*S) int32, low-poly face of each sub-sample, -1 where uncovered (computed on
+                first use, like bary: the bakes only need `spans`).
     bary      : (h, w, S*S, 2) float64, barycentrics (b1, b2) of each sub-sample in its face, 0 where
-                uncovered (computed on first use: the overlap metric does not need them).
+                uncovered (computed on first use).
     """
 
-    def __init__(self, row0, col0, supersample, face, coverage, claims, bary_maps, samples):
+    def __init__(self, row0, col0, supersample, shape, coverage, claims, bary_maps, spans, index):
         self.row0 = row0
         self.col0 = col0
         self.supersample = supersample
-        self.face = face
+        self._shape = shape
         self.coverage = coverage
         self.claims = claims
         self._bary_maps = bary_maps
-        self._samples = samples
+        self._spans = spans
+        self._index = index  # (N,) int64 into face.ravel(): texel * S*S + sub-sample
+        self._samples = None
+        self._face = None
         self._bary = None
 
     @property
     def shape(self):
         """(h, w) of the tile."""
-        return self.coverage.shape
+        return self._shape
 
     @property
     def covered(self):
         """(h, w) bool: at least one sub-sample of the texel is covered."""
         return self.coverage > 0
+
+    def spans(self):
+        """The covered samples as SampleSpans (the bakes' fast path)."""
+        return self._spans
+
+    @property
+    def face(self):
+        if self._face is None:
+            h, w = self._shape
+            face = np.full(h * w * self.supersample ** 2, -1, dtype=np.int32)
+            face[self._index] = np.repeat(self._spans.face, self._spans.length)
+            self._face = face.reshape(h, w, -1)
+        return self._face
 
     def sample_pixels(self):
         """(h, w, S*S, 2) float64 pixel coordinates (x, y) of every sub-sample.
@@ -81,6 +121,12 @@ class TexelTile:
         Returns index (N,) int64 into face.ravel() (texel = index // (S*S) in row-major tile order,
         sub-sample = index % (S*S)), face (N,) int64, px, py (N,) float64 sample pixel coordinates.
         """
+        if self._samples is None:
+            sp, s = self._spans, self.supersample
+            face = np.repeat(sp.face, sp.length)
+            px = (self.col0 * s + sp.column + 0.5) / s
+            py = np.repeat((sp.row + 0.5) / s, sp.length)
+            self._samples = (self._index, face, px, py)
         return self._samples
 
     @property
@@ -235,45 +281,40 @@ def _rasterize_tile(row0, col0, h, w, s, table):
     nsx, nsy, s2 = w * s, h * s, s * s
     row, lo, hi, face = _row_spans(table, row0 * s, col0 * s, nsy, nsx)
 
-    # 1. expand the spans into samples (in face order: spatially coherent), texel-major indices
+    # 1. expand the spans into samples (in face order: spatially coherent); per sample only the
+    #    column and the texel, per span the rest (the sample's texel row and sub-row)
     length = hi - lo + 1
     start = np.cumsum(length) - length
-    gy = np.repeat(row, length)
-    gx = np.arange(int(length.sum())) + np.repeat(lo - start, length)
-    span_face = np.repeat(face, length)
-    ty, by = np.divmod(gy, s)
-    tx, bx = np.divmod(gx, s)
-    index = (ty * w + tx) * s2 + by * s + bx
+    column = np.arange(int(length.sum())) + np.repeat(lo - start, length)
+    texel_row, sub_row = np.divmod(row, s)
+    texel_col = column // s if s > 1 else column
+    texel = np.repeat(texel_row * w, length) + texel_col
+    index = texel if s == 1 else texel * s2 + (np.repeat(sub_row * s, length) + (column - texel_col * s))
 
-    # 2. claims per sample; a sample claimed by several faces takes the lowest face index
+    # 2. claims per sample; a sample claimed by several faces takes the lowest face index, and
+    #    the tile's samples become single-sample spans in index order
     claims = np.bincount(index, minlength=h * w * s2)
-    winner = np.full(h * w * s2, -1, dtype=np.int32)
     if len(index) and claims.max() >= 2:
         best = np.full(h * w * s2, np.iinfo(np.int32).max, dtype=np.int32)
-        np.minimum.at(best, index, span_face.astype(np.int32))
-        winner = np.where(claims > 0, best, -1).astype(np.int32)
-        index = np.flatnonzero(winner >= 0)
-        span_face = winner[index].astype(np.int64)
+        np.minimum.at(best, index, np.repeat(face, length).astype(np.int32))
+        index = np.flatnonzero(claims > 0)
+        face = best[index].astype(np.int64)
         texel, k = np.divmod(index, s2)
         ty, tx = np.divmod(texel, w)
         by, bx = np.divmod(k, s)
-        gy, gx = ty * s + by, tx * s + bx
+        row, column, length = ty * s + by, tx * s + bx, np.ones(len(index), np.int64)
+        tile_claims = claims.reshape(h, w, s2).max(axis=2).astype(np.int16)
     else:
-        winner[index] = span_face
+        tile_claims = None
 
     # 3. per texel: coverage and overlap
-    face_t = winner.reshape(h, w, s2)
-    samples = (index, span_face, (col0 * s + gx + 0.5) / s, (row0 * s + gy + 0.5) / s)
-    return TexelTile(
-        row0=row0,
-        col0=col0,
-        supersample=s,
-        face=face_t,
-        coverage=np.count_nonzero(face_t >= 0, axis=2).astype(np.float32) / s2,
-        claims=claims.reshape(h, w, s2).max(axis=2).astype(np.int16),
-        bary_maps=table["bary"],
-        samples=samples,
-    )
+    count = np.bincount(texel, minlength=h * w).reshape(h, w)
+    coverage = count.astype(np.float32) / s2
+    if tile_claims is None:
+        tile_claims = (count > 0).astype(np.int16)
+    spans = SampleSpans(face=face, row=row + row0 * s, length=length, column=column, texel=texel)
+    return TexelTile(row0=row0, col0=col0, supersample=s, shape=(h, w), coverage=coverage,
+                     claims=tile_claims, bary_maps=table["bary"], spans=spans, index=index)
 
 
 def tile_grid(height, width, tile):
@@ -344,63 +385,180 @@ def uv_overlap_stats(uv, faces, height, width, *, supersample=1):
                 overlap_fraction=overlapping / covered if covered else 0.0)
 
 
+class Dilation:
+    """Padding as a map: which texel each grown texel copies, computed once from masks and applied
+    to any number of images (the normal and height maps of one bake share it).
+
+        d = Dilation(valid).grow(None, within=covered).grow(16)   # fill misses, then pad
+        normals, heights = d.apply(normals), d.apply(heights)
+
+    covered : (H, W) bool, the texels holding valid values.
+    `grow(pixels, within)` adds rings: ring k holds the fillable texels at Chebyshev distance k from
+    the filled ones; each copies the value of its first filled 8-neighbour in the fixed order up,
+    left, right, down, then the diagonals (so a ring texel carries the value of a texel k steps
+    away, as Blender's "extend" margin does). pixels None grows until nothing more can be reached;
+    within (H, W) bool restricts which texels may be filled. All texels of a ring are decided
+    together, so the result does not depend on visiting order. Successive grows chain (texels an
+    earlier grow filled are sources for later ones); every grown texel records the originally
+    covered texel its value comes from, so `apply` copies each value once.
+
+    Two equivalent ways to grow a ring (tests check they agree texel for texel): a sparse front
+    (cost ~ the ring's texels, right for deep fills with small fronts, pixels None) and bit rows
+    (64 texels a word: whole-image word operations per ring, then only the ring's texels are
+    touched; right for `padding` rings, whose fronts are the islands' whole perimeter).
+    """
+
+    def __init__(self, covered):
+        covered = np.asarray(covered, dtype=bool)
+        h, w = covered.shape
+        self.shape = (h, w)
+        # padded state, one row/column of border (frozen) round the image, rows padded to whole
+        # 64-bit words: 1 filled, 0 fillable, 2 frozen
+        self._stride = ((w + 2 + 63) // 64) * 64
+        self._state = np.full((h + 2, self._stride), 2, dtype=np.int8)
+        self._state[1:h + 1, 1:w + 1] = covered
+        self._source = None  # (padded size,) texel (unpadded flat index) each filled texel copies
+        self._index = None
+        self._grown = []
+
+    @property
+    def filled(self):
+        """(H, W) bool: covered plus every ring grown so far."""
+        h, w = self.shape
+        return self._state[1:h + 1, 1:w + 1] == 1
+
+    def grow(self, pixels=16, within=None):
+        """Grow `pixels` rings (None: until nothing more is reachable) into `within` (default: any
+        texel). Returns self."""
+        if pixels is not None and int(pixels) <= 0:
+            return self
+        h, w = self.shape
+        inner = self._state[1:h + 1, 1:w + 1]
+        closed = None
+        if within is not None:  # freeze the texels outside `within` for this grow only
+            closed = (inner == 0) & ~np.asarray(within, dtype=bool)
+            inner[closed] = 2
+        if self._source is None:  # each padded texel's unpadded flat index (-1 on the border)
+            index_type = np.int32 if h * w < 2**31 else np.int64
+            self._index = np.full(self._state.shape, -1, dtype=index_type)
+            self._index[1:h + 1, 1:w + 1] = np.arange(h * w, dtype=index_type).reshape(h, w)
+            self._index = self._index.reshape(-1)
+            self._source = self._index.copy()
+        if pixels is None:
+            self._grow_sparse()
+        else:
+            self._grow_bits(int(pixels))
+        if closed is not None:
+            inner[closed] = 0
+        return self
+
+    def _offsets(self):
+        return np.array([dr * self._stride + dc for dr, dc in _NEIGHBOURS], dtype=np.int64)
+
+    def _grow_sparse(self):
+        """Rings until nothing is reachable, visiting only the front (sorted flat indices)."""
+        h, w = self.shape
+        grid, state, source = self._state, self._state.reshape(-1), self._source
+        offsets = self._offsets()
+        # first front: fillable texels next to a filled one (boolean shifts, one pass over the image)
+        touching = np.zeros((h, w), dtype=bool)
+        for dr, dc in _NEIGHBOURS:
+            touching |= grid[1 + dr:h + 1 + dr, 1 + dc:w + 1 + dc] == 1
+        rows, cols = np.nonzero((grid[1:h + 1, 1:w + 1] == 0) & touching)
+        front = (rows + 1) * self._stride + (cols + 1)
+        while len(front):
+            neighbour = offsets[:, None] + front[None, :]  # (8, N): 8 sorted runs
+            status = state[neighbour]
+            first = np.argmax(status == 1, axis=0)  # every front texel touches a filled one
+            source[front] = source[np.take(neighbour, first * len(front) + np.arange(len(front)))]
+            state[front] = 1
+            self._grown.append(front)
+            front = _next_front(np.compress((status == 0).ravel(), neighbour.ravel()), state)
+
+    def _grow_bits(self, pixels):
+        """`pixels` rings with the filled / fillable masks as bit rows (uint64 words), flat: the
+        border columns are never set, so shifting bits across the end of a row moves zeros."""
+        state, source = self._state, self._source
+        offsets = self._offsets()
+        words = self._stride // 64
+        filled = _pack_rows(state == 1).reshape(-1)  # ((H + 2) * words,)
+        fillable = _pack_rows(state == 0).reshape(-1)
+        inner = slice(words, len(filled) - words)
+        grown = []
+        for _ in range(pixels):
+            up, middle, down = filled[:-2 * words], filled[inner], filled[2 * words:]
+            # bit masks of "neighbour d is filled", in the order of preference
+            masks = [up, _shift_left(middle), _shift_right(middle), down, _shift_left(up),
+                     _shift_right(up), _shift_left(down), _shift_right(down)]
+            reached = masks[0] | masks[1]
+            for m in masks[2:]:
+                reached |= m
+            remaining = fillable[inner] & reached
+            hot = np.flatnonzero(remaining)  # the words holding this ring
+            if len(hot) == 0:
+                break
+            ring = remaining[hot]
+            # each ring texel's first filled neighbour d, as 3 bit planes of d
+            left = ring.copy()
+            planes = [np.zeros_like(ring) for _ in range(3)]
+            for d, m in enumerate(masks):
+                choice = left & m[hot]
+                left ^= choice
+                for j in range(3):
+                    if d >> j & 1:
+                        planes[j] |= choice
+            word, bit = _set_bits(ring)  # each texel's index into hot, and its bit there
+            positions = (hot[word] * 64 + bit.astype(np.int64)) + self._stride  # flat padded
+            code = (planes[0][word] >> bit) & np.uint64(1)
+            code |= ((planes[1][word] >> bit) & np.uint64(1)) << np.uint64(1)
+            code |= ((planes[2][word] >> bit) & np.uint64(1)) << np.uint64(2)
+            source[positions] = source[positions + offsets[code.astype(np.intp)]]
+            grown.append(positions)
+            filled[inner][hot] |= ring
+            fillable[inner][hot] &= ~ring
+        if grown:
+            grown = np.concatenate(grown)
+            state.reshape(-1)[grown] = 1
+            self._grown.append(grown)
+
+    def sources(self):
+        """dst, src : (G,) int64 flat (row-major H*W) indices: grown texel dst copies texel src."""
+        if not self._grown:
+            empty = np.zeros(0, dtype=np.int64)
+            return empty, empty
+        grown = np.concatenate(self._grown)
+        return self._index[grown].astype(np.int64), self._source[grown].astype(np.int64)
+
+    def apply(self, image, *, out=None):
+        """Copy each grown texel's value from its source. image : (H, W) or (H, W, C).
+
+        Returns a new array (same shape and dtype), or fills `out` (which may be `image` itself:
+        sources are never grown texels, so the copy can run in place)."""
+        image = np.asarray(image)
+        if image.shape[:2] != self.shape:
+            raise ValueError(f"Dilation.apply: image {image.shape} does not match the masks {self.shape}")
+        out = np.array(image, copy=True, order="C") if out is None else out
+        dst, src = self.sources()
+        if len(dst):
+            h, w = self.shape
+            c = int(np.prod(out.shape[2:], dtype=np.int64))
+            # each texel's C values as one item: one gather and one scatter per texel
+            texels = out.reshape(h * w, c).view(np.dtype((np.void, c * out.itemsize))).reshape(-1)
+            texels[dst] = texels[src]
+        return out
+
+
 def dilate(image, covered, *, pixels=16, within=None):
     """Pad an image: grow the covered texels outward ring by ring, copying values (pure numpy).
 
     image : (H, W, C) or (H, W) float; covered : (H, W) bool, the texels holding valid values.
     pixels : number of rings to grow (None: until nothing more can be reached).
     within : optional (H, W) bool; only these texels may be filled (e.g. misses inside the UV islands).
-    Ring k holds the fillable texels at Chebyshev distance k from the covered ones; each copies the
-    value of its first filled 8-neighbour in the fixed order up, left, right, down, then the
-    diagonals (so a ring texel carries the value of a covered texel k steps away, as Blender's
-    "extend" margin does). All texels of a ring are decided together: the result does not depend on
-    visiting order. Only the front is visited, so after one pass to find the first front the cost
-    grows with the islands' perimeter, not the image area.
+    The rings and the value each texel copies are as in `Dilation` (Blender's "extend" margin).
     Returns (padded image (same shape and dtype), filled (H, W) bool = covered plus the rings).
     """
-    image = np.asarray(image)
-    squeeze = image.ndim == 2
-    h, w = covered.shape
-    c = 1 if squeeze else image.shape[2]
-    wp = w + 2
-    # padded, flattened state: 1 filled, 0 fillable, 2 frozen (border or outside `within`)
-    grid = np.full((h + 2, wp), 2, dtype=np.int8)
-    grid[1:-1, 1:-1] = np.where(covered, 1, 0 if within is None else np.where(within, 0, 2))
-    state = grid.ravel()
-    offsets = np.array([dr * wp + dc for dr, dc in _NEIGHBOURS])
-
-    # first front: fillable texels next to a filled one (boolean shifts, one pass over the image)
-    touching = np.zeros((h, w), dtype=bool)
-    for dr, dc in _NEIGHBOURS:
-        touching |= grid[1 + dr:h + 1 + dr, 1 + dc:w + 1 + dc] == 1
-    front = np.flatnonzero((grid == 0) & np.pad(touching, 1))
-    if len(front) == 0 or pixels == 0:
-        return image.copy(), covered.copy()
-
-    # each ring texel records the covered texel it copies (padded flat index)
-    index_type = np.int32 if len(state) < 2**31 else np.int64
-    source = np.arange(len(state), dtype=index_type)
-    grown = []
-    ring = 0
-    while len(front) and (pixels is None or ring < pixels):
-        neighbour = offsets[:, None] + front[None, :]  # (8, N): 8 sorted runs
-        status = state[neighbour]
-        first = np.argmax(status == 1, axis=0)  # every front texel touches a filled one
-        source[front] = source[np.take(neighbour, first * len(front) + np.arange(len(front)))]
-        state[front] = 1
-        grown.append(front)
-        front = _next_front(np.compress((status == 0).ravel(), neighbour.ravel()), state)
-        ring += 1
-
-    # copy the values once, from each grown texel's source (each texel's C values as one item)
-    grown = np.concatenate(grown)
-    src_row, src_col = np.divmod(source[grown], wp)
-    dst_row, dst_col = np.divmod(grown, wp)
-    out = np.array(image.reshape(h, w, c), copy=True, order="C")
-    texels = out.reshape(h * w, c).view(np.dtype((np.void, c * out.itemsize))).reshape(-1)
-    texels[(dst_row - 1) * w + (dst_col - 1)] = texels[(src_row - 1) * w + (src_col - 1)]
-    filled = grid[1:-1, 1:-1] == 1
-    return (out[..., 0] if squeeze else out), filled
+    dilation = Dilation(covered).grow(pixels, within=within)
+    return dilation.apply(image), dilation.filled
 
 
 def _next_front(candidates, state):
@@ -410,3 +568,32 @@ def _next_front(candidates, state):
     keep = np.ones(len(candidates), dtype=bool)
     np.not_equal(candidates[1:], candidates[:-1], out=keep[1:])
     return candidates[keep]
+
+
+def _pack_rows(mask):
+    """(R, 64 k) bool -> (R, k) uint64; bit j of word q is column 64 q + j."""
+    return np.packbits(mask, axis=1, bitorder="little").view(np.uint64)
+
+
+def _shift_left(words):
+    """Flat bit rows (K,) uint64 whose bit c is bit c - 1 of `words` ("the texel to the left is set")."""
+    out = words << np.uint64(1)
+    out[1:] |= words[:-1] >> np.uint64(63)
+    return out
+
+
+def _shift_right(words):
+    """Flat bit rows (K,) uint64 whose bit c is bit c + 1 of `words` ("the texel to the right is set")."""
+    out = words >> np.uint64(1)
+    out[:-1] |= words[1:] << np.uint64(63)
+    return out
+
+
+_BYTE_BITS = np.unpackbits(np.arange(256, dtype=np.uint8)[:, None], axis=1, bitorder="little").astype(bool)
+
+
+def _set_bits(words):
+    """The set bits of words (K,) uint64: word index (n,) int64 and bit (n,) uint64 of each,
+    ascending."""
+    index = np.flatnonzero(np.unpackbits(words.view(np.uint8), bitorder="little").view(bool))
+    return index >> 6, (index & 63).astype(np.uint64)

@@ -1,19 +1,29 @@
-"""High -> low normal maps (tangent or object space): texel samples, projection rays, encoding.
+"""High -> low projection: normal maps (tangent or object space), signed distances (height and
+displacement maps) and the high-poly hit points (for AO at the hits), all from one set of rays.
 
+`project` is the core; `bake_normal_map` is a thin wrapper that asks it for the normal map only.
 A bake, step by step (per tile of texels, tiles in parallel):
-1. Rasterise the low-poly's UVs (baker.texels): every texel's S x S sub-samples -> (face, barycentrics).
+1. Rasterise the low-poly's UVs (baker.texels): the covered S x S sub-samples of every texel, as
+   spans (runs of samples of one sample row in one face).
 2. Interpolate the low-poly at each sample: position P, normal N and tangent T (unnormalised,
    straight from the vertex attributes, as a vertex shader passes them), handedness w of the face.
+   Every attribute is affine over a face in pixel space, a = k0 + px kx + py ky: per span
+   k0 + py ky (py is the span's row), per sample one multiply-add in float32.
 3. Cast the projection rays (baker.raycast, Embree) and pick one hit per sample, see RAY RULES.
-4. The high-poly's shading normal at the hit: interpolated vertex normals (``high_normals='smooth'``)
-   or the hit face's normal (``'face'``).
+   The sample's signed distance d: the hit is P + d a along the ray axis a (a = n = N/|N| for
+   'nearest' and 'first'; from P towards the cage point with a cage), positive outward.
+4. The high-poly's shading normal h at the hit: interpolated vertex normals
+   (``high_normals='smooth'``) or the hit face's normal (``'face'``), unit length.
 5. Tangent space: per sample, n = normalize(N), t = normalize(T - (T.n) n), b = w (n x t)
    (Gram-Schmidt of the interpolated, unnormalised vertex frame: what an engine's pixel shader
    rebuilds from the interpolated glTF NORMAL / TANGENT; B = w N x T as in baker.conventions), and
-   the high normal h is stored as (h.t, h.b, h.n). Object space stores h itself.
-6. Average the sub-samples that hit, renormalise; texels none of whose rays hit are filled from
-   neighbouring texels inside the UV islands; then `padding` rings of dilation outside them.
-7. Encode RGB = (n + 1)/2 (baker.conventions.encode_normals; 'directx' flips green).
+   h is stored as (h.t, h.b, h.n). Object space stores h itself.
+6. Per texel, over the sub-samples that hit: the mean of those vectors, renormalised, encoded
+   RGB = (n + 1)/2 (baker.conventions.encode_normals; 'directx' flips green); the mean signed
+   distance; the mean hit point P + d a and the mean h (renormalised).
+7. Texels none of whose rays hit are filled from neighbouring texels inside the UV islands; then
+   `padding` rings of dilation outside them (one baker.texels.Dilation for the normal and the
+   distance maps). The hit maps are not filled: they come with their valid mask.
 
 RAY RULES (``rule``; distances in mesh units, the config layer converts % of the diagonal):
 - ``'nearest'`` (default): two casts from P along the low's normal, inward (-n) up to ``back``, then
@@ -21,14 +31,24 @@ RAY RULES (``rule``; distances in mesh units, the config layer converts % of the
   can win); the hit closer to P wins (inward on a tie). This is the hit of smallest
   |signed distance| along the normal line: the high-poly surface nearest the low-poly surface, so
   other parts of the high-poly that lie within ``front`` (an ear over a head, a leg beside a belly)
-  cannot capture the ray. Measured on the spot pair (front = back = 0.1, 3.8% of its diagonal), see
-  docs/normal_bake.md.
-- ``'first'``: one cast from P + front*n towards -n up to front + back; the first surface met wins.
-  This is what Blender's "extrusion" cage and xNormal do: cheaper (one ray) and fine when the
-  distances are small, but a large ``front`` lets outlying parts of the high-poly in.
+  cannot capture the ray. d = -t for the inward hit, +t for the outward one. Measured on the spot
+  pair (front = back = 0.1, 3.8% of its diagonal), see docs/normal_bake.md.
+- ``'first'``: one cast from P + front*n towards -n up to front + back; the first surface met wins,
+  d = front - t. This is what Blender's "extrusion" cage and xNormal do: cheaper (one ray) and
+  fine when the distances are small, but a large ``front`` lets outlying parts of the high-poly in.
 - With ``cage_positions`` (a cage mesh of the low-poly's topology): one cast from the interpolated
   cage point C towards P (direction normalize(P - C)) up to |P - C| + back, first hit wins (the
   cage is the user's statement of where rays start; ``rule`` is then ignored and must not be set).
+  d = |P - C| - t: the hit's signed position on the ray line relative to P, positive towards the
+  cage (where P = C the ray runs along -n and d = -t).
+
+PRECISION. Tables are built in float64; per-sample arithmetic runs in float32, the precision
+Embree takes and returns (positions and t are float32 at the Embree boundary anyway): measured on
+the analytic height field, normals within 0.02 deg and heights within 1e-4 of the amplitude of
+the closed forms (tests/test_normal_bake.py, tests/test_height.py). Per-texel sums are float64.
+Every value depends only on its sample's global index, and sums run in a fixed order, so results
+are bit-identical whatever the tile size or thread count, and the normal map is the same whether
+or not distances and hits are asked for.
 """
 
 import os
@@ -39,52 +59,83 @@ import numpy as np
 
 from baker.conventions import encode_normals
 from baker.raycast import EmbreeCaster
-from baker.texels import UVRasterizer, dilate, tile_grid
+from baker.texels import Dilation, UVRasterizer, tile_grid
 
 SPACES = ("tangent", "object")
 CONVENTIONS = ("opengl", "directx")
 HIGH_NORMALS = ("smooth", "face")
 RULES = ("nearest", "first")
 SAMPLES_PER_TILE = 1 << 16  # tile edge = sqrt(this) / supersample texels (small tiles balance workers)
+F32 = np.float32
 
 
 def bake_normal_map(low, high, *, height, width, supersample=2, space="tangent", convention="opengl",
                     front, back, cage_positions=None, high_normals="smooth", padding=16, rule=None,
                     progress=None, threads=None, caster=None, tile=None):
-    """Bake a normal map of ``high`` onto the UV layout of ``low``.
+    """Bake a normal map of ``high`` onto the UV layout of ``low`` (`project` with normal only).
+
+    Arguments as for `project`; space : 'tangent' | 'object'; convention : 'opengl' | 'directx'.
+    Returns map (H, W, 3) float32 encoded colours in [0, 1] (row 0 = top = v near 1), covered (H, W)
+    bool, metrics dict (see `project`).
+    """
+    result = project(low, high, height=height, width=width, supersample=supersample, front=front,
+                     back=back, cage_positions=cage_positions, rule=rule, high_normals=high_normals,
+                     padding=padding, normal=dict(space=space, convention=convention),
+                     progress=progress, threads=threads, caster=caster, tile=tile)
+    return result["normal"], result["covered"], result["metrics"]
+
+
+def project(low, high, *, height, width, supersample=2, front, back, cage_positions=None, rule=None,
+            high_normals="smooth", padding=16, normal=None, distance=False, hits=False,
+            progress=None, threads=None, caster=None, tile=None):
+    """Project ``high`` onto the UV layout of ``low``: normal map, signed distances, hit points.
 
     low  : dict of arrays: positions (V, 3), faces (F, 3), normals (V, 3) unit, uv (V, 2) bottom-left
-           origin, tangents (V, 4) (xyz unit, w = +-1, B = w N x T; needed for space='tangent').
+           origin, tangents (V, 4) (xyz unit, w = +-1, B = w N x T; needed for a tangent-space map).
     high : dict of arrays: positions (Vh, 3), faces (Fh, 3), optional normals (Vh, 3) unit
            (default: angle-weighted smooth normals, baker.mesh.smooth_normals).
     height, width : map size in texels. supersample : S, S x S rays per texel.
-    space : 'tangent' | 'object'. convention : 'opengl' | 'directx' (tangent space only).
     front, back : ray distances in mesh units outside / inside the low-poly surface (see RAY RULES).
     cage_positions : optional (V, 3) cage vertex positions, same topology as low.
-    high_normals : 'smooth' (interpolated vertex normals) | 'face' (faceted high-polys).
-    padding : dilation rings (texels) outside the UV islands; 0 for none.
     rule : 'nearest' (default) | 'first'; see RAY RULES.
+    high_normals : 'smooth' (interpolated vertex normals) | 'face' (faceted high-polys).
+    padding : dilation rings (texels) outside the UV islands for the normal and distance maps.
+    normal : None (no normal map) or dict(space='tangent' | 'object', convention='opengl' | 'directx').
+    distance : bool, bake the signed distance map. hits : bool, return the per-texel hit maps.
     progress : optional callable(done_tiles, total_tiles), called from this thread.
     threads : tile workers (default: one per core); results do not depend on it.
     caster : optional EmbreeCaster already built over high (positions, faces), to share it.
     tile : tile edge in texels (default: 2^16 samples per tile); results do not depend on it.
 
-    Returns
-      map     : (H, W, 3) float32 encoded colours in [0, 1] (row 0 = top = v near 1);
-      covered : (H, W) bool, texels the UV layout covers (any sub-sample);
-      metrics : dict covered_texels, overlapping_texels, overlap_fraction (UV texels claimed twice,
-                at any sub-sample), rays (cast into Embree: 2 per sample with 'nearest'),
-                sample_rays (covered sub-samples), missed_rays (sub-samples without a hit),
-                miss_fraction (missed_rays / sample_rays), missed_texels (covered texels with no
-                hit, filled from neighbours), missed_texel_fraction, texels_with_misses (covered
-                texels where at least one sub-sample missed), unfilled_texels (covered texels no fill
-                reached: only when nothing hit), rays_per_s (rays / wall_s), embree_time_s (time
-                inside Embree calls summed over workers), wall_s (including the BVH build when no
-                caster is given), threads, supersample, rule ('nearest' | 'first' | 'cage').
+    Returns dict
+      normal       : (H, W, 3) float32 encoded colours in [0, 1] (row 0 = top = v near 1), or None;
+                     missed texels filled, `padding` rings, flat beyond ((0.5, 0.5, 1) in tangent
+                     space, (0.5, 0.5, 0.5) in object space);
+      distance     : (H, W) float32 signed distance along the ray axis in mesh units (positive
+                     outward), mean over the texel's hitting sub-samples, filled and padded like the
+                     normal map, 0 beyond; or None;
+      hit_position : (H, W, 3) float32 mean hit point (mesh units), 0 where not hit_valid; or None;
+      hit_normal   : (H, W, 3) float32 mean high-poly shading normal at the hits, renormalised,
+                     object space, 0 where not hit_valid; or None;
+      hit_valid    : (H, W) bool, texels with at least one hitting sub-sample (None without hits);
+      covered      : (H, W) bool, texels the UV layout covers (any sub-sample);
+      metrics      : dict covered_texels, overlapping_texels, overlap_fraction (UV texels claimed
+                     twice, at any sub-sample), rays (cast into Embree: up to 2 per sample with
+                     'nearest'), sample_rays (covered sub-samples), missed_rays (sub-samples without
+                     a hit), miss_fraction (missed_rays / sample_rays), missed_texels (covered
+                     texels with no hit, filled from neighbours), missed_texel_fraction,
+                     texels_with_misses (covered texels where at least one sub-sample missed),
+                     unfilled_texels (covered texels no fill reached: only when nothing hit in an
+                     island), rays_per_s (rays / wall_s), embree_time_s (time inside Embree calls
+                     summed over workers), tile_time_s (time in tile workers, summed),
+                     finish_time_s (fill, padding and outputs after the tiles), wall_s (including
+                     the BVH build when no caster is given), threads, supersample, rule
+                     ('nearest' | 'first' | 'cage'), and with distance: distance_min, distance_max
+                     (over texels with a hit; 0 when none).
     """
     began = time.perf_counter()
-    _check_options(space, convention, high_normals, rule, cage_positions, supersample, padding,
-                   front, back)
+    space, convention = _check_options(normal, distance, hits, high_normals, rule, cage_positions,
+                                       supersample, padding, front, back)
     rule = "cage" if cage_positions is not None else (rule or "nearest")
     s = int(supersample)
     threads = max(1, int(threads or os.cpu_count() or 1))
@@ -104,26 +155,34 @@ def bake_normal_map(low, high, *, height, width, supersample=2, space="tangent",
         caster = EmbreeCaster(high_positions, high_faces, threads=threads)
     embree_before, rays_before = caster.embree_seconds, caster.rays_cast
     context = dict(raster=raster, low=low_table, caster=caster, rule=rule, front=float(front),
-                   back=float(back), space=space, high_normals=high_table)
+                   back=float(back), space=space, convention=convention, distance=bool(distance),
+                   hits=bool(hits), high_normals=high_table, supersample=s)
 
     # 2. tiles in parallel; each writes its own window of the full-size outputs
-    normals = np.zeros((height, width, 3), np.float32)
-    hits = np.zeros((height, width), np.int16)
+    out = dict(
+        normal=np.empty((height, width, 3), np.float32) if space else None,
+        distance=np.empty((height, width), np.float32) if distance else None,
+        hit_position=np.empty((height, width, 3), np.float32) if hits else None,
+        hit_normal=np.empty((height, width, 3), np.float32) if hits else None)
+    count = np.zeros((height, width), np.int32)
     coverage = np.zeros((height, width), np.float32)
     claims = np.zeros((height, width), np.int16)
-    counts = dict(rays=0, missed_rays=0)
+    totals = dict(sample_rays=0, missed_rays=0, texels_with_misses=0, tile_time_s=0.0)
     tiles = tile_grid(height, width, tile)
 
     def store(result):
-        (row0, col0, h, w), n, hit_count, cov, claim, rays, missed = result
+        row0, col0, h, w = result["window"]
         window = (slice(row0, row0 + h), slice(col0, col0 + w))
-        normals[window], hits[window], coverage[window], claims[window] = n, hit_count, cov, claim
-        counts["rays"] += rays
-        counts["missed_rays"] += missed
+        count[window], coverage[window], claims[window] = result["count"], result["coverage"], result["claims"]
+        for key, image in out.items():
+            if image is not None:
+                image[window] = result[key]
+        for key in totals:
+            totals[key] += result[key]
 
     if threads == 1:
         for k, t in enumerate(tiles):
-            store(_bake_tile(t, context))
+            store(_project_tile(t, context))
             if progress:
                 progress(k + 1, len(tiles))
     else:
@@ -131,7 +190,7 @@ def bake_normal_map(low, high, *, height, width, supersample=2, space="tangent",
             # bounded look-ahead, so memory stays at a few tiles whatever the map size
             pending = []
             for k, t in enumerate(tiles):
-                pending.append(pool.submit(_bake_tile, t, context))
+                pending.append(pool.submit(_project_tile, t, context))
                 if len(pending) > 2 * threads:
                     store(pending.pop(0).result())
                     if progress:
@@ -141,67 +200,84 @@ def bake_normal_map(low, high, *, height, width, supersample=2, space="tangent",
             if progress:
                 progress(len(tiles), len(tiles))
 
-    # 3. misses: fill from neighbours inside the islands; then pad outside them
+    # 3. misses: fill from neighbours inside the islands; then pad outside them (one map of
+    #    copies for the normal and distance maps; the tiles already wrote the background values)
+    finish_began = time.perf_counter()
     covered = coverage > 0
-    valid = hits > 0
-    normals, filled = dilate(normals, valid, pixels=None, within=covered)
-    missed_texels = int(np.count_nonzero(covered & ~valid))
-    texels_with_misses = int(np.count_nonzero(covered & (hits < np.rint(coverage * s * s))))
-    unfilled = int(np.count_nonzero(covered & ~filled))
+    valid = count > 0
+    dilation = Dilation(valid).grow(None, within=covered)
+    unfilled = int(np.count_nonzero(covered & ~dilation.filled))
     if padding:
-        normals, filled = dilate(normals, filled, pixels=int(padding))
-
-    # 4. renormalise (fills average unit vectors), background = flat, encode
-    flat = np.array([0.0, 0.0, 1.0] if space == "tangent" else [0.0, 0.0, 0.0], np.float32)
-    length = np.linalg.norm(normals, axis=-1, keepdims=True)
-    normals = np.where(filled[..., None] & (length > 0), normals / np.maximum(length, 1e-30), flat)
-    encoded = encode_normals(normals, convention=convention if space == "tangent" else "opengl")
+        dilation.grow(int(padding))
+    for key in ("normal", "distance"):
+        if out[key] is not None:
+            dilation.apply(out[key], out=out[key])
 
     covered_texels = int(np.count_nonzero(covered))
+    missed_texels = int(np.count_nonzero(covered & ~valid))
     overlapping = int(np.count_nonzero(claims >= 2))
-    wall = time.perf_counter() - began
     metrics = dict(
         covered_texels=covered_texels,
         overlapping_texels=overlapping,
         overlap_fraction=overlapping / covered_texels if covered_texels else 0.0,
         rays=int(caster.rays_cast - rays_before),
-        sample_rays=counts["rays"],
-        missed_rays=counts["missed_rays"],
-        miss_fraction=counts["missed_rays"] / counts["rays"] if counts["rays"] else 0.0,
+        sample_rays=totals["sample_rays"],
+        missed_rays=totals["missed_rays"],
+        miss_fraction=totals["missed_rays"] / totals["sample_rays"] if totals["sample_rays"] else 0.0,
         missed_texels=missed_texels,
         missed_texel_fraction=missed_texels / covered_texels if covered_texels else 0.0,
-        texels_with_misses=texels_with_misses,
+        texels_with_misses=totals["texels_with_misses"],
         unfilled_texels=unfilled,
         embree_time_s=float(caster.embree_seconds - embree_before),
-        wall_s=wall,
+        tile_time_s=totals["tile_time_s"],
         threads=threads,
         supersample=s,
         rule=rule,
     )
+    if distance:
+        hit_distances = out["distance"][valid]
+        metrics["distance_min"] = float(hit_distances.min()) if len(hit_distances) else 0.0
+        metrics["distance_max"] = float(hit_distances.max()) if len(hit_distances) else 0.0
+    wall = time.perf_counter() - began
+    metrics["finish_time_s"] = time.perf_counter() - finish_began
+    metrics["wall_s"] = wall
     metrics["rays_per_s"] = metrics["rays"] / wall if wall > 0 else 0.0
-    return encoded.astype(np.float32), covered, metrics
+    return dict(normal=out["normal"], distance=out["distance"], hit_position=out["hit_position"],
+                hit_normal=out["hit_normal"], hit_valid=valid if hits else None, covered=covered,
+                metrics=metrics)
 
 
-def _check_options(space, convention, high_normals, rule, cage_positions, supersample, padding,
+def _check_options(normal, distance, hits, high_normals, rule, cage_positions, supersample, padding,
                    front, back):
-    """Every option is read: unknown values and meaningless combinations are errors."""
-    for name, value, allowed in (("space", space, SPACES), ("convention", convention, CONVENTIONS),
-                                 ("high_normals", high_normals, HIGH_NORMALS)):
-        if value not in allowed:
-            raise ValueError(f"bake_normal_map: {name} must be one of {', '.join(allowed)} (got {value!r})")
+    """Every option is read: unknown values and meaningless combinations are errors.
+    Returns (space, convention), both None without a normal map."""
+    space = convention = None
+    if normal is not None:
+        unknown = set(normal) - {"space", "convention"}
+        if unknown:
+            raise ValueError(f"project: unknown normal option(s) {', '.join(sorted(unknown))}")
+        space, convention = normal.get("space", "tangent"), normal.get("convention", "opengl")
+        for name, value, allowed in (("space", space, SPACES), ("convention", convention, CONVENTIONS)):
+            if value not in allowed:
+                raise ValueError(f"project: normal {name} must be one of {', '.join(allowed)} (got {value!r})")
+        if space == "object" and convention == "directx":
+            raise ValueError("project: convention 'directx' flips the tangent-space green axis; "
+                             "it has no meaning for space='object'")
+    if normal is None and not distance and not hits:
+        raise ValueError("project: nothing to bake (ask for normal=..., distance=True or hits=True)")
+    if high_normals not in HIGH_NORMALS:
+        raise ValueError(f"project: high_normals must be one of {', '.join(HIGH_NORMALS)} (got {high_normals!r})")
     if rule is not None and rule not in RULES:
-        raise ValueError(f"bake_normal_map: rule must be one of {', '.join(RULES)} (got {rule!r})")
+        raise ValueError(f"project: rule must be one of {', '.join(RULES)} (got {rule!r})")
     if rule is not None and cage_positions is not None:
-        raise ValueError("bake_normal_map: with a cage the first hit from the cage is used; do not set rule")
-    if space == "object" and convention == "directx":
-        raise ValueError("bake_normal_map: convention 'directx' flips the tangent-space green axis; "
-                         "it has no meaning for space='object'")
+        raise ValueError("project: with a cage the first hit from the cage is used; do not set rule")
     if int(supersample) < 1 or int(padding) < 0:
-        raise ValueError(f"bake_normal_map: supersample must be >= 1 and padding >= 0 "
+        raise ValueError(f"project: supersample must be >= 1 and padding >= 0 "
                          f"(got {supersample}, {padding})")
     if not (np.isfinite(front) and np.isfinite(back)) or front < 0 or back < 0 or front + back <= 0:
-        raise ValueError(f"bake_normal_map: front and back must be finite, >= 0 and not both 0 "
+        raise ValueError(f"project: front and back must be finite, >= 0 and not both 0 "
                          f"(got front={front}, back={back})")
+    return space, convention
 
 
 def _face_normals(positions, faces):
@@ -225,10 +301,10 @@ def _low_face_table(low, cage_positions, bary_maps, *, need_frame):
 
     Every interpolated attribute is affine over a face in UV space: with the rasteriser's maps
     (b1, b2) = M[f] (px, py, 1) and corners a0, a1, a2, value = a0 + b1 (a1 - a0) + b2 (a2 - a0)
-    = k0 + px kx + py ky. Computed once, so a sample costs 3 gathers and 2 multiply-adds per component.
-    Returns dict k0, kx, ky: (C, F) float64 (component-major, so per-sample work is on contiguous
-    1-D arrays), rows: position 0:3, normal 3:6, then tangent xyz 6:9 (tangent space), then cage
-    (3); layout {name: slice}; sign (F,) float64 handedness w of each face (corner mean, 0 -> +1).
+    = k0 + px kx + py ky. Computed once (float64), so a sample costs one multiply-add per component.
+    Returns dict k0, ky: (C, F) float64 and kx: (C, F) float32 (component-major), rows: position
+    0:3, normal 3:6, then tangent xyz 6:9 (tangent space), then cage (3); layout {name: slice};
+    sign (F,) float32 handedness w of each face (corner mean, 0 -> +1).
     """
     positions = np.asarray(low["positions"], np.float64)
     faces = np.asarray(low["faces"], np.int64)
@@ -237,7 +313,7 @@ def _low_face_table(low, cage_positions, bary_maps, *, need_frame):
     sign = np.ones(len(faces))
     if need_frame:
         if low.get("tangents") is None:
-            raise ValueError("bake_normal_map: space='tangent' needs low['tangents'] (V, 4)")
+            raise ValueError("project: a tangent-space normal map needs low['tangents'] (V, 4)")
         tangents = np.asarray(low["tangents"], np.float64)
         columns.append(tangents[:, :3])
         layout["tangent"] = slice(6, 9)
@@ -245,7 +321,7 @@ def _low_face_table(low, cage_positions, bary_maps, *, need_frame):
     if cage_positions is not None:
         cage = np.asarray(cage_positions, np.float64)
         if cage.shape != positions.shape:
-            raise ValueError(f"bake_normal_map: cage positions {cage.shape} must match the low-poly's "
+            raise ValueError(f"project: cage positions {cage.shape} must match the low-poly's "
                              f"{positions.shape} (same topology)")
         start = sum(c.shape[1] for c in columns)
         columns.append(cage)
@@ -257,136 +333,227 @@ def _low_face_table(low, cage_positions, bary_maps, *, need_frame):
     k0 = corners[:, 0] + m[:, 0, 2, None] * d1 + m[:, 1, 2, None] * d2
     kx = m[:, 0, 0, None] * d1 + m[:, 1, 0, None] * d2
     ky = m[:, 0, 1, None] * d1 + m[:, 1, 1, None] * d2
-    return dict(k0=np.ascontiguousarray(k0.T), kx=np.ascontiguousarray(kx.T),
-                ky=np.ascontiguousarray(ky.T), layout=layout, sign=sign)
+    return dict(k0=np.ascontiguousarray(k0.T), kx=np.ascontiguousarray(kx.T, dtype=F32),
+                ky=np.ascontiguousarray(ky.T), layout=layout, sign=sign.astype(F32))
 
 
 def _high_normal_table(vertex_normals, face_normals, faces):
-    """The high-poly's shading normal as a function of (face, b1, b2), component-major.
+    """The high-poly's shading normal as a function of (face, b1, b2), one row per face.
 
-    Returns (n0, n1, n2): each (3, Fh) float64, normal = n0 + b1 n1 + b2 n2 (then normalised);
-    for face normals n1 = n2 = None.
+    Returns (Fh, 9) float32 rows (n0, n1 - n0, n2 - n0) of the corner normals, so that
+    normal = row[0:3] + b1 row[3:6] + b2 row[6:9] (then normalised); or (Fh, 3) float32 face normals.
     """
     if face_normals is not None:
-        return np.ascontiguousarray(face_normals.T), None, None
+        return np.ascontiguousarray(face_normals, dtype=F32)
     corners = vertex_normals[faces]  # (Fh, 3, 3)
-    return tuple(np.ascontiguousarray(a.T) for a in
-                 (corners[:, 0], corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]))
+    rows = np.concatenate([corners[:, 0], corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]], axis=1)
+    return np.ascontiguousarray(rows, dtype=F32)
 
 
-def _unit3(x, y, z):
-    """Normalise component arrays (each (N,)); zero vectors stay zero. Returns x, y, z."""
-    inv = 1.0 / np.maximum(np.sqrt(x * x + y * y + z * z), 1e-300)
-    return x * inv, y * inv, z * inv
+def _normalize(v):
+    """Normalise (3, N) float32 columns in place; zero vectors stay zero. Returns v."""
+    length = np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    v *= F32(1.0) / np.maximum(length, F32(1e-30))
+    return v
 
 
-def _bake_tile(window, ctx):
-    """One tile: rasterise, cast, shade, average. Returns the tile's window and per-texel results.
+def _project_tile(window, ctx):
+    """One tile: rasterise, cast, shade, sum per texel. Returns a dict of the tile's results.
 
-    Per-sample arrays are component-major 1-D (N,) arrays: the fast layout for numpy.
+    Per-sample arrays are component-major float32 (C, N): contiguous rows, the fast layout for
+    numpy, transposed to (N, 3) only for Embree.
     """
+    began = time.perf_counter()
     row0, col0, h, w = window
     texels = ctx["raster"].tile(row0, col0, h, w)
-    s2 = texels.face.shape[2]
-    index, f, px, py = texels.covered_samples()  # (N,) each
-    if len(index) == 0:
-        return (window, np.zeros((h, w, 3), np.float32), np.zeros((h, w), np.int16),
-                texels.coverage, texels.claims, 0, 0)
+    spans = texels.spans()
+    result = _empty_tile(window, texels, ctx)
+    if len(spans) == 0:
+        result["tile_time_s"] = time.perf_counter() - began
+        return result
 
-    # 1. the low-poly at each covered sample (affine in the sample's pixel position)
-    low = ctx["low"]
+    # 1. the low-poly at each covered sample: per span the part constant along its sample row,
+    #    per sample one multiply-add (px is exact: (global column + 0.5) / S)
+    s, low = ctx["supersample"], ctx["low"]
     layout = low["layout"]
+    px = (spans.column.astype(F32) + F32(col0 * s + 0.5)) / F32(s)  # (N,)
+    py = (spans.row + 0.5) / s  # (P,)
+    base = (low["k0"][:, spans.face] + py * low["ky"][:, spans.face]).astype(F32)  # (C, P)
+    attributes = np.repeat(base, spans.length, axis=1)  # (C, N)
+    attributes += px * np.repeat(low["kx"][:, spans.face], spans.length, axis=1)
+    position = attributes[layout["position"]]
+    normal = _normalize(attributes[layout["normal"]])  # unit n
 
-    def low_attribute(rows):
-        return [np.take(low["k0"][r], f) + px * np.take(low["kx"][r], f) + py * np.take(low["ky"][r], f)
-                for r in range(rows.start, rows.stop)]
+    # 2. projection rays and the chosen hit: face, barycentrics, signed distance, ray axis
+    cage = attributes[layout["cage"]] if "cage" in layout else None
+    hit, face, b1, b2, signed, axis = _cast(position, normal, cage, ctx)
+    missed = np.flatnonzero(~hit)
+    if len(missed):  # Embree leaves a missed ray's fields undefined: make them harmless
+        face[missed], b1[missed], b2[missed], signed[missed] = 0, 0.0, 0.0, 0.0
 
-    position = low_attribute(layout["position"])  # 3 x (N,)
-    normal = _unit3(*low_attribute(layout["normal"]))  # 3 x (N,), unit
-
-    # 2. projection rays and the chosen hit
-    cage = low_attribute(layout["cage"]) if "cage" in layout else None
-    hit, high_face, high_bary = _project(position, normal, cage, ctx)
-    del position, cage
-
-    # 3. the high-poly's normal at the hit
-    hf = np.where(hit, high_face, 0)
-    n0, n1, n2 = ctx["high_normals"]
-    if n1 is None:
-        hx, hy, hz = (np.take(n0[c], hf) for c in range(3))
+    # 3. the high-poly's unit shading normal at the hit
+    table = np.take(ctx["high_normals"], face, axis=0)  # (N, 9) or (N, 3)
+    if table.shape[1] == 3:
+        shading = np.ascontiguousarray(table.T)
     else:
-        b1, b2 = high_bary[:, 0], high_bary[:, 1]
-        hx, hy, hz = _unit3(*(np.take(n0[c], hf) + b1 * np.take(n1[c], hf) + b2 * np.take(n2[c], hf)
-                              for c in range(3)))
+        shading = np.empty((3, len(face)), F32)
+        for c in range(3):
+            np.multiply(b1, table[:, 3 + c], out=shading[c])
+            shading[c] += b2 * table[:, 6 + c]
+            shading[c] += table[:, c]
+    _normalize(shading)
 
-    # 4. into the low's tangent frame (Gram-Schmidt of the interpolated frame), or keep object space
-    nx, ny, nz = normal
+    # 4. the values summed per texel
+    values = {}
     if ctx["space"] == "tangent":
-        tx, ty, tz = low_attribute(layout["tangent"])
-        along = tx * nx + ty * ny + tz * nz
-        tx, ty, tz = _unit3(tx - along * nx, ty - along * ny, tz - along * nz)
-        w_sign = np.take(low["sign"], f)
-        bx = w_sign * (ny * tz - nz * ty)
-        by = w_sign * (nz * tx - nx * tz)
-        bz = w_sign * (nx * ty - ny * tx)
-        value = (hx * tx + hy * ty + hz * tz, hx * bx + hy * by + hz * bz, hx * nx + hy * ny + hz * nz)
-    else:
-        value = (hx, hy, hz)
+        values["normal"] = _to_tangent_space(shading, normal, attributes[layout["tangent"]],
+                                             np.repeat(low["sign"][spans.face], spans.length))
+    elif ctx["space"] == "object":
+        values["normal"] = shading
+    if ctx["distance"]:
+        values["distance"] = signed[None]
+    if ctx["hits"]:
+        values["hit_position"] = position + signed * axis
+        values["hit_normal"] = shading
 
-    # 5. average the sub-samples that hit, per texel (bincount sums in a fixed order), renormalise
-    texel = index[hit] // s2
-    total = [np.bincount(texel, weights=v[hit], minlength=h * w) for v in value]
-    hit_count = np.bincount(texel, minlength=h * w).astype(np.int16).reshape(h, w)
-    normals = np.stack(_unit3(*total), axis=-1).reshape(h, w, 3).astype(np.float32)
-    return window, normals, hit_count, texels.coverage, texels.claims, len(index), int(np.count_nonzero(~hit))
+    # 5. sums over the sub-samples that hit (bincount adds in sample order: tile-independent)
+    texel = spans.texel
+    if len(missed):
+        texel = texel[hit]
+        values = {key: v[:, hit] for key, v in values.items()}
+    hits_per_texel = np.bincount(texel, minlength=h * w)
+    sums = {key: np.stack([np.bincount(texel, weights=c, minlength=h * w) for c in v])
+            for key, v in values.items()}  # (C, h*w) float64
+    result.update(_texel_means(sums, hits_per_texel, h, w, ctx))
+    result["count"] = hits_per_texel.reshape(h, w).astype(np.int32)
+    result["missed_rays"] = len(missed)
+    samples_per_texel = np.rint(texels.coverage * (s * s)).astype(np.int64).reshape(-1)
+    result["texels_with_misses"] = int(np.count_nonzero(hits_per_texel < samples_per_texel))
+    result["tile_time_s"] = time.perf_counter() - began
+    return result
 
 
-def _rays(components, scale=1.0, offset=None, offset_scale=0.0):
-    """(N, 3) float32 C-contiguous rays from component arrays: scale * a (+ offset_scale * b)."""
-    out = np.empty((len(components[0]), 3), dtype=np.float32)
-    for k in range(3):
-        if offset is None:
-            out[:, k] = components[k] if scale == 1.0 else scale * components[k]
-        else:
-            out[:, k] = scale * components[k] + offset_scale * offset[k]
+def _empty_tile(window, texels, ctx):
+    """A tile's result dict with the background values (no hits anywhere)."""
+    _, _, h, w = window
+    result = dict(window=window, coverage=texels.coverage, claims=texels.claims,
+                  count=np.zeros((h, w), np.int32), sample_rays=len(texels.spans()), missed_rays=0,
+                  texels_with_misses=0, tile_time_s=0.0)
+    if ctx["space"]:
+        result["normal"] = np.broadcast_to(_background(ctx), (h, w, 3))
+    if ctx["distance"]:
+        result["distance"] = np.zeros((h, w), F32)
+    if ctx["hits"]:
+        result["hit_position"] = np.zeros((h, w, 3), F32)
+        result["hit_normal"] = np.zeros((h, w, 3), F32)
+    return result
+
+
+def _background(ctx):
+    """Encoded colour of texels without a value: flat (0, 0, 1) in tangent space, 0 in object."""
+    flat = [0.0, 0.0, 1.0] if ctx["space"] == "tangent" else [0.0, 0.0, 0.0]
+    return encode_normals(np.array(flat), convention=ctx["convention"]).astype(F32)
+
+
+def _texel_means(sums, counts, h, w, ctx):
+    """Per-texel results from the sums over hitting sub-samples: (h, w, ...) float32 images."""
+    out = {}
+    hit = counts > 0
+    if "normal" in sums:  # mean of unit vectors, renormalised, encoded; background where no hit
+        n = sums["normal"]
+        length = np.sqrt(np.sum(n * n, axis=0))
+        unit = np.where(hit & (length > 0), n / np.maximum(length, 1e-300), 0.0).T  # (h*w, 3)
+        encoded = encode_normals(unit, convention=ctx["convention"]).astype(F32)
+        encoded[~(hit & (length > 0))] = _background(ctx)
+        out["normal"] = encoded.reshape(h, w, 3)
+    if "distance" in sums:
+        out["distance"] = (sums["distance"][0] / np.maximum(counts, 1)).astype(F32).reshape(h, w)
+    if "hit_position" in sums:
+        out["hit_position"] = (sums["hit_position"] / np.maximum(counts, 1)).T.astype(F32).reshape(h, w, 3)
+        n = sums["hit_normal"]
+        length = np.sqrt(np.sum(n * n, axis=0))
+        out["hit_normal"] = (n / np.maximum(length, 1e-300)).T.astype(F32).reshape(h, w, 3)
     return out
 
 
-def _project(position, normal, cage, ctx):
+def _to_tangent_space(h, n, tangent, sign):
+    """h (3, N) unit high normals in the frame t = normalize(T - (T.n) n), b = w (n x t), n.
+
+    n : (3, N) unit; tangent : (3, N) interpolated T (overwritten); sign : (N,) w = +-1.
+    Returns (3, N) float32 (h.t, h.b, h.n).
+    """
+    along = tangent[0] * n[0] + tangent[1] * n[1] + tangent[2] * n[2]
+    for c in range(3):
+        tangent[c] -= along * n[c]
+    inv = F32(1.0) / np.maximum(np.sqrt(tangent[0] * tangent[0] + tangent[1] * tangent[1]
+                                        + tangent[2] * tangent[2]), F32(1e-30))
+    t = tangent
+    out = np.empty_like(h)
+    # h.t and h.b = w h.(n x t) = w det[h, n, t], both with t unnormalised, then scaled by 1/|t|
+    np.multiply(h[0] * t[0] + h[1] * t[1] + h[2] * t[2], inv, out=out[0])
+    det = h[0] * (n[1] * t[2] - n[2] * t[1])
+    det += h[1] * (n[2] * t[0] - n[0] * t[2])
+    det += h[2] * (n[0] * t[1] - n[1] * t[0])
+    np.multiply(det, inv * sign, out=out[1])
+    np.add(h[0] * n[0] + h[1] * n[1], h[2] * n[2], out=out[2])
+    return out
+
+
+def _rays(*rows):
+    """(N, 3) float32 C-contiguous ray array from a (3, N) array or a sum of scaled (3, N) arrays:
+    _rays((scale, array), ...)."""
+    out = np.empty((rows[0][1].shape[1], 3), F32)
+    for k in range(3):
+        scale, a = rows[0]
+        np.multiply(a[k], F32(scale), out=out[:, k])
+        for scale, a in rows[1:]:
+            out[:, k] += F32(scale) * a[k]
+    return out
+
+
+def _cast(position, normal, cage, ctx):
     """Cast the projection rays of N samples and pick one hit each (see RAY RULES).
 
-    position, normal : 3 x (N,) float64 components (normal unit); cage : 3 x (N,) or None.
-    Returns hit (N,) bool, face (N,) int64, bary (N, 2) float64.
+    position, normal : (3, N) float32 (normal unit); cage : (3, N) float32 or None.
+    Returns hit (N,) bool, face (N,) int32, b1, b2 (N,) float32, signed distance (N,) float32 and
+    the ray axis (3, N) float32 (hit point = P + signed * axis); fields undefined where not hit.
     """
     caster, front, back = ctx["caster"], ctx["front"], ctx["back"]
+    n = position.shape[1]
     if ctx["rule"] == "cage":
-        offset = [p - c for p, c in zip(position, cage)]
-        depth = np.sqrt(sum(o * o for o in offset))
+        offset = position - cage
+        depth = np.sqrt(offset[0] * offset[0] + offset[1] * offset[1] + offset[2] * offset[2])
         ok = depth > 0
-        inv = 1.0 / np.where(ok, depth, 1.0)
-        direction = [np.where(ok, o * inv, -n) for o, n in zip(offset, normal)]
-        hit, _, face, bary = caster.intersect(_rays(cage), _rays(direction), 0.0, depth + back, threads=1)
-        return hit, face, bary
-    inward = _rays(normal, -1.0)
+        direction = np.where(ok, offset / np.where(ok, depth, F32(1.0)), -normal)
+        tfar = depth + F32(back)
+        face, t, b1, b2 = caster.intersect_raw(_rays((1.0, cage)), _rays((1.0, direction)), tfar)
+        return face >= 0, face, b1, b2, depth - t, -direction
     if ctx["rule"] == "first":
-        origin = _rays(position, 1.0, normal, front)
-        hit, _, face, bary = caster.intersect(origin, inward, 0.0, front + back, threads=1)
-        return hit, face, bary
-    # nearest: inward and outward from the surface point, the smaller distance wins
-    origin = _rays(position)
+        origin = _rays((1.0, position), (front, normal))
+        face, t, b1, b2 = caster.intersect_raw(origin, _rays((-1.0, normal)), np.full(n, front + back, F32))
+        return face >= 0, face, b1, b2, F32(front) - t, normal
+    # nearest: inward and outward from the surface point, the smaller distance wins (inward on a tie)
+    origin = _rays((1.0, position))
+    direction = _rays((-1.0, normal))
     if back > 0:
-        hit, t_in, face, bary = caster.intersect(origin, inward, 0.0, back, threads=1)
+        face, t_in, b1, b2 = caster.intersect_raw(origin, direction, np.full(n, back, F32))
+        hit = face >= 0
     else:
-        hit, t_in, face, bary = (np.zeros(len(origin), bool), np.full(len(origin), np.inf),
-                                 np.full(len(origin), -1, np.int64), np.zeros((len(origin), 2)))
+        face, t_in = np.full(n, -1, np.int32), np.full(n, np.inf, F32)
+        b1, b2, hit = np.zeros(n, F32), np.zeros(n, F32), np.zeros(n, bool)
     if front > 0:
         # an outward hit only wins when closer than the inward one: cap the ray there (shorter
         # rays traverse less of the BVH)
-        np.negative(inward, out=inward)
-        hit_out, t_out, face_out, bary_out = caster.intersect(origin, inward, 0.0, np.minimum(t_in, front),
-                                                              threads=1)
-        outward = hit_out & (t_out < t_in)  # t = inf on a miss
+        cap = np.full(n, front, F32)
+        np.minimum(cap, t_in, out=cap, where=hit)
+        np.negative(direction, out=direction)
+        face_out, t_out, b1_out, b2_out = caster.intersect_raw(origin, direction, cap)
+        hit_out = face_out >= 0
+        outward = hit_out & ~(hit & (t_in <= t_out))
+        np.negative(t_in, out=t_in)
+        for inward_field, outward_field in ((face, face_out), (b1, b1_out), (b2, b2_out), (t_in, t_out)):
+            np.copyto(inward_field, outward_field, where=outward)
         hit |= hit_out
-        face[outward] = face_out[outward]
-        bary[outward] = bary_out[outward]
-    return hit, face, bary
+    else:
+        np.negative(t_in, out=t_in)
+    return hit, face, b1, b2, t_in, normal
