@@ -94,6 +94,7 @@ def cmd_validate(args) -> int:
 
 def _check_inputs(config, base_dir, config_path):
     """Every input file exists and loads (meshes through the same loader the bake uses)."""
+    from baker.io.images import read_image
     from baker.io.mesh import load_mesh
 
     problems = []
@@ -103,8 +104,10 @@ def _check_inputs(config, base_dir, config_path):
             try:
                 if not path.is_file():
                     raise BakerError(f"{path}: file not found")
-                if key in ("low", "high"):
+                if key in ("low", "high", "cage"):
                     load_mesh(path)
+                else:
+                    read_image(path)
             except BakerError as exc:
                 problems.append(f"{config_path}: jobs[{index}].{key}: {exc}")
     if problems:

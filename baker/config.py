@@ -12,6 +12,7 @@ import yaml
 from pydantic import (BaseModel, ConfigDict, Field, PlainValidator, ValidationError, WithJsonSchema, field_validator,
                       model_validator)
 
+from baker.envmap.job import EnvmapJob
 from baker.errors import ConfigError
 
 
@@ -194,7 +195,7 @@ class BakeJob(Strict):
         return {key: path for key, path in (("low", self.low), ("high", self.high), ("cage", self.cage)) if path}
 
 
-Job = Annotated[BakeJob, Field(discriminator="type")]
+Job = Annotated[BakeJob | EnvmapJob, Field(discriminator="type")]
 
 
 class Config(Strict):
@@ -248,7 +249,8 @@ def config_schema() -> dict:
 
 def _describe(path, root, error) -> str:
     """One pydantic error as 'file:line: yaml.path: message'."""
-    loc = [part for part in error["loc"] if part not in ("bake", "keep", "xatlas", "spherical", "int", "tuple[int,int]")
+    loc = [part for part in error["loc"] if part not in ("bake", "envmap", "keep", "xatlas", "spherical", "int", "tuple[int,int]",
+                                                          "str", "list[str]", "dict[str,str]")
            and not (isinstance(part, str) and part.startswith(("function-", "tagged-union")))]
     kind, ctx, value = error["type"], error.get("ctx", {}), error.get("input")
     if kind == "union_tag_invalid":

@@ -69,6 +69,8 @@ def run_job(job, *, base_dir: Path, out_dir: Path, events=None) -> dict:
     inputs = {key: base_dir / path for key, path in job.input_files().items()}
     if isinstance(job, BakeJob):
         _run_bake(job, inputs, out_dir, run)
+    else:
+        _run_envmap(job, base_dir, out_dir, run)
     report = {
         "job": job.name,
         "type": job.type,
@@ -149,6 +151,25 @@ def _run_bake(job: BakeJob, inputs, out_dir, run: JobRun):
     with run.stage("write_mesh"):
         write_glb(out_dir / "mesh.glb", **low_arrays, textures=textures, name=job.name)
         run.outputs["mesh"] = "mesh.glb"
+
+
+def _run_envmap(job, base_dir, out_dir, run: JobRun):
+    """Environment-map job (baker.envmap.job): resample and pre-convolve a panorama."""
+    from baker.envmap.job import run_envmap_job
+
+    def progress(stage, done, total):
+        if stage != run.stage_name:
+            run.stage_name = stage
+            run.events("stage", stage)
+        run.events("progress", stage, done, total)
+
+    result = run_envmap_job(job, base_dir=base_dir, out_dir=out_dir, progress=progress)
+    run.timings.update(result.pop("timings_s"))
+    run.metrics.update(result.pop("metrics"))
+    run.outputs.update(result.pop("outputs"))
+    for warning in result.pop("warnings"):
+        run.warn(warning)
+    run.metrics.update(result)  # the irradiance and specular sections
 
 
 def _load_cage(path, low, vertex_map):

@@ -243,7 +243,7 @@ def verify_job(job, *, base_dir: Path, out_dir: Path) -> dict:
         result["errors"].append(f"{job.name}: the bake failed: {report.get('error')}")
         return _store(report_path, report, result, write_report)
     try:
-        if job.maps.normal is not None:
+        if job.type == "bake" and job.maps.normal is not None:
             _verify_normal(job, base_dir, out_dir, report, result)
     except BakerError as exc:
         result["errors"].append(str(exc))

@@ -10,6 +10,8 @@ from baker.io.files import write_bytes_atomic
 from baker.io.images import read_image, write_image
 
 THUMBNAIL = 256  # pixels on the longest side
+MAX_THUMBNAILS = 24  # per job (a specular chain has dozens of files)
+IMAGE_SUFFIXES = (".png", ".exr", ".hdr")
 
 STYLE = """
 body { font: 14px system-ui, sans-serif; margin: 24px; color: #222; }
@@ -60,8 +62,8 @@ def _job_section(output_dir, entry):
 
     # maps
     figures = []
-    for key, file in report.get("outputs", {}).items():
-        if key == "mesh" or not (job_dir / file).is_file():
+    for key, file in _image_outputs(report.get("outputs", {}))[:MAX_THUMBNAILS]:
+        if not (job_dir / file).is_file():
             continue
         thumb = _thumbnail(job_dir, file)
         figures.append(f"<figure><a href='{_e(name)}/{_e(file)}'><img src='{_e(name)}/{_e(thumb)}' width='{THUMBNAIL}'></a>"
@@ -100,6 +102,20 @@ def _job_section(output_dir, entry):
     return "\n".join(out)
 
 
+def _image_outputs(outputs, prefix=""):
+    """[(label, relative path)] of the image files among a report's outputs (nested lists/dicts flattened)."""
+    found = []
+    for key, value in outputs.items():
+        label = f"{prefix}{key}"
+        if isinstance(value, dict):
+            found += _image_outputs(value, f"{label}.")
+        elif isinstance(value, list):
+            found += _image_outputs({str(i): v for i, v in enumerate(value)}, f"{label}.")
+        elif isinstance(value, str) and Path(value).suffix.lower() in IMAGE_SUFFIXES:
+            found.append((label, value))
+    return found
+
+
 def _thumbnail(job_dir, file):
     """A small linear PNG preview of a map (EXR/HDR tone-mapped by clamping to [0, 1])."""
     pixels = read_image(job_dir / file)
@@ -109,7 +125,7 @@ def _thumbnail(job_dir, file):
     small = small.reshape(height // step, step, width // step, step, -1).mean(axis=(1, 3))  # box filter
     if small.shape[2] == 2:  # two-channel maps (e.g. a BRDF LUT): show as RG
         small = np.concatenate([small, np.zeros_like(small[..., :1])], axis=2)
-    name = f"thumbs/{Path(file).stem}.png"
+    name = f"thumbs/{str(Path(file).with_suffix('')).replace('/', '_')}.png"
     write_image(job_dir / name, np.clip(small[..., :4], 0.0, 1.0), fmt="png8")
     return name
 
