@@ -5,10 +5,10 @@ Methods:
   with the exact texel quadrature, then E = sum_lm A_l L_lm Y_lm(n), A = (pi, 2pi/3, pi/4).
   Accurate on smooth skies; rings (and goes negative) when a sun holds most of the flux.
 - 'direct': the cosine convolution summed over clusters of source texels: each cluster (a texel
-  of a coarse pyramid level, ~8k of them) is a point light at the flux-weighted centroid of its
-  full-resolution texels carrying their total flux, E(n) = sum_k max(0, n . c_k) Phi_k. The
-  centroid makes a compact sun exact to first order; extended regions err to second order in
-  the cluster size.
+  of a coarse pyramid level, finer where the light is; ~2.7k of them) is a point light at the
+  flux-weighted centroid of its full-resolution texels carrying their total flux,
+  E(n) = sum_k max(0, n . c_k) Phi_k. The centroid makes a compact sun exact to first order;
+  extended regions err to second order in the cluster size.
 - 'auto': SH9, checked against 'direct' on a validation set of directions; if SH9 goes negative
   or misses by more than ``SH9_TOLERANCE``, separate the brightest texels as point lights and
   check SH9 of the remainder the same way ('sun+sh9'); if that also fails, 'direct'.
@@ -22,7 +22,8 @@ from baker.envmap.budgets import mean_relative_error as relative_error
 
 SH_BAND_SCALE = np.array([np.pi] + [2.0 * np.pi / 3.0] * 3 + [np.pi / 4.0] * 5)  # A_l per coefficient
 SH9_TOLERANCE = 0.005  # mean relative error vs 'direct' above which SH9 is rejected (direct is ~0.1%)
-CLUSTER_TARGET = 8192  # clusters for 'direct': the coarsest pyramid level with at least this many texels
+CLUSTER_TARGET = 8192  # fine clusters for 'direct': the coarsest pyramid level with at least this many texels
+REFINE_SHARE = 0.1  # ... merged 2 x 2 except the brightest 10% (see cluster_lights)
 BRIGHT_SOLID_ANGLE = 0.005  # 'sun+sh9' moves the brightest texels covering at most 0.5% of the sphere
 BRIGHT_OVER_MEAN = 10.0  # ... and only the flux above 10x the mean luminance
 REFERENCE_CHUNK = 1 << 23
@@ -72,7 +73,8 @@ def project_sh9_env(env, values=None):
     theta = np.pi * (np.arange(height) + 0.5) / height
     # 1. weighted row sums against 1, cos p, sin p, cos 2p, sin 2p: (H, 5, C)
     fourier = np.stack([np.ones(width), np.cos(phi), np.sin(phi), np.cos(2 * phi), np.sin(2 * phi)], axis=1)
-    rows = np.einsum("hwc,wt->htc", pixels, fourier) * proj.equirect_row_solid_angles(height, width)[:, None, None]
+    rows = np.matmul(pixels.transpose(0, 2, 1), fourier).transpose(0, 2, 1)  # (H, 5, C)
+    rows *= proj.equirect_row_solid_angles(height, width)[:, None, None]
     # 2. theta factors of each basis function on each Fourier column: (H, 5, 9)
     st, ct = np.sin(theta), np.cos(theta)
     table = np.zeros((height, 5, 9))
@@ -120,38 +122,81 @@ def direct_irradiance(light_dirs, light_flux, dirs, *, precise=False):
     return out
 
 
-def cluster_lights(env, *, target=CLUSTER_TARGET, values=None):
+def cluster_lights(env, *, target=CLUSTER_TARGET, values=None, refine_share=REFINE_SHARE):
     """Clusters of level-0 texels as point lights: (dirs (K, 3) float64, flux (K, C) float64).
 
-    A cluster is one texel of the coarsest pyramid level with >= ``target`` texels (all level-0
-    texels if none); its direction is the luminance-flux-weighted centroid of its texels (the
-    geometric centroid where it is black) and its flux the sum of L dw.
+    Fine clusters are the texels of the coarsest pyramid level with >= ``target`` texels (all
+    level-0 texels if none). They are merged 2 x 2 into coarse clusters, except the brightest
+    ``refine_share`` of the coarse clusters (by luminance flux), which stay as their 4 fine ones:
+    ~target/3 clusters with the fine level's accuracy where the light is (measured on the shared
+    HDRIs: 2,660 clusters, 0.02-0.07% mean error, as good as all 8,192 fine ones). A cluster's
+    direction is the luminance-flux-weighted centroid of its texels (the geometric centroid where
+    it is black), its flux the sum of L dw.
     values : optional (T, C) replacement for the level-0 texel values (same order as env.texels(0)).
     """
-    dirs, omega, texel_values = env.texels(0)
-    texel_values = texel_values if values is None else values
-    flux = texel_values.astype(np.float64) * omega[:, None]
-    # 1. the block size of the cluster level
+    texel_values = env.texels(0)[2] if values is None else values
+    # 1. the block size of the fine cluster level
     level = 0
     while level + 1 < len(env.levels) and env.levels[level + 1].size // env.channels >= target:
         level += 1
     block = 2**level
-    # 2. sum flux, luminance-weighted directions and plain directions per block
-    weight = np.maximum(flux @ LUMINANCE[: flux.shape[1]] if flux.shape[1] >= 3 else flux[:, 0], 0.0)
-    stacked = np.concatenate([flux, dirs * weight[:, None], dirs * omega[:, None]], axis=1)
+    # 2. per fine block: flux, luminance-flux-weighted direction sum, plain (solid-angle) direction sum,
+    #    on a grid of shape (layers, rows, cols)
     if env.kind == "equirect":
-        height, width = env.pixels.shape[:2]
-        grid = stacked.reshape(height // block, block, width // block, block, -1).sum(axis=(1, 3))
+        flux, weighted, geometric = _equirect_block_sums(env, texel_values, block)
+        grid = (1, env.pixels.shape[0] // block, env.pixels.shape[1] // block)
     else:
+        dirs, omega, _ = env.texels(0)
         size = env.faces.shape[1]
-        grid = stacked.reshape(6, size // block, block, size // block, block, -1).sum(axis=(2, 4))
-    grid = grid.reshape(-1, stacked.shape[1])
-    channels = flux.shape[1]
-    cluster_flux = grid[:, :channels]
-    weighted, geometric = grid[:, channels : channels + 3], grid[:, channels + 3 :]
+        per_texel = texel_values.astype(np.float64) * omega[:, None]
+        weight = np.maximum(per_texel[:, :3] @ LUMINANCE, 0.0)
+        stacked = np.concatenate([per_texel, dirs * weight[:, None], dirs * omega[:, None]], axis=1)
+        sums = stacked.reshape(6, size // block, block, size // block, block, -1).sum(axis=(2, 4)).reshape(-1, stacked.shape[1])
+        channels = per_texel.shape[1]
+        flux, weighted, geometric = sums[:, :channels], sums[:, channels : channels + 3], sums[:, channels + 3 :]
+        grid = (6, size // block, size // block)
+    # 3. merge 2 x 2 except the brightest coarse clusters
+    layers, rows, cols = grid
+    if rows % 2 == 0 and cols % 2 == 0 and refine_share < 1.0:
+        children = np.arange(layers * rows * cols).reshape(layers, rows // 2, 2, cols // 2, 2)
+        children = children.transpose(0, 1, 3, 2, 4).reshape(-1, 4)  # coarse cluster -> its 4 fine ones
+        coarse_flux = flux[children].sum(axis=1)
+        order = np.argsort(coarse_flux[:, :3] @ LUMINANCE if coarse_flux.shape[1] >= 3 else coarse_flux[:, 0])[::-1]
+        refined = order[: int(np.ceil(refine_share * order.size))]
+        merged = order[refined.size :]
+        fine = children[refined].ravel()
+        flux = np.concatenate([coarse_flux[merged], flux[fine]])
+        weighted = np.concatenate([weighted[children[merged]].sum(axis=1), weighted[fine]])
+        geometric = np.concatenate([geometric[children[merged]].sum(axis=1), geometric[fine]])
     lit = np.linalg.norm(weighted, axis=1) > 1e-300
     centroid = np.where(lit[:, None], weighted, geometric)
-    return proj.normalize(centroid), cluster_flux
+    return proj.normalize(centroid), flux
+
+
+def _equirect_block_sums(env, values, block):
+    """Block sums on an equirect grid, separably: d = (sin t sin p, cos t, sin t cos p), so each sum of
+    w d over a block is a sum over rows of (sin t or cos t) x (a sum over columns of w (sin p, 1, cos p)).
+    Returns flux (K, C), luminance-weighted direction sums (K, 3), solid-angle direction sums (K, 3)."""
+    height, width = env.pixels.shape[:2]
+    pixels = np.asarray(values, dtype=np.float64).reshape(height, width, -1)
+    omega = proj.equirect_row_solid_angles(height, width)
+    theta = np.pi * (np.arange(height) + 0.5) / height
+    phi = 2.0 * np.pi * (np.arange(width) + 0.5) / width - np.pi
+    rows, cols = height // block, width // block
+
+    def block_sum(grid):  # (H, W) -> (H/b, W/b)
+        return grid.reshape(rows, block, cols, block).sum(axis=(1, 3))
+
+    def direction_sums(weight):  # weight (H, W) -> (K, 3)
+        sin_t, cos_t = np.sin(theta)[:, None], np.cos(theta)[:, None]
+        x = block_sum(weight * np.sin(phi)[None, :] * sin_t)
+        y = block_sum(weight * cos_t)
+        z = block_sum(weight * np.cos(phi)[None, :] * sin_t)
+        return np.stack([x, y, z], axis=-1).reshape(-1, 3)
+
+    flux = (pixels * omega[:, None, None]).reshape(rows, block, cols, block, -1).sum(axis=(1, 3)).reshape(rows * cols, -1)
+    luminance = np.maximum(pixels[..., :3] @ LUMINANCE, 0.0) * omega[:, None]
+    return flux, direction_sums(luminance), direction_sums(np.broadcast_to(omega[:, None], (height, width)))
 
 
 def separate_bright(env):
@@ -167,7 +212,9 @@ def separate_bright(env):
     luminance = values[:, :3] @ LUMINANCE
     mean = float(omega @ luminance / omega.sum())
     # 1. the threshold: 10x the mean, raised until the texels above it cover <= 0.5% of the sphere
-    order = np.argsort(luminance)[::-1]
+    enough = min(luminance.size, int(np.ceil(BRIGHT_SOLID_ANGLE * 4.0 * np.pi / omega.min())) + 1)
+    candidates = np.argpartition(luminance, luminance.size - enough)[luminance.size - enough :]
+    order = candidates[np.argsort(luminance[candidates])[::-1]]  # the brightest, enough to cover 0.5%
     covered = np.cumsum(omega[order])
     limit_index = int(np.searchsorted(covered, BRIGHT_SOLID_ANGLE * 4.0 * np.pi))
     threshold = max(BRIGHT_OVER_MEAN * mean, float(luminance[order[min(limit_index, order.size - 1)]]))
@@ -186,7 +233,10 @@ def flux_concentration(env, share=0.001):
     """Share of the luminance flux held by the brightest ``share`` of the sphere's solid angle."""
     _, omega, values = env.texels(0)
     luminance = values[:, :3].astype(np.float64) @ LUMINANCE
-    order = np.argsort(luminance)[::-1]
+    # the brightest texels covering `share` are among the brightest (share / min texel share) texels
+    enough = min(luminance.size, int(np.ceil(share * 4.0 * np.pi / omega.min())) + 1)
+    candidates = np.argpartition(luminance, luminance.size - enough)[luminance.size - enough :]
+    order = candidates[np.argsort(luminance[candidates])[::-1]]
     covered = np.cumsum(omega[order])
     top = order[: int(np.searchsorted(covered, share * 4.0 * np.pi)) + 1]
     total = omega @ luminance

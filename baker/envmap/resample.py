@@ -13,6 +13,7 @@ samples a finer source, and faces and the equirect wrap see the same source at t
 """
 
 import math
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
@@ -25,18 +26,19 @@ class EquirectMap:
     """Latitude-longitude radiance with a solid-angle-weighted mip pyramid.
 
     pixels : (H, W, C) float, row 0 at the zenith (see projections). W = 2H is usual but not required.
+    pyramid : build the mip pyramid (False for a map only read with bilinear at level 0).
     """
 
     kind = "equirect"
 
-    def __init__(self, pixels):
+    def __init__(self, pixels, *, pyramid=True):
         pixels = np.asarray(pixels, dtype=np.float32)
         if pixels.ndim != 3:
             raise ValueError(f"equirect pixels must be (H, W, C), got shape {pixels.shape}")
         self.levels = [pixels]
         self._texels = {}
         self._rip = {}
-        while True:
+        while pyramid:
             height, width = self.levels[-1].shape[:2]
             if height % 2 or width % 2 or height < 2:
                 break
@@ -322,12 +324,13 @@ def _projection_dirs(projection, s, t_down, layer):
     raise ValueError(f"unknown projection {projection!r} (one of cube, equirect, sphere, paraboloid)")
 
 
-def resample(env, projection, height, width=None, *, supersample=3, layers=None):
+def resample(env, projection, height, width=None, *, supersample=3, layers=None, workers=2):
     """Area-weighted resampling of ``env`` onto a projection's texel grid.
 
     projection : 'cube' (6 layers, N x N), 'equirect' (1 layer, H x W), 'sphere' (1 layer, N x N),
         'paraboloid' (2 layers: front, back; N x N).
     supersample : ss, sub-texels per axis (1 = one bilinear sample at the texel centre).
+    workers : threads over row chunks (results do not depend on it).
     Returns (layers, H, W, C) float32; texels wholly outside a sphere/paraboloid disc are 0, rim
     texels average only their inside part.
     """
@@ -337,21 +340,31 @@ def resample(env, projection, height, width=None, *, supersample=3, layers=None)
     out = np.zeros((layers, height, width, env.channels), dtype=np.float32)
     rows_per_chunk = max(1, CHUNK // (width * supersample * supersample))
     texel_area = 1.0 / (height * width * supersample * supersample)  # (s, t) area of one sub-texel
-    for layer in range(layers):
-        for first in range(0, height, rows_per_chunk):
-            rows = np.arange(first, min(height, first + rows_per_chunk))
-            # 1. sub-texel directions and their solid angles
-            s, t = _grid_st(height, width, supersample, rows)
-            dirs, jacobian, valid = _projection_dirs(projection, s, t, layer)
-            omega = jacobian * texel_area * valid
-            # 2. read the source at the mip matching each sub-texel's solid angle
-            flat_dirs = dirs.reshape(-1, 3)
-            lod = 0.5 * np.log2(np.maximum(omega.ravel(), 1e-300) / env.texel_solid_angle(flat_dirs))
-            values = env.sample(flat_dirs, lod).reshape(s.shape + (env.channels,))
-            # 3. solid-angle-weighted average over each texel's sub-texels
-            weight = omega[..., None]
-            total = weight.sum(axis=2)
-            out[layer, rows] = ((values * weight).sum(axis=2) / np.maximum(total, 1e-300)).astype(np.float32)
+
+    def resample_rows(task):
+        layer, first = task
+        rows = np.arange(first, min(height, first + rows_per_chunk))
+        # 1. sub-texel directions and their solid angles
+        s, t = _grid_st(height, width, supersample, rows)
+        dirs, jacobian, valid = _projection_dirs(projection, s, t, layer)
+        omega = jacobian * texel_area * valid
+        # 2. read the source at the mip matching each sub-texel's solid angle
+        flat_dirs = dirs.reshape(-1, 3)
+        lod = 0.5 * np.log2(np.maximum(omega.ravel(), 1e-300) / env.texel_solid_angle(flat_dirs))
+        values = env.sample(flat_dirs, lod).reshape(s.shape + (env.channels,))
+        # 3. solid-angle-weighted average over each texel's sub-texels
+        weight = omega[..., None]
+        total = weight.sum(axis=2)
+        out[layer, rows] = ((values * weight).sum(axis=2) / np.maximum(total, 1e-300)).astype(np.float32)
+
+    # chunks write disjoint rows, so they run on two threads (numpy releases the GIL)
+    tasks = [(layer, first) for layer in range(layers) for first in range(0, height, rows_per_chunk)]
+    if workers > 1 and len(tasks) > 1:
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            list(pool.map(resample_rows, tasks))
+    else:
+        for task in tasks:
+            resample_rows(task)
     return out
 
 

@@ -21,9 +21,52 @@ P_lm comes from the standard stable recurrence in l (fully normalised; accurate 
 in float64), built in blocks of m so memory stays at blocks x L x H values.
 """
 
+import contextlib
+import ctypes
+import glob
+import os
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 
 M_BLOCK = 32  # orders m per Legendre block: memory ~ M_BLOCK * (L + 1) * H * 8 bytes
+
+
+def _openblas():
+    """numpy's bundled OpenBLAS as (set_num_threads, get_num_threads), or None if not found."""
+    folder = os.path.join(os.path.dirname(os.path.dirname(np.__file__)), "numpy.libs")
+    for path in glob.glob(os.path.join(folder, "libscipy_openblas*.so*")) + glob.glob(os.path.join(folder, "libopenblas*.so*")):
+        try:
+            library = ctypes.CDLL(path)  # already loaded by numpy: this returns the same handle
+        except OSError:
+            continue
+        for suffix in ("scipy_openblas_%s_num_threads64_", "openblas_%s_num_threads64_", "openblas_%s_num_threads"):
+            try:
+                return getattr(library, suffix % "set"), getattr(library, suffix % "get")
+            except AttributeError:
+                continue
+    return None
+
+
+@contextlib.contextmanager
+def single_threaded_blas():
+    """Run BLAS single-threaded inside the block (best effort; a no-op if numpy's OpenBLAS is not found).
+
+    The transform issues ~10^4 small products; OpenBLAS threads each of them, and on a 2-core machine
+    shared with other work that was measured 1.7x slower than one thread (bench/bench_envmap.py).
+    The blocks of m run on Python threads instead.
+    """
+    handles = _openblas()
+    if handles is None:
+        yield
+        return
+    set_threads, get_threads = handles
+    previous = get_threads()
+    set_threads(1)
+    try:
+        yield
+    finally:
+        set_threads(previous)
 
 
 def legendre_coefficients(kernel, band_limit, *, theta_max=np.pi, panels=1024, order=8):
@@ -90,7 +133,7 @@ def _legendre_block(cos_theta, sin_theta, m_first, m_last, band_limit):
     return table
 
 
-def zonal_convolve(image, row_solid_angles, kernel_coefficients):
+def zonal_convolve(image, row_solid_angles, kernel_coefficients, *, workers=2):
     """Texel-sum convolution of an equirect image with several zonal kernels, each band-limited.
 
     image : (H, W, C) float, H even, rows at the texel centres theta_i = pi (i + 0.5)/H (symmetric
@@ -99,6 +142,7 @@ def zonal_convolve(image, row_solid_angles, kernel_coefficients):
         symmetric about the equator.
     kernel_coefficients : list of K arrays, (L_k + 1,) float each: k_l of each kernel
         (``legendre_coefficients``), cut at its own band limit L_k < W/2.
+    workers : threads for the blocks of orders m (the machine has 2 cores).
     Returns (K, H, W, C) float64: f_k(n_ik) = sum_j w_k,L_k(n_ik . l_j) L_j dw_j on the same grid.
 
     Rows come in mirror pairs (theta, pi - theta) and P_lm(-x) = (-1)^(l+m) P_lm(x), so the tables
@@ -132,7 +176,7 @@ def zonal_convolve(image, row_solid_angles, kernel_coefficients):
     groups = [(int(limit), np.nonzero(limits == limit)[0]) for limit in np.unique(limits)]
     stacked = {limit: np.stack([kernels[i] for i in members]) for limit, members in groups}
     # 2. per order m: analysis over northern rows, scale by k_l, synthesis back to rows
-    for m_first in range(0, band_limit + 1, M_BLOCK):
+    def transform_block(m_first):
         m_last = min(band_limit + 1, m_first + M_BLOCK)
         table = _legendre_block(cos_theta, sin_theta, m_first, m_last, band_limit)  # (nb, L + 1, H/2)
         for m in range(m_first, m_last):
@@ -158,6 +202,17 @@ def zonal_convolve(image, row_solid_angles, kernel_coefficients):
                 southern = (sum_even - sum_odd).reshape(len(members), columns, half).transpose(0, 2, 1)
                 synthesis[members, :half, m, :] = northern
                 synthesis[members, half:, m, :] = southern[:, ::-1]
+
+    # blocks of m are independent and write disjoint slices: run them on `workers` threads (numpy
+    # and BLAS release the GIL); the result does not depend on the order
+    blocks = list(range(0, band_limit + 1, M_BLOCK))
+    with single_threaded_blas():
+        if workers > 1 and len(blocks) > 1:
+            with ThreadPoolExecutor(max_workers=workers) as pool:
+                list(pool.map(transform_block, blocks))
+        else:
+            for m_first in blocks:
+                transform_block(m_first)
     # 3. back to the grid: f = G_0 + 2 Re sum_m G_m e^{i m phi}
     modes = synthesis[..., :channels] + 1j * synthesis[..., channels:]
     modes *= np.exp(1j * orders * phase0)[None, None, :, None]

@@ -117,7 +117,7 @@ def prefilter_spectral(env, roughness, sizes, *, progress=None):
     for count, (index, field) in enumerate(zip(convolved, fields)):
         radiance = (field[..., :3] / field[..., 3:]).astype(np.float32)
         dirs = proj.cube_texel_dirs(sizes[index]).reshape(-1, 3)
-        values = EquirectMap(radiance).sample_level(dirs, 0)
+        values = EquirectMap(radiance, pyramid=False).sample_level(dirs, 0)
         out[index] = values.reshape(6, sizes[index], sizes[index], 3)
         if progress:
             progress("specular", count + 1, len(convolved))
