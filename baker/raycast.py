@@ -63,8 +63,10 @@ class EmbreeCaster:
     vertices : (V, 3) float, faces : (F, 3) int.
     threads  : pool workers (default: one per core, os.cpu_count()).
     chunk    : rays per Embree call (results do not depend on it).
-    After each call, ``embree_seconds`` (summed over workers: time inside Embree calls) and
-    ``rays_cast`` accumulate; reset them with ``reset_counters()``.
+    After each call, ``embree_seconds`` (summed over workers: wall time inside Embree calls) and
+    ``rays_cast`` accumulate, and ``intersect_raw`` also adds the CPU time of its calls to
+    ``embree_cpu_seconds`` (thread CPU time: what the calls cost on a machine shared with other
+    jobs); reset them with ``reset_counters()``.
     """
 
     def __init__(self, vertices, faces, *, threads=None, chunk=DEFAULT_CHUNK):
@@ -88,8 +90,9 @@ class EmbreeCaster:
         self.reset_counters()
 
     def reset_counters(self):
-        """Zero ``embree_seconds`` and ``rays_cast``."""
+        """Zero ``embree_seconds``, ``embree_cpu_seconds`` and ``rays_cast``."""
         self.embree_seconds = 0.0
+        self.embree_cpu_seconds = 0.0
         self.rays_cast = 0
 
     def close(self):
@@ -125,15 +128,17 @@ class EmbreeCaster:
         face = np.empty(n, dtype=np.int32)
         b1 = np.empty(n, dtype=np.float32)
         b2 = np.empty(n, dtype=np.float32)
-        seconds = 0.0
+        seconds = cpu = 0.0
         for a in range(0, n, self.chunk):
             s = slice(a, min(a + self.chunk, n))
-            began = time.perf_counter()
+            began, began_cpu = time.perf_counter(), time.thread_time()
             result = self._scene.run(origins[s], directions[s], dists=tfar[s], output=1)
             seconds += time.perf_counter() - began
+            cpu += time.thread_time() - began_cpu
             face[s], b1[s], b2[s] = result["primID"], result["u"], result["v"]
         with self._lock:
             self.embree_seconds += seconds
+            self.embree_cpu_seconds += cpu
             self.rays_cast += n
         return face, tfar, b1, b2
 

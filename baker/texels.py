@@ -40,8 +40,9 @@ class SampleSpans:
     column  : (N,) int64, each sample's tile-local sample column (global gx = col0 * S + column).
     texel   : (N,) int64, each sample's texel in the tile, row-major (i * w + j).
     Samples are in the order of `TexelTile.covered_samples` (by face, then row, then column), so
-    anything summed per texel in this order does not depend on the tiling. Where UVs overlap (a
-    sample claimed twice goes to the lowest face), the tile's spans are single samples.
+    anything summed per texel in this order does not depend on the tiling. In a tile where UVs
+    overlap (a sample claimed twice goes to the lowest face) the spans are single samples, in
+    (row, column) order: again the same order for a texel whatever the tiling.
     """
 
     __slots__ = ("face", "row", "length", "column", "texel")
@@ -64,7 +65,7 @@ class TexelTile:
                 uncovered (computed on first use).
     """
 
-    def __init__(self, row0, col0, supersample, shape, coverage, claims, bary_maps, spans, index):
+    def __init__(self, row0, col0, supersample, shape, coverage, claims, bary_maps, spans):
         self.row0 = row0
         self.col0 = col0
         self.supersample = supersample
@@ -73,7 +74,7 @@ class TexelTile:
         self.claims = claims
         self._bary_maps = bary_maps
         self._spans = spans
-        self._index = index  # (N,) int64 into face.ravel(): texel * S*S + sub-sample
+        self._index = None  # (N,) int64 into face.ravel(): texel * S*S + sub-sample, on first use
         self._samples = None
         self._face = None
         self._bary = None
@@ -92,12 +93,20 @@ class TexelTile:
         """The covered samples as SampleSpans (the bakes' fast path)."""
         return self._spans
 
+    def _sample_index(self):
+        """(N,) int64 index of each covered sample into face.ravel() (texel * S*S + sub-sample)."""
+        if self._index is None:
+            sp, s = self._spans, self.supersample
+            sub_row = np.repeat((sp.row - self.row0 * s) % s, sp.length)
+            self._index = sp.texel * (s * s) + sub_row * s + sp.column % s
+        return self._index
+
     @property
     def face(self):
         if self._face is None:
             h, w = self._shape
             face = np.full(h * w * self.supersample ** 2, -1, dtype=np.int32)
-            face[self._index] = np.repeat(self._spans.face, self._spans.length)
+            face[self._sample_index()] = np.repeat(self._spans.face, self._spans.length)
             self._face = face.reshape(h, w, -1)
         return self._face
 
@@ -116,7 +125,8 @@ class TexelTile:
 
     def covered_samples(self):
         """The covered sub-samples as flat arrays, in a deterministic order that does not depend on
-        the tiling (by face, then row, then column: spatially coherent for ray casting).
+        the tiling (by face, then row, then column: spatially coherent for ray casting; by row,
+        then column in a tile with overlapping UVs).
 
         Returns index (N,) int64 into face.ravel() (texel = index // (S*S) in row-major tile order,
         sub-sample = index % (S*S)), face (N,) int64, px, py (N,) float64 sample pixel coordinates.
@@ -126,7 +136,7 @@ class TexelTile:
             face = np.repeat(sp.face, sp.length)
             px = (self.col0 * s + sp.column + 0.5) / s
             py = np.repeat((sp.row + 0.5) / s, sp.length)
-            self._samples = (self._index, face, px, py)
+            self._samples = (self._sample_index(), face, px, py)
         return self._samples
 
     @property
@@ -278,43 +288,40 @@ def _row_spans(table, gy0, gx0, nsy, nsx):
 
 def _rasterize_tile(row0, col0, h, w, s, table):
     """Rasterise the faces overlapping one tile. Returns a TexelTile (see rasterize_uv)."""
-    nsx, nsy, s2 = w * s, h * s, s * s
+    nsx, nsy = w * s, h * s
     row, lo, hi, face = _row_spans(table, row0 * s, col0 * s, nsy, nsx)
 
-    # 1. expand the spans into samples (in face order: spatially coherent); per sample only the
-    #    column and the texel, per span the rest (the sample's texel row and sub-row)
+    # 1. expand the spans into samples (in face order: spatially coherent); per sample only its
+    #    column, its slot in the tile's sample grid and its texel, per span the rest
     length = hi - lo + 1
     start = np.cumsum(length) - length
     column = np.arange(int(length.sum())) + np.repeat(lo - start, length)
-    texel_row, sub_row = np.divmod(row, s)
-    texel_col = column // s if s > 1 else column
-    texel = np.repeat(texel_row * w, length) + texel_col
-    index = texel if s == 1 else texel * s2 + (np.repeat(sub_row * s, length) + (column - texel_col * s))
+    slot = np.repeat(row * nsx, length) + column
 
     # 2. claims per sample; a sample claimed by several faces takes the lowest face index, and
-    #    the tile's samples become single-sample spans in index order
-    claims = np.bincount(index, minlength=h * w * s2)
-    if len(index) and claims.max() >= 2:
-        best = np.full(h * w * s2, np.iinfo(np.int32).max, dtype=np.int32)
-        np.minimum.at(best, index, np.repeat(face, length).astype(np.int32))
-        index = np.flatnonzero(claims > 0)
-        face = best[index].astype(np.int64)
-        texel, k = np.divmod(index, s2)
-        ty, tx = np.divmod(texel, w)
-        by, bx = np.divmod(k, s)
-        row, column, length = ty * s + by, tx * s + bx, np.ones(len(index), np.int64)
-        tile_claims = claims.reshape(h, w, s2).max(axis=2).astype(np.int16)
-    else:
-        tile_claims = None
+    #    the tile's samples become single-sample spans in sample-grid order
+    claims = np.bincount(slot, minlength=nsx * nsy)
+    overlap = len(slot) and claims.max() >= 2
+    if overlap:
+        best = np.full(nsx * nsy, np.iinfo(np.int32).max, dtype=np.int32)
+        np.minimum.at(best, slot, np.repeat(face, length).astype(np.int32))
+        slot = np.flatnonzero(claims > 0)
+        face = best[slot].astype(np.int64)
+        row, column = np.divmod(slot, nsx)
+        length = np.ones(len(slot), np.int64)
+    texel_col = column // s if s > 1 else column
+    texel = np.repeat(row // s * w, length) + texel_col
 
     # 3. per texel: coverage and overlap
     count = np.bincount(texel, minlength=h * w).reshape(h, w)
-    coverage = count.astype(np.float32) / s2
-    if tile_claims is None:
+    coverage = count.astype(np.float32) / (s * s)
+    if overlap:
+        tile_claims = claims.reshape(h, s, w, s).max(axis=(1, 3)).astype(np.int16)
+    else:
         tile_claims = (count > 0).astype(np.int16)
     spans = SampleSpans(face=face, row=row + row0 * s, length=length, column=column, texel=texel)
     return TexelTile(row0=row0, col0=col0, supersample=s, shape=(h, w), coverage=coverage,
-                     claims=tile_claims, bary_maps=table["bary"], spans=spans, index=index)
+                     claims=tile_claims, bary_maps=table["bary"], spans=spans)
 
 
 def tile_grid(height, width, tile):
@@ -538,14 +545,35 @@ class Dilation:
         if image.shape[:2] != self.shape:
             raise ValueError(f"Dilation.apply: image {image.shape} does not match the masks {self.shape}")
         out = np.array(image, copy=True, order="C") if out is None else out
-        dst, src = self.sources()
-        if len(dst):
-            h, w = self.shape
-            c = int(np.prod(out.shape[2:], dtype=np.int64))
-            # each texel's C values as one item: one gather and one scatter per texel
-            texels = out.reshape(h * w, c).view(np.dtype((np.void, c * out.itemsize))).reshape(-1)
-            texels[dst] = texels[src]
+        copy_texels(out, *self.sources())
         return out
+
+
+def copy_texels(image, dst, src):
+    """In place: texel dst[k] of image (H, W) or (H, W, C), C-contiguous, takes texel src[k]'s
+    value (flat row-major texel indices; no dst may be a src)."""
+    if len(dst):
+        h, w = image.shape[:2]
+        c = int(np.prod(image.shape[2:], dtype=np.int64))
+        # each texel's C values as one item: one gather and one scatter per texel
+        texels = image.reshape(h * w, c).view(np.dtype((np.void, c * image.itemsize))).reshape(-1)
+        texels[dst] = texels[src]
+
+
+def padding_sources(covered, rows, pixels):
+    """The padding copies (`Dilation(covered).grow(pixels)`) of one band of rows only, computed on
+    the rows within `pixels` of the band: everything a band texel's ring and source depend on lies
+    within Chebyshev distance `pixels` of it, so the result is exactly the whole map's, and bands
+    can be computed as soon as their rows' coverage is known (in parallel with the bake).
+
+    covered : (H, W) bool (only rows rows.start - pixels : rows.stop + pixels are read);
+    rows : slice of the band. Returns dst, src (G,) int64 flat texel indices of the whole map.
+    """
+    h, w = covered.shape
+    lo, hi = max(0, rows.start - pixels), min(h, rows.stop + pixels)
+    dst, src = Dilation(covered[lo:hi]).grow(pixels).sources()
+    keep = (dst >= (rows.start - lo) * w) & (dst < (rows.stop - lo) * w)
+    return dst[keep] + lo * w, src[keep] + lo * w
 
 
 def dilate(image, covered, *, pixels=16, within=None):

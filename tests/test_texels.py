@@ -198,3 +198,88 @@ def test_covered_samples_match_the_dense_arrays():
         assert np.array_equal(face, flat[index])
         xy = tile.sample_pixels().reshape(-1, 2)[index]
         assert np.array_equal(px, xy[:, 0]) and np.array_equal(py, xy[:, 1])
+
+
+def reference_rings(covered, pixels, within=None):
+    """Brute-force padding (a loop over texels, for tests): returns source (H, W) int, -1 = unfilled,
+    the flat index of the covered texel whose value each texel carries."""
+    h, w = covered.shape
+    source = np.where(covered, np.arange(h * w).reshape(h, w), -1)
+    allowed = np.ones((h, w), bool) if within is None else within
+    for _ in range(pixels):
+        ring = []
+        for r in range(h):
+            for c in range(w):
+                if source[r, c] >= 0 or not allowed[r, c]:
+                    continue
+                for dr, dc in [(-1, 0), (0, -1), (0, 1), (1, 0), (-1, -1), (-1, 1), (1, -1), (1, 1)]:
+                    rr, cc = r + dr, c + dc
+                    if 0 <= rr < h and 0 <= cc < w and source[rr, cc] >= 0:
+                        ring.append((r, c, source[rr, cc]))
+                        break
+        if not ring:
+            break
+        for r, c, src in ring:
+            source[r, c] = src
+    return source
+
+
+def dilation_source_map(dilation, shape):
+    source = np.where(dilation.filled, -2, -1)
+    dst, src = dilation.sources()
+    source.reshape(-1)[dst] = src
+    covered = source == -2
+    source[covered] = np.flatnonzero(covered.reshape(-1))
+    return source
+
+
+def test_dilation_bit_rows_and_sparse_front_match_brute_force():
+    """Both ways of growing rings (bit rows for `pixels`, a sparse front for None) give the
+    brute-force rule's source for every texel, on random masks and shapes round word sizes."""
+    from baker.texels import Dilation
+
+    rng = np.random.default_rng(11)
+    for h, w in [(9, 7), (20, 62), (17, 63), (13, 64), (31, 65), (5, 130)]:
+        covered = rng.random((h, w)) < 0.08
+        within = rng.random((h, w)) < 0.85
+        for pixels in (1, 3, 9):
+            got = dilation_source_map(Dilation(covered).grow(pixels), (h, w))
+            assert np.array_equal(got, reference_rings(covered, pixels)), (h, w, pixels)
+        got = dilation_source_map(Dilation(covered).grow(None, within=within), (h, w))
+        assert np.array_equal(got, reference_rings(covered, h + w, within)), (h, w)
+        # chained grows: the second starts from everything the first filled
+        chained = Dilation(covered).grow(None, within=within).grow(2)
+        first = reference_rings(covered, h + w, within)
+        expected = reference_rings(first >= 0, 2)
+        expected = np.where(expected >= 0, first.reshape(-1)[np.maximum(expected, 0)], -1)
+        expected[first >= 0] = first[first >= 0]
+        assert np.array_equal(dilation_source_map(chained, (h, w)), expected), (h, w)
+
+
+def test_padding_bands_give_the_whole_maps_copies():
+    from baker.texels import Dilation, padding_sources
+
+    rng = np.random.default_rng(3)
+    covered = rng.random((70, 45)) < 0.01
+    covered[30:40, 10:30] = True
+    dst, src = Dilation(covered).grow(5).sources()
+    whole = sorted(zip(dst.tolist(), src.tolist()))
+    for band in (1, 7, 16, 70):
+        parts = [padding_sources(covered, slice(r, min(r + band, 70)), 5) for r in range(0, 70, band)]
+        banded = sorted(zip(np.concatenate([p[0] for p in parts]).tolist(),
+                            np.concatenate([p[1] for p in parts]).tolist()))
+        assert banded == whole, band
+
+
+def test_one_dilation_pads_several_images():
+    from baker.texels import Dilation
+
+    rng = np.random.default_rng(4)
+    covered = rng.random((40, 50)) < 0.05
+    a = rng.random((40, 50, 3)).astype(np.float32)
+    b = rng.random((40, 50))
+    d = Dilation(covered).grow(4)
+    assert np.array_equal(d.apply(a), dilate(a, covered, pixels=4)[0])
+    assert np.array_equal(d.apply(b), dilate(b, covered, pixels=4)[0])
+    out = a.copy()
+    assert d.apply(out, out=out) is out and np.array_equal(out, d.apply(a))

@@ -59,7 +59,7 @@ import numpy as np
 
 from baker.conventions import encode_normals
 from baker.raycast import EmbreeCaster
-from baker.texels import Dilation, UVRasterizer, tile_grid
+from baker.texels import Dilation, UVRasterizer, copy_texels, padding_sources, tile_grid
 
 SPACES = ("tangent", "object")
 CONVENTIONS = ("opengl", "directx")
@@ -175,14 +175,43 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
         window = (slice(row0, row0 + h), slice(col0, col0 + w))
         count[window], coverage[window], claims[window] = result["count"], result["coverage"], result["claims"]
         for key, image in out.items():
-            if image is not None:
-                image[window] = result[key]
+            if image is not None:  # planar (C, h*w) tile results into interleaved images
+                planes = result[key].reshape(-1, h, w)
+                if image.ndim == 2:
+                    image[window] = planes[0]
+                else:
+                    for c in range(len(planes)):
+                        image[window + (c,)] = planes[c]
         for key in totals:
             totals[key] += result[key]
 
+    # padding depends on the coverage only: each band of rows (one tile row) is padded as soon
+    # as the rows within `padding` of it are stored, in the workers between tiles
+    pad = int(padding)
+    bands = [slice(r, min(r + tile, height)) for r in range(0, height, tile)] if pad else []
+    tiles_per_row = -(-width // tile)
+    band_maps = []
+    progress_rows = dict(next_band=0, stored=0)
+
+    def ready_bands():
+        known = min(height, progress_rows["stored"] // tiles_per_row * tile)  # rows fully stored
+        while progress_rows["next_band"] < len(bands):
+            band = bands[progress_rows["next_band"]]
+            if band.stop + pad > known and known < height:
+                return
+            progress_rows["next_band"] += 1
+            yield band
+
+    def store_and_pad(result, pool=None):
+        store(result)
+        progress_rows["stored"] += 1
+        for band in ready_bands():
+            job = (_padding_sources_of_coverage, coverage, band, pad)
+            band_maps.append(job[0](*job[1:]) if pool is None else pool.submit(*job))
+
     if threads == 1:
         for k, t in enumerate(tiles):
-            store(_project_tile(t, context))
+            store_and_pad(_project_tile(t, context))
             if progress:
                 progress(k + 1, len(tiles))
     else:
@@ -192,26 +221,31 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
             for k, t in enumerate(tiles):
                 pending.append(pool.submit(_project_tile, t, context))
                 if len(pending) > 2 * threads:
-                    store(pending.pop(0).result())
+                    store_and_pad(pending.pop(0).result(), pool)
                     if progress:
                         progress(k + 1 - len(pending), len(tiles))
             for f in pending:
-                store(f.result())
+                store_and_pad(f.result(), pool)
+            band_maps = [f.result() for f in band_maps]
             if progress:
                 progress(len(tiles), len(tiles))
 
-    # 3. misses: fill from neighbours inside the islands; then pad outside them (one map of
-    #    copies for the normal and distance maps; the tiles already wrote the background values)
+    # 3. misses: fill from neighbours inside the islands, then the padding copies (their sources
+    #    are covered texels, whose values are final once filled). Only if some island had no hit
+    #    at all does the padding have to start from the filled texels instead of the covered ones.
     finish_began = time.perf_counter()
     covered = coverage > 0
     valid = count > 0
-    dilation = Dilation(valid).grow(None, within=covered)
-    unfilled = int(np.count_nonzero(covered & ~dilation.filled))
-    if padding:
-        dilation.grow(int(padding))
+    fill = Dilation(valid).grow(None, within=covered)
+    unfilled = int(np.count_nonzero(covered & ~fill.filled))
+    if pad and unfilled:
+        copies = [fill.grow(pad).sources()]
+    else:
+        copies = [fill.sources()] + band_maps
     for key in ("normal", "distance"):
         if out[key] is not None:
-            dilation.apply(out[key], out=out[key])
+            for dst, src in copies:
+                copy_texels(out[key], dst, src)
 
     covered_texels = int(np.count_nonzero(covered))
     missed_texels = int(np.count_nonzero(covered & ~valid))
@@ -245,6 +279,14 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
     return dict(normal=out["normal"], distance=out["distance"], hit_position=out["hit_position"],
                 hit_normal=out["hit_normal"], hit_valid=valid if hits else None, covered=covered,
                 metrics=metrics)
+
+
+def _padding_sources_of_coverage(coverage, rows, pixels):
+    """Padding copies of one band of rows from the stored coverage (see texels.padding_sources)."""
+    lo, hi = max(0, rows.start - pixels), min(len(coverage), rows.stop + pixels)
+    dst, src = padding_sources(coverage[lo:hi] > 0, slice(rows.start - lo, rows.stop - lo), pixels)
+    offset = lo * coverage.shape[1]
+    return dst + offset, src + offset
 
 
 def _check_options(normal, distance, hits, high_normals, rule, cage_positions, supersample, padding,
@@ -380,7 +422,10 @@ def _project_tile(window, ctx):
     py = (spans.row + 0.5) / s  # (P,)
     base = (low["k0"][:, spans.face] + py * low["ky"][:, spans.face]).astype(F32)  # (C, P)
     attributes = np.repeat(base, spans.length, axis=1)  # (C, N)
-    attributes += px * np.repeat(low["kx"][:, spans.face], spans.length, axis=1)
+    slope = np.repeat(low["kx"][:, spans.face], spans.length, axis=1)
+    slope *= px
+    attributes += slope
+    del slope
     position = attributes[layout["position"]]
     normal = _normalize(attributes[layout["normal"]])  # unit n
 
@@ -434,45 +479,70 @@ def _project_tile(window, ctx):
 
 
 def _empty_tile(window, texels, ctx):
-    """A tile's result dict with the background values (no hits anywhere)."""
+    """A tile's result dict with the background values (no hits anywhere); images are planar,
+    (C, h*w) float32 (see _texel_means)."""
     _, _, h, w = window
     result = dict(window=window, coverage=texels.coverage, claims=texels.claims,
                   count=np.zeros((h, w), np.int32), sample_rays=len(texels.spans()), missed_rays=0,
                   texels_with_misses=0, tile_time_s=0.0)
     if ctx["space"]:
-        result["normal"] = np.broadcast_to(_background(ctx), (h, w, 3))
+        result["normal"] = np.broadcast_to(_encoding(ctx)[2][:, None], (3, h * w))
     if ctx["distance"]:
-        result["distance"] = np.zeros((h, w), F32)
+        result["distance"] = np.zeros((1, h * w), F32)
     if ctx["hits"]:
-        result["hit_position"] = np.zeros((h, w, 3), F32)
-        result["hit_normal"] = np.zeros((h, w, 3), F32)
+        result["hit_position"] = np.zeros((3, h * w), F32)
+        result["hit_normal"] = np.zeros((3, h * w), F32)
     return result
 
 
-def _background(ctx):
-    """Encoded colour of texels without a value: flat (0, 0, 1) in tangent space, 0 in object."""
+def _encoding(ctx):
+    """The normal map's encoding as per-channel affine maps, read off baker.conventions (the one
+    place it is written): colour_c = offset_c + scale_c n_c. Returns scale, offset (3,) float64 and
+    the background colour (3,) float32 of texels without a value (flat (0, 0, 1) in tangent
+    space, 0 in object space)."""
+    convention = ctx["convention"]
+    offset = encode_normals(np.zeros(3), convention=convention)
+    scale = np.diagonal(encode_normals(np.eye(3), convention=convention)) - offset
     flat = [0.0, 0.0, 1.0] if ctx["space"] == "tangent" else [0.0, 0.0, 0.0]
-    return encode_normals(np.array(flat), convention=ctx["convention"]).astype(F32)
+    return scale, offset, encode_normals(np.array(flat), convention=convention).astype(F32)
 
 
 def _texel_means(sums, counts, h, w, ctx):
-    """Per-texel results from the sums over hitting sub-samples: (h, w, ...) float32 images."""
+    """Per-texel results from the sums over hitting sub-samples, planar (C, h*w) float32 images
+    (contiguous channels: fast to fill and to scatter into), the background value where nothing hit.
+    sums : {name: (C, h*w) float64}; counts : (h*w,) int."""
+    hit = np.flatnonzero(counts)
+    k = counts[hit]
     out = {}
-    hit = counts > 0
-    if "normal" in sums:  # mean of unit vectors, renormalised, encoded; background where no hit
-        n = sums["normal"]
-        length = np.sqrt(np.sum(n * n, axis=0))
-        unit = np.where(hit & (length > 0), n / np.maximum(length, 1e-300), 0.0).T  # (h*w, 3)
-        encoded = encode_normals(unit, convention=ctx["convention"]).astype(F32)
-        encoded[~(hit & (length > 0))] = _background(ctx)
-        out["normal"] = encoded.reshape(h, w, 3)
+    if "normal" in sums:  # mean of unit vectors, renormalised, encoded
+        n = [np.take(c, hit) for c in sums["normal"]]
+        length = np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
+        inv = np.divide(1.0, length, out=np.zeros_like(length), where=length > 0)
+        flat = np.flatnonzero(length == 0)  # sums of unit vectors that cancel exactly: background
+        scale, offset, background = _encoding(ctx)
+        encoded = np.empty((3, h * w), F32)
+        for c in range(3):
+            value = n[c] * inv
+            value *= scale[c]
+            value += offset[c]
+            value[flat] = background[c]
+            encoded[c] = background[c]
+            encoded[c][hit] = value
+        out["normal"] = encoded
     if "distance" in sums:
-        out["distance"] = (sums["distance"][0] / np.maximum(counts, 1)).astype(F32).reshape(h, w)
+        distance = np.zeros((1, h * w), F32)
+        distance[0][hit] = sums["distance"][0][hit] / k
+        out["distance"] = distance
     if "hit_position" in sums:
-        out["hit_position"] = (sums["hit_position"] / np.maximum(counts, 1)).T.astype(F32).reshape(h, w, 3)
-        n = sums["hit_normal"]
-        length = np.sqrt(np.sum(n * n, axis=0))
-        out["hit_normal"] = (n / np.maximum(length, 1e-300)).T.astype(F32).reshape(h, w, 3)
+        position = np.zeros((3, h * w), F32)
+        for c in range(3):
+            position[c][hit] = sums["hit_position"][c][hit] / k
+        n = [np.take(c, hit) for c in sums["hit_normal"]]
+        inv = 1.0 / np.maximum(np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]), 1e-300)
+        normal = np.zeros((3, h * w), F32)
+        for c in range(3):
+            normal[c][hit] = n[c] * inv
+        out["hit_position"], out["hit_normal"] = position, normal
     return out
 
 
