@@ -95,11 +95,11 @@ def bench_hdri(name, texels, seed=0):
     times = []
     for _ in range(3):
         start = time.perf_counter()
-        base = resample(env, "cube", SIZE, supersample=2)
+        base = resample(env, "cube", SIZE)
         mips, info = spec.prefilter_specular(env, size=SIZE, mips=MIPS, base=base)
         times.append(time.perf_counter() - start)
     start = time.perf_counter()
-    resample(env, "cube", SIZE, supersample=2)
+    resample(env, "cube", SIZE)
     base_time = time.perf_counter() - start
     errors = errors_of(mips)
     results["spectral"] = {"time_s": float(np.median(times)), "times_s": times, "errors": errors, "extrapolated": False,

@@ -49,13 +49,25 @@ def test_every_projection_reproduces_a_smooth_sky():
         assert np.abs(image[inner] - smooth_radiance(dirs[inner])).max() < 5e-3
 
 
+def box_average_equirect(height, width, supersample=16):
+    """The exact solid-angle average of smooth_radiance over each equirect texel (16 x 16 sub-texels)."""
+    offsets = (np.arange(supersample) + 0.5) / supersample
+    u = (np.arange(width)[None, :, None] + offsets[None, None, :]) / width
+    v = (np.arange(height)[:, None, None] + offsets[None, None, :]) / height
+    dirs = proj.equirect_uv_to_dir(u[:, :, None, :], v[:, :, :, None])  # (H, W, ss_v, ss_u, 3)
+    weight = np.sin(np.pi * v)[:, :, :, None] * np.ones_like(u)[:, :, None, :]
+    values = smooth_radiance(dirs)
+    return (values * weight[..., None]).sum(axis=(2, 3)) / weight.sum(axis=(2, 3))[..., None]
+
+
 def test_equirect_cube_equirect_error_bound_on_a_smooth_sky():
-    """A band-limited sky survives equirect (512 x 256) -> cube (64) -> equirect (128 x 64): each step is a
-    box over its texel (+ the source's bilinear tent), which moves a smooth sky by O(texel^2) ~ 1e-3."""
+    """A band-limited sky survives equirect (512 x 256) -> cube (64) -> equirect (128 x 64), compared with
+    its exact average over each output texel: every step is a box over its texel (+ the source's
+    bilinear tent), which moves a smooth sky by O(texel^2) ~ 1e-3."""
     env = analytic_equirect(256)
     cube = CubeMap(resample(env, "cube", 64))
     back = resample(cube, "equirect", 64, 128)[0]
-    assert np.abs(back - smooth_radiance(proj.equirect_texel_dirs(64, 128))).max() < 5e-3
+    assert np.abs(back - box_average_equirect(64, 128)).max() < 2e-3
 
 
 @pytest.mark.parametrize("name", ["rooitou_park", "studio_small_03", "potsdamer_platz"])
@@ -79,7 +91,7 @@ def test_energy_source_cube_and_every_mip(rooitou):
     """int L dw: source vs the cube (area-weighted resample; sun-dominated, see TOLERANCES) and every
     level of the solid-angle-weighted pyramid (exact up to float32 rounding, 1e-6)."""
     source = energy(rooitou)
-    cube = CubeMap(resample(rooitou, "cube", 256, supersample=2))
+    cube = CubeMap(resample(rooitou, "cube", 256))
     assert np.abs(energy(cube) / source - 1).max() < TOLERANCES["resample_energy"]
     for level in range(1, len(cube.levels)):
         assert np.abs(energy(cube, level) / energy(cube) - 1).max() < 1e-6

@@ -24,7 +24,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from baker.envmap import brdf, budgets, irradiance, ktx2, specular
 from baker.envmap import projections as proj
-from baker.envmap.resample import CubeMap, EquirectMap, energy, reduce_cube, resample
+from baker.envmap.resample import CubeMap, EquirectMap, cube_energy, energy, reduce_cube, resample
 from baker.errors import ImageError
 from baker.io.images import EXTENSIONS, read_image, write_image
 
@@ -246,7 +246,8 @@ def _cube_pyramid(faces):
 
 
 def _energy_ratios(source_energy, cubes):
-    return [float((energy(CubeMap(level)) @ irradiance.LUMINANCE) / (source_energy @ irradiance.LUMINANCE)) for level in cubes]
+    """Luminance int L dw of each (6, N, N, 3) level over the source's."""
+    return [float((cube_energy(level) @ irradiance.LUMINANCE) / (source_energy @ irradiance.LUMINANCE)) for level in cubes]
 
 
 # ------------------------------------------------------------------------------------------- the job
@@ -292,7 +293,7 @@ def run_envmap_job(job: EnvmapJob, *, base_dir: Path, out_dir: Path, progress=No
 
     def radiance_cube(size):
         if size not in cubes:
-            cubes[size] = resample(env, "cube", size, supersample=2)
+            cubes[size] = resample(env, "cube", size)
         return cubes[size]
 
     default_size = env.pixels.shape[1] // 4 if env.kind == "equirect" else env.faces.shape[1]
@@ -318,9 +319,9 @@ def run_envmap_job(job: EnvmapJob, *, base_dir: Path, out_dir: Path, progress=No
         step(key)
         if key == "equirect":
             height = options.height or options.width // 2
-            images = resample(env, projection, height, options.width, supersample=2)
+            images = resample(env, projection, height, options.width)
         else:
-            images = resample(env, projection, options.size, supersample=2)
+            images = resample(env, projection, options.size)
         names = {"sphere": ["sphere"], "paraboloid": ["paraboloid_front", "paraboloid_back"], "equirect": ["equirect"]}[key]
         for name, image in zip(names, images):
             _write(out_dir, name, image, options.format, {**BASE_METADATA, "baker:content": "radiance", "baker:projection": name}, outputs, key)
@@ -405,10 +406,11 @@ def run_envmap_job(job: EnvmapJob, *, base_dir: Path, out_dir: Path, progress=No
             section["verify"] = verify_specular(env, mips, info["roughness"], count=options.verify_samples)
             section["verify"]["samples"] = options.verify_samples
             timed("specular_verify", verify_start)
-        for key, tail in zip((m for m, r in enumerate(info["roughness"]) if r > 0), info.get("kernel_tail", [])):
+        convolved = [m for m, r in enumerate(info["roughness"]) if r > 0]
+        for m, tail, band in zip(convolved, info.get("kernel_tail", []), info.get("band_limits", [])):
             if tail > 1e-5:
-                report["warnings"].append(f"specular mip {key}: roughness {info['roughness'][key]:.3f} is sharper than the source "
-                                          f"resolves (spectral tail {tail:.1e} at L = {info['band_limits'][0]})")
+                report["warnings"].append(f"specular mip {m}: roughness {info['roughness'][m]:.3f} is sharper than the source "
+                                          f"resolves (kernel spectral tail {tail:.1e} at band {band})")
         report["specular"] = section
 
     # 5. BRDF table

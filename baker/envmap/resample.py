@@ -6,8 +6,9 @@ the same flux, integral of L dw) and answer ``sample(dirs, lod)`` with trilinear
 has no seams: equirect columns wrap, cube faces are padded with their neighbours' edge texels.
 
 Resampling (``resample``) integrates the source over each output texel's footprint: the texel
-is split into ss x ss sub-texels, each weighted by its solid angle, and each sub-texel reads
-the source from the mip whose texel solid angle matches the sub-texel's. It is a box filter
+is split into ss x ss sub-texels (by default as many as make a sub-texel no wider than a source
+texel), each weighted by its solid angle, and each sub-texel reads the source from the mip whose
+texel matches the sub-texel. It is a box filter
 over the output texel convolved with the source's bilinear tent, so a coarse output never point-
 samples a finer source, and faces and the equirect wrap see the same source at their edges.
 """
@@ -112,18 +113,23 @@ class EquirectMap:
     def sample(self, dirs, lod=0.0):
         """Trilinear radiance with an anisotropic footprint: (R, C) float32.
 
-        lod : (R,) or scalar, in level-0 row spacings (log2). Towards the poles a row's texels narrow
-        to sin(theta) of their equator width, so reads there use columns averaged 2^k times,
-        k = round(log2((W / 2H) / sin theta)): the footprint stays square in angle along both axes.
+        lod : (R,) or scalar, log2 of the footprint's angular size a in level-0 row spacings (pi/H);
+        negative = finer than the rows. Rows are read at the mips around lod (>= 0). Columns narrow
+        to sin(theta) of their equator width towards the poles, so level k is read with its columns
+        averaged 2^d times, d = max(0, round(log2(a / column width at k))): the footprint stays
+        about a x a along both axes instead of point-sampling columns near the poles.
         """
         dirs = np.asarray(dirs, dtype=np.float64).reshape(-1, 3)
-        lod = np.clip(np.broadcast_to(np.asarray(lod, dtype=np.float64), dirs.shape[:1]), 0.0, len(self.levels) - 1)
-        height, width = self.levels[0].shape[:2]
-        sin_theta = np.sqrt(np.maximum(1.0 - dirs[:, 1] ** 2, 1e-300))
-        squeeze = np.maximum(np.rint(np.log2(width / (2.0 * height) / sin_theta)), 0).astype(np.int64)
+        raw = np.broadcast_to(np.asarray(lod, dtype=np.float64), dirs.shape[:1])
         top = len(self.levels) - 1
+        lod = np.clip(raw, 0.0, top)
+        height, width = self.levels[0].shape[:2]
         base = np.minimum(np.floor(lod).astype(np.int64), max(top - 1, 0))
         frac = (lod - base).astype(np.float32)[:, None] if top else np.zeros((dirs.shape[0], 1), np.float32)
+        # columns per footprint at the base level: a / (sin(theta) 2^k 2pi/W), a = 2^raw pi/H
+        sin_theta = np.sqrt(np.maximum(1.0 - dirs[:, 1] ** 2, 1e-300))
+        ratio = np.exp2(raw - base) * (width / (2.0 * height)) / sin_theta
+        squeeze = np.maximum(np.rint(np.log2(ratio)), 0).astype(np.int64)
         out = np.empty((dirs.shape[0], self.channels), dtype=np.float32)
         for level in range(int(base.min()), int(base.max()) + 1):
             on_level = base == level
@@ -135,7 +141,8 @@ class EquirectMap:
                 if top == 0 or not frac[sel].any():
                     out[sel] = lower
                     continue
-                upper = self.sample_level(dirs[sel], level + 1, min(int(k), self.max_squeeze(level + 1)))
+                # the next level's columns are twice as wide: one squeeze fewer
+                upper = self.sample_level(dirs[sel], level + 1, min(max(int(k) - 1, 0), self.max_squeeze(level + 1)))
                 out[sel] = lower + (upper - lower) * frac[sel]
         return out
 
@@ -324,12 +331,13 @@ def _projection_dirs(projection, s, t_down, layer):
     raise ValueError(f"unknown projection {projection!r} (one of cube, equirect, sphere, paraboloid)")
 
 
-def resample(env, projection, height, width=None, *, supersample=3, layers=None, workers=2):
+def resample(env, projection, height, width=None, *, supersample=None, layers=None, workers=2):
     """Area-weighted resampling of ``env`` onto a projection's texel grid.
 
     projection : 'cube' (6 layers, N x N), 'equirect' (1 layer, H x W), 'sphere' (1 layer, N x N),
         'paraboloid' (2 layers: front, back; N x N).
-    supersample : ss, sub-texels per axis (1 = one bilinear sample at the texel centre).
+    supersample : ss, sub-texels per axis (1 = one bilinear sample at the texel centre); None =
+        ``auto_supersample``: enough that sub-texels are no wider than the source's texels.
     workers : threads over row chunks (results do not depend on it).
     Returns (layers, H, W, C) float32; texels wholly outside a sphere/paraboloid disc are 0, rim
     texels average only their inside part.
@@ -337,6 +345,8 @@ def resample(env, projection, height, width=None, *, supersample=3, layers=None,
     width = height if width is None else width
     if layers is None:
         layers = {"cube": 6, "equirect": 1, "sphere": 1, "paraboloid": 2}[projection]
+    if supersample is None:
+        supersample = auto_supersample(env, projection, height, width)
     out = np.zeros((layers, height, width, env.channels), dtype=np.float32)
     rows_per_chunk = max(1, CHUNK // (width * supersample * supersample))
     texel_area = 1.0 / (height * width * supersample * supersample)  # (s, t) area of one sub-texel
@@ -368,12 +378,38 @@ def resample(env, projection, height, width=None, *, supersample=3, layers=None,
     return out
 
 
-def resample_cube(env, size, *, supersample=3):
+MAX_SUPERSAMPLE = 8  # beyond this the matched mip (trilinear) does the rest of the averaging
+
+
+def texel_angle(projection, height, width):
+    """The widest texel of a projection's grid, in radians (its largest side, roughly)."""
+    if projection == "cube":
+        return 2.0 / height  # face centre
+    if projection == "equirect":
+        return max(math.pi / height, 2.0 * math.pi / width)
+    return 4.0 / height  # sphere map everywhere, paraboloid at its centre: 16 sr per unit (s, t) area
+
+
+def auto_supersample(env, projection, height, width):
+    """Sub-texels per axis so each sub-texel is no wider than a source texel (2..MAX_SUPERSAMPLE).
+
+    Then the source is read at its own resolution (lod <= 0) with sub-texels no further apart than
+    its texels, so the bilinear tents of every source texel sum to its full weight: measured, an
+    unclipped sun's flux moves by <= 0.5%, against -1.9% with 2 x 2 sub-texels at 2.6x downsampling.
+    The total work stays about one read per source texel for any output size.
+    """
+    # a cube's texels shrink from 2/N rad at a face centre to ~1/3 of that (radially) at its corners;
+    # sizing by half the centre texel keeps an unclipped sun's flux within 0.5% (measured, rooitou_park)
+    source = math.pi / env.pixels.shape[0] if env.kind == "equirect" else 1.0 / env.faces.shape[1]
+    return int(min(MAX_SUPERSAMPLE, max(2, math.ceil(texel_angle(projection, height, width) / source - 1e-9))))
+
+
+def resample_cube(env, size, *, supersample=None):
     """(6, N, N, C) float32 cube faces from any environment."""
     return resample(env, "cube", size, supersample=supersample)
 
 
-def resample_equirect(env, height, width=None, *, supersample=3):
+def resample_equirect(env, height, width=None, *, supersample=None):
     """(H, W, C) float32 equirect image from any environment (W defaults to 2H)."""
     return resample(env, "equirect", height, 2 * height if width is None else width, supersample=supersample)[0]
 
@@ -382,3 +418,9 @@ def energy(env, level=0):
     """Integral of L dw over the sphere, per channel: (C,) float64."""
     _, omega, values = env.texels(level)
     return omega @ values.astype(np.float64)
+
+
+def cube_energy(faces):
+    """Integral of L dw of bare (6, N, N, C) faces (no pyramid built): (C,) float64."""
+    omega = proj.cube_texel_solid_angles(faces.shape[1])
+    return np.einsum("fijc,ij->c", np.asarray(faces, dtype=np.float64), omega)

@@ -30,7 +30,7 @@ import numpy as np
 from baker.envmap import projections as proj
 from baker.envmap import sht
 from baker.envmap.brdf import ggx_d, hammersley, sample_ggx_half
-from baker.envmap.resample import CubeMap, EquirectMap, resample_equirect
+from baker.envmap.resample import CubeMap, EquirectMap, resample, resample_equirect
 
 BAND_PER_ALPHA = 7.5  # L >= 7.5/alpha puts the GGX peak's spectral tail below ~1e-6 of k_0 (measured)
 MIN_BAND = 160  # the horizon cut max(c, 0) needs L ~ 160 for < 0.03% mean error at r >= 0.375 (measured)
@@ -81,7 +81,7 @@ def _spectral_source(env, band_needed):
     """
     if env.kind == "cube":
         size = env.faces.shape[1]
-        env = EquirectMap(resample_equirect(env, 2 * size, 4 * size, supersample=2))
+        env = EquirectMap(resample_equirect(env, 2 * size, 4 * size))
     level = 0
     while level + 1 < len(env.levels) and env.levels[level + 1].shape[1] // 2 - 1 >= band_needed:
         level += 1
@@ -290,9 +290,7 @@ def prefilter_specular(env, *, size=256, mips=None, mapping="linear", method="sp
     roughness = mip_roughness(mips, mapping)
     sizes = [max(1, size >> m) for m in range(mips)]
     if base is None:
-        from baker.envmap.resample import resample_cube
-
-        base = resample_cube(env, size)
+        base = resample(env, "cube", size)
     info = {"method": method, "roughness": [float(r) for r in roughness], "sizes": sizes, "mapping": mapping}
     if method == "spectral":
         out, extra = prefilter_spectral(env, roughness, sizes, progress=progress)
