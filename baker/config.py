@@ -126,11 +126,45 @@ class NormalMap(Strict):
         return self
 
 
+class HeightMap(Strict):
+    """Signed distance low -> high along the low-poly's normal (positive outward), normalised to
+    [0, 1]: height.png/.exr, with the range (mesh units) in the file's metadata and the report."""
+
+    format: Literal["png16", "exr"] = Field("png16", description="png16: 16-bit grey; exr: half float.")
+    range: tuple[float, float] | None = Field(
+        None, description="[lo, hi] in mesh units mapped to [0, 1] (shared by a set of assets); default = the map's own min and max. Values outside are clipped and counted.")
+
+    @field_validator("range")
+    @classmethod
+    def _ordered(cls, value):
+        if value is not None and not value[0] < value[1]:
+            raise ValueError(f"{list(value)}: lo must be below hi")
+        return value
+
+
+class DisplacementMap(Strict):
+    """The same signed distance in mesh units, unnormalised: displacement.exr (float32)."""
+
+
+class AOMap(Strict):
+    """Ambient occlusion of the high-poly (the low-poly itself without a high) at each texel: ao.png,
+    1 = unoccluded; the GLB's occlusionTexture."""
+
+    samples: int = Field(64, ge=1, le=65536, description="Cosine-weighted hemisphere rays per texel.")
+    distance: Distance = Field("10%", description="Longest occlusion ray: mesh units, or % of the high-poly's diagonal.")
+    method: Literal["sobol", "r2", "jittered", "random"] = Field(
+        "sobol", description="Sample pattern: sobol (Owen-scrambled, default), r2 lattice, jittered grid, random.")
+    format: Literal["png8", "png16"] = Field("png8", description="8- or 16-bit grey, linear.")
+
+
 class BakeMaps(Strict):
     """Maps to bake; a key given with no value (``normal:``) bakes that map with its defaults.
     Empty = UVs, tangents and the GLB only."""
 
     normal: NormalMap | None = None
+    height: HeightMap | None = None
+    displacement: DisplacementMap | None = None
+    ao: AOMap | None = None
 
     @model_validator(mode="before")
     @classmethod

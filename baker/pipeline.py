@@ -139,14 +139,25 @@ def _run_bake(job: BakeJob, inputs, out_dir, run: JobRun):
 
     low_arrays = dict(positions=positions, faces=faces, normals=normals, uv=uv, tangents=frames)
     textures = {}
-    if job.maps.normal is not None:
-        cage = _load_cage(inputs["cage"], low, layout.vertex_map[vertex_map]) if "cage" in inputs else None
+    maps = job.maps
+    if any((maps.normal, maps.height, maps.displacement, maps.ao)):
+        from baker.raycast import EmbreeCaster
+
         target = high if high is not None else low
-        diagonal = target.diagonal
-        front, back = (resolve_distance(d, diagonal) for d in (job.ray.front, job.ray.back))
+        front, back = (resolve_distance(d, target.diagonal) for d in (job.ray.front, job.ray.back))
         run.counts.update(ray_front=front, ray_back=back)
-        with run.stage("normal"):
-            textures.update(_bake_normal(job, low_arrays, target, cage, front, back, out_dir, run))
+        caster = EmbreeCaster(target.positions, target.faces)
+        try:
+            if maps.normal or maps.height or maps.displacement:
+                cage = _load_cage(inputs["cage"], low, layout.vertex_map[vertex_map]) if "cage" in inputs else None
+                with run.stage("project"):
+                    textures.update(_bake_projection(job, low_arrays, target, cage, front, back, caster, out_dir, run))
+            if maps.ao:
+                with run.stage("ao"):
+                    textures.update(_bake_ao(job, low_arrays, target if high is not None else None, front, back,
+                                             caster, out_dir, run))
+        finally:
+            caster.close()
 
     with run.stage("write_mesh"):
         write_glb(out_dir / "mesh.glb", **low_arrays, textures=textures, name=job.name)
@@ -185,29 +196,81 @@ def _load_cage(path, low, vertex_map):
     return cage.positions[vertex_map]
 
 
-def _bake_normal(job, low_arrays, high, cage, front, back, out_dir, run):
-    """Bake, encode and write the normal map; returns {glTF texture slot: file} for the GLB."""
-    from baker.bakes.normal import bake_normal_map
+def _bake_projection(job, low_arrays, high, cage, front, back, caster, out_dir, run):
+    """Normal, height and displacement maps from one set of projection rays; {glTF slot: file}."""
+    from baker.bakes.height import encode_height
+    from baker.bakes.normal import project
     from baker.io.images import EXTENSIONS, write_image
 
-    options = job.maps.normal
+    maps = job.maps
     width, height = job.width_height
-    image, covered, metrics = bake_normal_map(
-        low_arrays, {"positions": high.positions, "faces": high.faces}, height=height, width=width,
-        supersample=job.supersample, space=options.space, convention=options.convention, front=front, back=back,
-        cage_positions=cage, high_normals=options.high_normals, padding=job.padding,
-        rule=None if cage is not None else job.ray.rule,
-        progress=run.progress)
-    run.metrics["normal"] = metrics
+    normal = dict(space=maps.normal.space, convention=maps.normal.convention) if maps.normal else None
+    result = project(low_arrays, {"positions": high.positions, "faces": high.faces}, height=height, width=width,
+                     supersample=job.supersample, front=front, back=back, cage_positions=cage,
+                     rule=None if cage is not None else job.ray.rule,
+                     high_normals=maps.normal.high_normals if maps.normal else "smooth", padding=job.padding,
+                     normal=normal, distance=bool(maps.height or maps.displacement), caster=caster,
+                     progress=run.progress)
+    metrics = result["metrics"]
+    run.metrics["projection"] = metrics
     if metrics["miss_fraction"] > 0:
-        run.warn(f"normal map: {100 * metrics['miss_fraction']:.2f}% of projection rays missed the high-poly "
+        run.warn(f"projection: {100 * metrics['miss_fraction']:.2f}% of rays missed the high-poly "
                  f"({metrics['missed_texels']} texels filled from neighbours); raise ray.front/ray.back if this is large")
-    name = "normal" + EXTENSIONS[options.format]
-    write_image(out_dir / name, image, fmt=options.format, metadata={
-        "baker:map": "normal", "baker:space": options.space, "baker:convention": options.convention,
-        "baker:encoding": "rgb = (n + 1) / 2, linear", "baker:tangents": "mesh.glb TANGENT (MikkTSpace-compatible)"})
-    run.outputs["normal"] = name
-    return {"normalTexture": out_dir / name} if name.endswith(".png") else {}
+    textures = {}
+    if maps.normal:
+        name = "normal" + EXTENSIONS[maps.normal.format]
+        write_image(out_dir / name, result["normal"], fmt=maps.normal.format, metadata={
+            "baker:map": "normal", "baker:space": maps.normal.space, "baker:convention": maps.normal.convention,
+            "baker:encoding": "rgb = (n + 1) / 2, linear", "baker:tangents": "mesh.glb TANGENT (MikkTSpace-compatible)"})
+        run.outputs["normal"] = name
+        if name.endswith(".png"):
+            textures["normalTexture"] = out_dir / name
+    if maps.height:
+        pixels, (lo, hi), clipped = encode_height(result["distance"], result["covered"], range=maps.height.range)
+        name = "height" + EXTENSIONS[maps.height.format]
+        write_image(out_dir / name, pixels, fmt=maps.height.format, metadata={
+            "baker:map": "height", "baker:height_min": lo, "baker:height_max": hi,
+            "baker:encoding": "d = min + pixel * (max - min), mesh units, positive outward along the low-poly normal"})
+        run.outputs["height"] = name
+        run.metrics["height"] = {"min": lo, "max": hi, "clipped_texels": clipped}
+        if clipped:
+            run.warn(f"height: {clipped} covered texels fall outside maps.height.range {[lo, hi]} and were clipped")
+    if maps.displacement:
+        write_image(out_dir / "displacement.exr", result["distance"], fmt="exr32", metadata={
+            "baker:map": "displacement", "baker:units": "mesh units, positive outward along the low-poly normal"})
+        run.outputs["displacement"] = "displacement.exr"
+        covered = result["distance"][result["covered"]]
+        run.metrics["displacement"] = {"min": float(covered.min()), "max": float(covered.max())} if len(covered) else {}
+    return textures
+
+
+def _bake_ao(job, low_arrays, high, front, back, caster, out_dir, run):
+    """Ambient occlusion at each texel (on the high-poly where there is one); {glTF slot: file}."""
+    from baker.bakes.ao import bake_ao_map
+    from baker.io.images import EXTENSIONS, write_image
+
+    options = job.maps.ao
+    width, height = job.width_height
+    diagonal = float(np.linalg.norm(np.ptp(caster_positions(high, low_arrays), axis=0)))
+    distance = resolve_distance(options.distance, diagonal)
+    high_arrays = None if high is None else {"positions": high.positions, "faces": high.faces}
+    ao, covered, metrics = bake_ao_map(low_arrays, high_arrays, height=height, width=width, samples=options.samples,
+                                       distance=distance, seed=job.seed, padding=job.padding, method=options.method,
+                                       project=None if high is None else (front, back), caster=caster,
+                                       progress=run.progress)
+    run.metrics["ao"] = metrics
+    if metrics.get("missed_points"):
+        run.warn(f"ao: {metrics['missed_points']} texel points found no high-poly (filled from neighbours)")
+    name = "ao" + EXTENSIONS[options.format]
+    write_image(out_dir / name, ao, fmt=options.format, metadata={
+        "baker:map": "ao", "baker:samples": options.samples, "baker:distance": distance, "baker:method": options.method,
+        "baker:encoding": "1 = unoccluded, linear"})
+    run.outputs["ao"] = name
+    return {"occlusionTexture": out_dir / name}
+
+
+def caster_positions(high, low_arrays):
+    return high.positions if high is not None else low_arrays["positions"]
 
 
 def _unwrap(job, low, run):

@@ -279,7 +279,7 @@ def _verify_normal(job, base_dir, out_dir, report, result):
     if options.high_normals == "face":
         high = _faceted(high)
 
-    metrics = dict(report["metrics"]["normal"])  # bake-time: miss and overlap fractions
+    metrics = dict(report["metrics"]["projection"])  # bake-time: miss and overlap fractions
     rerender, views = rerender_normal_check(low, high, normal_map, space=space, convention=convention,
                                             max_gap=resolve_distance(job.verify.rerender_gap, high_mesh.diagonal),
                                             resolution=job.verify.rerender_resolution)
