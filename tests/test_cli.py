@@ -135,3 +135,32 @@ def test_validate_only_and_out(tmp_path):
 def test_version_and_help():
     assert baker("--version").stdout.startswith("baker ")
     assert "run" in baker("--help").stdout
+
+
+def test_all_maps_job_writes_consistent_outputs(tmp_path):
+    """normal + height + displacement + ao in one job: files, metadata, the GLB's textures agree."""
+    import pygltflib
+
+    from baker.io.images import read_image, read_metadata
+
+    high = SAMPLES / "bunny" / "stanford-bunny_full.obj"
+    path = config(tmp_path, [("bunny", SAMPLES / "bunny" / "bunny_low_1k_uv.obj",
+                              ["size: 128", f"high: {high}", "maps: {normal: {}, height: {}, displacement: {}, ao: {samples: 16}}"])])
+    result = baker("run", path, "--quiet")
+    assert result.returncode == 0, result.stderr
+    out = tmp_path / "out" / "bunny"
+    report = json.loads((out / "report.json").read_text())
+    assert report["outputs"] == {"normal": "normal.png", "height": "height.png", "displacement": "displacement.exr",
+                                 "ao": "ao.png", "mesh": "mesh.glb"}
+    # the height map decodes, through the range in its metadata, to the displacement map (16-bit steps)
+    meta = read_metadata(out / "height.png")
+    lo, hi = float(meta["baker:height_min"]), float(meta["baker:height_max"])
+    assert (lo, hi) == (report["metrics"]["height"]["min"], report["metrics"]["height"]["max"]) and lo < 0 < hi
+    decoded = lo + read_image(out / "height.png")[..., 0] * (hi - lo)
+    displacement = read_image(out / "displacement.exr")[..., 0]
+    inside = (displacement >= lo) & (displacement <= hi)
+    assert np.abs(decoded - displacement)[inside].max() <= (hi - lo) / 65535 + 1e-6
+    ao = read_image(out / "ao.png")
+    assert 0.0 <= ao.min() and ao.max() <= 1.0 and 0.5 < ao.mean() < 1.0  # a convex-ish bunny is mostly open
+    material = pygltflib.GLTF2().load(str(out / "mesh.glb")).materials[0]
+    assert material.normalTexture is not None and material.occlusionTexture is not None
