@@ -11,12 +11,17 @@ front + back), padding 16. Blender 5.2.4 Cycles on a 2-core machine like ours: 1
 for a normal pass the samples agree, so its geometry is 1 ray per texel). Its time covers scene
 sync, BVH build and rays; ours covers bake_normal_map with the BVH build inside it.
 
-Printed per row: wall time, rays cast (the 'nearest' rule casts 2 per sample), rays/s, the
-share of the wall time the workers spent inside Embree calls (summed worker time in Embree /
-(wall x workers)), the angular error against a 64-sample bake of the same size (mean and 99th
-percentile over covered texels), and ratios: against Blender's recorded time, and against a
-baseline measured in this run (the time the same number of rays takes in bare Embree calls from
-the same thread pool: 1.0 would mean the rest of the bake costs nothing).
+Printed per row: wall time, process CPU time (all threads; on a machine shared with other jobs
+the wall time stretches with the load, the CPU time much less), rays cast (the 'nearest' rule
+casts 2 per sample), rays/s, the share of the wall time the workers spent inside Embree calls
+(summed worker time in Embree / (wall x workers)) and the share of the CPU time spent there, the
+angular error against a 64-sample bake of the same size (mean and 99th percentile over covered
+texels), and ratios: against Blender's recorded time, and against a baseline measured in this run
+(the time the same number of rays takes in bare Embree calls from the same thread pool: 1.0 would
+mean the rest of the bake costs nothing; this is the Embree ceiling).
+--before REV bakes every row a second time with the package as it was at git revision REV (in a
+child process, same machine, same run), for a before/after table; --distance adds rows with the
+height/hit maps asked for too (project(distance=True, hits=True)).
 Peak memory at 4096^2 is measured in a child process (ru_maxrss, so it includes Python and the
 meshes) with the memory before the bake for comparison.
 The machine is shared with other jobs: the load average is printed with the figures.
@@ -100,12 +105,54 @@ def baseline_rays_per_s(low, high, threads):
     return len(origins) / (time.perf_counter() - began)
 
 
-def bake(low, high, size, samples, rule, threads):
+def bake(low, high, size, samples, rule, threads, extra=False):
+    """One timed bake: (image, covered, metrics + cpu_s). extra: also distances and hit maps."""
     from baker.bakes.normal import bake_normal_map
 
     s = int(round(np.sqrt(samples)))
-    return bake_normal_map(low, high, height=size, width=size, supersample=s, space="tangent",
-                           front=FRONT, back=BACK, padding=16, rule=rule, threads=threads)
+    began = time.process_time()
+    if extra:
+        from baker.bakes.normal import project
+
+        result = project(low, high, height=size, width=size, supersample=s, front=FRONT, back=BACK,
+                         padding=16, rule=rule, threads=threads, normal=dict(space="tangent"),
+                         distance=True, hits=True)
+        image, covered, metrics = result["normal"], result["covered"], result["metrics"]
+    else:
+        image, covered, metrics = bake_normal_map(low, high, height=size, width=size, supersample=s,
+                                                  space="tangent", front=FRONT, back=BACK, padding=16,
+                                                  rule=rule, threads=threads)
+    metrics["cpu_s"] = time.process_time() - began
+    return image, covered, metrics
+
+
+def before_tree(rev):
+    """The package at git revision rev, extracted into a temporary folder (returned)."""
+    import tempfile
+
+    root = Path(__file__).resolve().parents[1]
+    folder = Path(tempfile.mkdtemp(prefix=f"baker_{rev}_"))
+    archive = subprocess.run(["git", "-C", str(root), "archive", rev, "baker"], check=True,
+                             capture_output=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(folder)], input=archive, check=True)
+    return folder
+
+
+def before_bake(tree, size, samples, rule, threads):
+    """The same bake with the package in `tree`, in a child process: dict wall_s, cpu_s, embree
+    share and rays (the child's mesh loading is not timed)."""
+    code = (f"import sys; sys.path.insert(0, {str(tree)!r}); sys.path.insert(1, {str(Path(__file__).parent)!r}); "
+            f"import bench_normal as b, baker; assert baker.__file__.startswith({str(tree)!r}); "
+            f"b._before_main({size}, {samples}, {rule!r}, {threads})")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _before_main(size, samples, rule, threads):
+    low, high = load_pair()
+    _, _, m = bake(low, high, size, samples, rule, threads)
+    print(json.dumps(dict(wall_s=m["wall_s"], cpu_s=m["cpu_s"], rays=m["rays"],
+                          embree_share=m["embree_time_s"] / (m["wall_s"] * m["threads"]))))
 
 
 def angle_error(image, reference, covered):
@@ -163,6 +210,8 @@ def main(argv=None):
     parser.add_argument("--blender", default=os.environ.get("BPY_PYTHON"),
                         help="Blender's Python (bpy): bake the anchor in this run for same-load ratios")
     parser.add_argument("--blender-out", default="/tmp/baker_bench_blender")
+    parser.add_argument("--before", help="git revision: bake each row with the package as it was there too")
+    parser.add_argument("--distance", action="store_true", help="add rows with distances and hit maps too")
     args = parser.parse_args(argv)
     sizes = [1024] if args.quick else [int(x) for x in args.sizes.split(",")]
     samples = [int(x) for x in args.samples.split(",")]
@@ -173,6 +222,7 @@ def main(argv=None):
           f"front {FRONT}, back {BACK}; threads {args.threads}; load {os.getloadavg()[0]:.2f}")
     baseline = baseline_rays_per_s(low, high, args.threads)
     print(f"baseline (bare Embree, this run): {baseline / 1e6:.2f} M rays/s")
+    tree = before_tree(args.before) if args.before else None
 
     rows = []
     for size in sizes:
@@ -185,43 +235,54 @@ def main(argv=None):
             print(f"reference {size}^2 @ {args.reference_samples} samples ({rules[0]}): {ref_metrics['wall_s']:.1f} s")
         for rule in rules:
             for n in samples:
-                image, _, m = bake(low, high, size, n, rule, args.threads)
-                mean, p99 = angle_error(image, reference, covered) if args.reference_samples else (np.nan, np.nan)
-                if blender_map is not None and n == samples[-1]:
-                    from baker.texels import rasterize_uv
+                for extra in ([False, True] if args.distance else [False]):
+                    image, _, m = bake(low, high, size, n, rule, args.threads, extra=extra)
+                    mean, p99 = angle_error(image, reference, covered) if args.reference_samples else (np.nan, np.nan)
+                    if blender_map is not None and n == samples[-1] and not extra:
+                        from baker.texels import rasterize_uv
 
-                    cov = np.zeros((size, size), bool)
-                    for t in rasterize_uv(low["uv"], low["faces"], size, size, supersample=1, tile=512):
-                        cov[t.row0:t.row0 + t.shape[0], t.col0:t.col0 + t.shape[1]] = t.covered
-                    flips = {"as stored": blender_map, "rows flipped": blender_map[::-1]}
-                    name, other = min(flips.items(), key=lambda kv: angle_error(image, kv[1], cov)[0])
-                    b_mean, b_p99 = angle_error(image, other, cov)
-                    print(f"  vs Blender's map ({name}): mean {b_mean:.2f} deg, p99 {b_p99:.2f} deg on covered texels")
-                share = m["embree_time_s"] / (m["wall_s"] * m["threads"])
-                bare = m["rays"] / baseline
-                rows.append(dict(size=size, samples=n, rule=rule, wall_s=m["wall_s"], rays=m["rays"],
-                                 rays_per_s=m["rays"] / m["wall_s"], embree_share=share,
-                                 err_mean=mean, err_p99=p99, miss=m["miss_fraction"],
-                                 vs_blender=m["wall_s"] / BLENDER_S[size] if size in BLENDER_S else None,
-                                 vs_baseline=m["wall_s"] / bare, load=os.getloadavg()[0],
-                                 vs_blender_run=m["wall_s"] / blender_s if blender_s else None))
-                r = rows[-1]
-                print(f"  {size}^2 {n:>2} samples {rule:7s} {r['wall_s']:6.2f} s  {r['rays'] / 1e6:6.1f} M rays "
-                      f"{r['rays_per_s'] / 1e6:5.2f} M/s  embree {share * 100:4.0f}%  err {mean:.3f} / {p99:.2f} deg  "
-                      f"x{r['vs_blender'] or float('nan'):.2f} Blender recorded  "
-                      f"x{r['vs_blender_run'] or float('nan'):.2f} Blender this run  x{r['vs_baseline']:.2f} bare  "
-                      f"load {r['load']:.1f}",
-                      flush=True)
+                        cov = np.zeros((size, size), bool)
+                        for t in rasterize_uv(low["uv"], low["faces"], size, size, supersample=1, tile=512):
+                            cov[t.row0:t.row0 + t.shape[0], t.col0:t.col0 + t.shape[1]] = t.covered
+                        flips = {"as stored": blender_map, "rows flipped": blender_map[::-1]}
+                        name, other = min(flips.items(), key=lambda kv: angle_error(image, kv[1], cov)[0])
+                        b_mean, b_p99 = angle_error(image, other, cov)
+                        print(f"  vs Blender's map ({name}): mean {b_mean:.2f} deg, p99 {b_p99:.2f} deg on covered texels")
+                    share = m["embree_time_s"] / (m["wall_s"] * m["threads"])
+                    bare = m["rays"] / baseline
+                    before = before_bake(tree, size, n, rule, args.threads) if tree and not extra else None
+                    rows.append(dict(size=size, samples=n, rule=rule + (" +dist+hits" if extra else ""),
+                                     wall_s=m["wall_s"], cpu_s=m["cpu_s"], rays=m["rays"],
+                                     rays_per_s=m["rays"] / m["wall_s"], embree_share=share,
+                                     embree_cpu_share=m.get("embree_cpu_s", 0.0) / m["cpu_s"] if m["cpu_s"] else 0.0,
+                                     err_mean=mean, err_p99=p99, miss=m["miss_fraction"],
+                                     vs_blender=m["wall_s"] / BLENDER_S[size] if size in BLENDER_S else None,
+                                     vs_baseline=m["wall_s"] / bare, bare_s=bare, load=os.getloadavg()[0],
+                                     vs_blender_run=m["wall_s"] / blender_s if blender_s else None,
+                                     before=before))
+                    r = rows[-1]
+                    was = (f"  before: {before['wall_s']:.2f} s wall, {before['cpu_s']:.2f} s cpu, embree "
+                           f"{before['embree_share'] * 100:.0f}%" if before else "")
+                    print(f"  {size}^2 {n:>2} samples {r['rule']:18s} {r['wall_s']:6.2f} s  cpu {r['cpu_s']:6.2f} s  "
+                          f"{r['rays'] / 1e6:6.1f} M rays {r['rays_per_s'] / 1e6:5.2f} M/s  embree {share * 100:4.0f}% "
+                          f"(cpu {r['embree_cpu_share'] * 100:3.0f}%)  err {mean:.3f} / {p99:.2f} deg  "
+                          f"x{r['vs_blender'] or float('nan'):.2f} Blender recorded  "
+                          f"x{r['vs_blender_run'] or float('nan'):.2f} Blender this run  x{r['vs_baseline']:.2f} bare "
+                          f"({bare:.2f} s)  load {r['load']:.1f}{was}", flush=True)
 
-    print("\n| size | samples | rule | wall s | M rays | M rays/s | in Embree | err mean / p99 (deg, vs 64) "
-          "| / Blender recorded | / Blender this run | / bare-Embree time | load |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("\n| size | samples | rule | wall s | cpu s | M rays | M rays/s | in Embree (wall / cpu) "
+          "| err mean / p99 (deg, vs 64) | bare-Embree s (ceiling) | / bare | / Blender recorded "
+          "| / Blender this run | before: wall s / cpu s / in Embree | load |")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         blender = f"{r['vs_blender']:.2f}" if r["vs_blender"] is not None else "-"
         blender_run = f"{r['vs_blender_run']:.2f}" if r["vs_blender_run"] is not None else "-"
-        print(f"| {r['size']}² | {r['samples']} | {r['rule']} | {r['wall_s']:.2f} | {r['rays'] / 1e6:.1f} | "
-              f"{r['rays_per_s'] / 1e6:.2f} | {r['embree_share'] * 100:.0f}% | {r['err_mean']:.3f} / {r['err_p99']:.2f} | "
-              f"{blender} | {blender_run} | {r['vs_baseline']:.2f} | {r['load']:.1f} |")
+        b = r["before"]
+        before = f"{b['wall_s']:.2f} / {b['cpu_s']:.2f} / {b['embree_share'] * 100:.0f}%" if b else "-"
+        print(f"| {r['size']}² | {r['samples']} | {r['rule']} | {r['wall_s']:.2f} | {r['cpu_s']:.2f} | "
+              f"{r['rays'] / 1e6:.1f} | {r['rays_per_s'] / 1e6:.2f} | {r['embree_share'] * 100:.0f}% / "
+              f"{r['embree_cpu_share'] * 100:.0f}% | {r['err_mean']:.3f} / {r['err_p99']:.2f} | {r['bare_s']:.2f} | "
+              f"{r['vs_baseline']:.2f} | {blender} | {blender_run} | {before} | {r['load']:.1f} |")
 
     if args.peak_size and not args.quick:
         peak = peak_child(args.peak_size, 4, rules[0], args.threads)

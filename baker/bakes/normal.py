@@ -127,7 +127,7 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
                      texels_with_misses (covered texels where at least one sub-sample missed),
                      unfilled_texels (covered texels no fill reached: only when nothing hit in an
                      island), rays_per_s (rays / wall_s), embree_time_s (time inside Embree calls
-                     summed over workers), tile_time_s (time in tile workers, summed),
+                     summed over workers), embree_cpu_s (their CPU time), tile_time_s (time in tile workers, summed),
                      finish_time_s (fill, padding and outputs after the tiles), wall_s (including
                      the BVH build when no caster is given), threads, supersample, rule
                      ('nearest' | 'first' | 'cage'), and with distance: distance_min, distance_max
@@ -154,6 +154,7 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
     if caster is None:
         caster = EmbreeCaster(high_positions, high_faces, threads=threads)
     embree_before, rays_before = caster.embree_seconds, caster.rays_cast
+    embree_cpu_before = getattr(caster, "embree_cpu_seconds", 0.0)
     context = dict(raster=raster, low=low_table, caster=caster, rule=rule, front=float(front),
                    back=float(back), space=space, convention=convention, distance=bool(distance),
                    hits=bool(hits), high_normals=high_table, supersample=s)
@@ -263,6 +264,7 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
         texels_with_misses=totals["texels_with_misses"],
         unfilled_texels=unfilled,
         embree_time_s=float(caster.embree_seconds - embree_before),
+        embree_cpu_s=float(getattr(caster, "embree_cpu_seconds", 0.0) - embree_cpu_before),
         tile_time_s=totals["tile_time_s"],
         threads=threads,
         supersample=s,
