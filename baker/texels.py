@@ -292,17 +292,20 @@ def _rasterize_tile(row0, col0, h, w, s, table):
     row, lo, hi, face = _row_spans(table, row0 * s, col0 * s, nsy, nsx)
 
     # 1. expand the spans into samples (in face order: spatially coherent); per sample only its
-    #    column, its slot in the tile's sample grid and its texel, per span the rest
+    #    column and its texel, per span the rest
     length = hi - lo + 1
     start = np.cumsum(length) - length
     column = np.arange(int(length.sum())) + np.repeat(lo - start, length)
-    slot = np.repeat(row * nsx, length) + column
 
-    # 2. claims per sample; a sample claimed by several faces takes the lowest face index, and
-    #    the tile's samples become single-sample spans in sample-grid order
-    claims = np.bincount(slot, minlength=nsx * nsy)
-    overlap = len(slot) and claims.max() >= 2
+    # 2. overlapping UVs: only possible where two spans of one sample row intersect (checked on
+    #    the spans, sorted by row and start). Then claims per sample; a sample claimed by several
+    #    faces takes the lowest face index, and the tile's samples become single-sample spans in
+    #    sample-grid order
+    order = np.lexsort((lo, row))
+    overlap = bool(np.any((row[order][1:] == row[order][:-1]) & (lo[order][1:] <= hi[order][:-1])))
     if overlap:
+        slot = np.repeat(row * nsx, length) + column
+        claims = np.bincount(slot, minlength=nsx * nsy)
         best = np.full(nsx * nsy, np.iinfo(np.int32).max, dtype=np.int32)
         np.minimum.at(best, slot, np.repeat(face, length).astype(np.int32))
         slot = np.flatnonzero(claims > 0)
