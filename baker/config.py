@@ -186,10 +186,28 @@ class NormalBudgets(Strict):
     invalid_fraction: float = Field(0.001, ge=0, le=1, description="Share of covered texels that are NaN, not unit length, or point inwards (z < 0).")
 
 
+class HeightBudgets(Strict):
+    """Budgets for height and displacement maps."""
+
+    nan_fraction: float = Field(0.0, ge=0, le=1, description="Share of covered texels that are NaN/inf.")
+    range_fraction_of_diagonal: float = Field(0.2, ge=0, description="(max - min) distance over the low-poly's diagonal: larger means rays found far-away surfaces.")
+    height_normal_median_deg: float = Field(4.0, ge=0, description="Median angle between the normal the height map implies and the baked normal map (when both are baked), degrees.")
+
+
+class AOBudgets(Strict):
+    """Budgets for ambient-occlusion maps."""
+
+    nan_fraction: float = Field(0.0, ge=0, le=1, description="Share of covered texels that are NaN.")
+    out_of_range_fraction: float = Field(0.0, ge=0, le=1, description="Share of covered texels outside [0, 1].")
+    noise_rmse: float = Field(0.03, ge=0, description="Per-texel noise: RMS difference to a bake with seed + 1, divided by sqrt 2.")
+
+
 class Verify(Strict):
     """How ``baker verify`` (and ``baker run --verify``) checks this job's outputs."""
 
     normal: NormalBudgets = NormalBudgets()
+    height: HeightBudgets = HeightBudgets()
+    ao: AOBudgets = AOBudgets()
     rerender_resolution: int = Field(192, ge=16, le=2048, description="Pixels per side of each of the six re-render views.")
     rerender_gap: Distance = Field("0.5%", description="Largest depth difference at which a low- and a high-poly pixel count as the same surface.")
 

@@ -245,6 +245,10 @@ def verify_job(job, *, base_dir: Path, out_dir: Path) -> dict:
     try:
         if job.type == "bake" and job.maps.normal is not None:
             _verify_normal(job, base_dir, out_dir, report, result)
+        if job.type == "bake" and (job.maps.height is not None or job.maps.displacement is not None):
+            _verify_height(job, out_dir, report, result)
+        if job.type == "bake" and job.maps.ao is not None:
+            _verify_ao(job, base_dir, out_dir, report, result)
     except BakerError as exc:
         result["errors"].append(str(exc))
     result["passed"] = not result["errors"] and all(check["passed"] for check in result["checks"])
@@ -312,3 +316,136 @@ def _faceted(high):
     face_normals = _unit(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]))
     return {"positions": corners.reshape(-1, 3), "faces": np.arange(corners.shape[0] * 3).reshape(-1, 3),
             "normals": np.repeat(face_normals, 3, axis=0)}
+
+
+# ---------------------------------------------------------------------------------------- height, AO
+def height_normal_angle(low, distance, normal_map, *, convention):
+    """Median angle (degrees) between the normal implied by the height map and the baked normal map.
+
+    The projection puts the high-poly at H(u, v) = P + d N, with N the low-poly's interpolated unit
+    normal and d the signed distance; so H_u = P_u + d_u N + d N_u (likewise for v), and the high-poly
+    normal is ~ normalize(H_u x H_v), oriented like N. P_u, P_v and the unnormalised normal's
+    derivatives are constant per face (affine in UV); d_u, d_v are central differences over interior
+    texels (all four neighbours covered). The baked normal map is decoded through the GLB's tangents
+    (``shading_normals``). A height map with the wrong sign or scale disagrees by tens of degrees.
+    distance : (H, W) signed distances in mesh units; normal_map : (H, W, 3) stored tangent-space colours.
+    Returns (median angle in degrees: robust to the few texels where the rays jump between surfaces,
+    texels compared). Measured: correct bakes 1.4 deg (bunny, spot), a zero height 6.6-7.3, inverted 12-14.
+    """
+    height, width = distance.shape
+    face, bary = _texel_faces(low["uv"], low["faces"], height, width)
+    interior = face >= 0
+    inner = interior[1:-1, 1:-1] & interior[:-2, 1:-1] & interior[2:, 1:-1] & interior[1:-1, :-2] & interior[1:-1, 2:]
+    interior[:] = False
+    interior[1:-1, 1:-1] = inner
+    d_u = np.zeros_like(distance)
+    d_v = np.zeros_like(distance)
+    d_u[:, 1:-1] = (distance[:, 2:] - distance[:, :-2]) * (width / 2.0)  # one texel = 1/W in u
+    d_v[1:-1, :] = (distance[:-2, :] - distance[2:, :]) * (height / 2.0)  # rows go down in v
+    rows, cols = np.nonzero(interior)
+    f, b = face[rows, cols], bary[rows, cols]
+
+    # per face: d(position)/d(uv) and d(unnormalised normal)/d(uv), from the 2x2 UV system
+    corners = low["faces"]
+    duv = np.stack([low["uv"][corners[:, 1]] - low["uv"][corners[:, 0]], low["uv"][corners[:, 2]] - low["uv"][corners[:, 0]]], axis=2)
+    usable = np.abs(np.linalg.det(duv)) > 1e-14
+    inverse = np.zeros_like(duv)
+    inverse[usable] = np.linalg.inv(duv[usable])
+
+    def derivative(values):
+        edges = np.stack([values[corners[:, 1]] - values[corners[:, 0]], values[corners[:, 2]] - values[corners[:, 0]]], axis=2)
+        return edges @ inverse  # (F, 3, 2): columns d/du, d/dv
+
+    p_uv, m_uv = derivative(low["positions"]), derivative(low["normals"])
+    keep = usable[f]
+    f, b, rows, cols = f[keep], b[keep], rows[keep], cols[keep]
+    m = _lerp(low["normals"], corners, f, b)
+    length = np.linalg.norm(m, axis=1, keepdims=True)
+    n = m / length
+    d = distance[rows, cols][:, None]
+    tangents = []
+    for k, d_k in ((0, d_u), (1, d_v)):
+        m_k = m_uv[f, :, k]
+        n_k = (m_k - (m_k * n).sum(1, keepdims=True) * n) / length  # derivative of the unit normal
+        tangents.append(p_uv[f, :, k] + d_k[rows, cols][:, None] * n + d * n_k)
+    expected = np.cross(tangents[0], tangents[1])
+    expected *= np.sign((np.cross(p_uv[f, :, 0], p_uv[f, :, 1]) * n).sum(1, keepdims=True))
+    expected = _unit(expected)
+    baked = shading_normals(low, f, b, normal_map, space="tangent", convention=convention)
+    angle = np.degrees(np.arccos(np.clip((expected * baked).sum(1), -1.0, 1.0)))
+    return (float(np.median(angle)) if len(angle) else 0.0), int(len(angle))
+
+
+def _texel_faces(uv, faces, height, width):
+    """(H, W) int face at each texel centre (-1 where uncovered) and (H, W, 2) its barycentrics."""
+    from baker.texels import rasterize_uv
+
+    face = np.full((height, width), -1, np.int64)
+    bary = np.zeros((height, width, 2))
+    for tile in rasterize_uv(uv, faces, height, width, supersample=1):
+        h, w = tile.shape
+        face[tile.row0:tile.row0 + h, tile.col0:tile.col0 + w] = tile.face[:, :, 0]
+        bary[tile.row0:tile.row0 + h, tile.col0:tile.col0 + w] = tile.bary[:, :, 0]
+    return face, bary
+
+
+def _verify_height(job, out_dir, report, result):
+    from baker.io.gltf import read_glb
+    from baker.io.images import read_image, read_metadata
+
+    budgets = job.verify.height
+    metrics = {}
+    if job.maps.displacement is not None:
+        distance = read_image(out_dir / report["outputs"]["displacement"])[..., 0].astype(np.float64)
+    else:
+        name = report["outputs"]["height"]
+        stored = read_metadata(out_dir / name)
+        lo, hi = float(stored["baker:height_min"]), float(stored["baker:height_max"])
+        distance = lo + read_image(out_dir / name)[..., 0].astype(np.float64) * (hi - lo)
+    low = read_glb(out_dir / "mesh.glb")
+    covered = coverage_mask(low["uv"], low["faces"], *distance.shape)
+    values = distance[covered]
+    metrics["nan_texels"] = int((~np.isfinite(values)).sum())
+    finite = values[np.isfinite(values)]
+    metrics["range_min"] = float(finite.min()) if len(finite) else float("nan")
+    metrics["range_max"] = float(finite.max()) if len(finite) else float("nan")
+    diagonal = float(np.linalg.norm(np.ptp(low["positions"], axis=0)))
+    metrics["range_fraction_of_diagonal"] = (metrics["range_max"] - metrics["range_min"]) / diagonal
+    metrics["nan_fraction"] = metrics["nan_texels"] / max(len(values), 1)
+    if job.maps.normal is not None and job.maps.normal.space == "tangent":
+        normal_map = read_image(out_dir / report["outputs"]["normal"])
+        metrics["height_normal_median_deg"], metrics["height_normal_texels"] = height_normal_angle(
+            low, np.nan_to_num(distance), normal_map, convention=job.maps.normal.convention)
+    result["metrics"]["height"] = metrics
+    result["checks"] += compare(metrics, budgets.model_dump(), map_name="height")
+
+
+def _verify_ao(job, base_dir, out_dir, report, result):
+    """Range and NaN of the stored AO, and its noise: a second bake with seed + 1, RMS difference / sqrt 2."""
+    from baker.bakes.ao import bake_ao_map
+    from baker.config import resolve_distance
+    from baker.io.gltf import read_glb
+    from baker.io.images import read_image
+    from baker.io.mesh import load_mesh
+    from baker.mesh import weld
+
+    options, budgets = job.maps.ao, job.verify.ao
+    ao = read_image(out_dir / report["outputs"]["ao"])[..., 0].astype(np.float64)
+    low = read_glb(out_dir / "mesh.glb")
+    covered = coverage_mask(low["uv"], low["faces"], *ao.shape)
+    values = ao[covered]
+    metrics = {"nan_fraction": float((~np.isfinite(values)).mean()) if len(values) else 0.0,
+               "out_of_range_fraction": float(((values < 0) | (values > 1)).mean()) if len(values) else 0.0}
+    high = weld(load_mesh(base_dir / job.high)) if job.high else None
+    target = high.positions if high is not None else low["positions"]
+    distance = resolve_distance(options.distance, float(np.linalg.norm(np.ptp(target, axis=0))))
+    front, back = (resolve_distance(d, float(np.linalg.norm(np.ptp(target, axis=0)))) for d in (job.ray.front, job.ray.back))
+    other, _, _ = bake_ao_map(low, None if high is None else {"positions": high.positions, "faces": high.faces},
+                              height=ao.shape[0], width=ao.shape[1], samples=options.samples, distance=distance,
+                              seed=job.seed + 1, padding=0, method=options.method,
+                              project=None if high is None else (front, back))
+    step = 1.0 / (255.0 if options.format == "png8" else 65535.0)
+    difference = (ao - np.round(other / step) * step)[covered]
+    metrics["noise_rmse"] = float(np.sqrt(np.mean(difference ** 2) / 2.0)) if len(difference) else 0.0
+    result["metrics"]["ao"] = metrics
+    result["checks"] += compare(metrics, budgets.model_dump(), map_name="ao")

@@ -133,3 +133,31 @@ def test_cli_verify_exit_codes_and_html_in_chromium(good, tmp_path):
     config.write_text(json.dumps({"output": "out", "jobs": [broken]}))
     result = subprocess.run([sys.executable, "-m", "baker.cli", "verify", str(config)], capture_output=True, text=True)
     assert result.returncode == 1 and "normal.rerender_mean_deg" in result.stderr
+
+
+@pytest.fixture(scope="module")
+def all_maps(tmp_path_factory):
+    out = tmp_path_factory.mktemp("all") / "spot"
+    job = bake(out, size=256, maps={"normal": {}, "height": {}, "displacement": {}, "ao": {"samples": 64}})
+    return job, out
+
+
+def test_height_and_ao_pass_when_correct(all_maps, tmp_path):
+    job, out = copy_of(all_maps, tmp_path)
+    result = verify_job(job, base_dir=Path("/"), out_dir=out)
+    assert result["passed"], [c for c in result["checks"] if not c["passed"]]
+    assert {"height", "ao"} <= {c["map"] for c in result["checks"]}
+
+
+def test_inverted_height_fails_against_the_normal_map(all_maps, tmp_path):
+    job, out = copy_of(all_maps, tmp_path)
+    displacement = read_image(out / "displacement.exr")
+    write_image(out / "displacement.exr", -displacement, fmt="exr32")
+    result = verify_job(job, base_dir=Path("/"), out_dir=out)
+    assert not result["passed"] and "height_normal_median_deg" in failed_metrics(result)
+
+
+def test_noisy_ao_fails_its_noise_budget(tmp_path):
+    job = bake(tmp_path / "spot", size=128, maps={"ao": {"samples": 2}})
+    result = verify_job(job, base_dir=Path("/"), out_dir=tmp_path / "spot")
+    assert not result["passed"] and failed_metrics(result) == {"noise_rmse"}
