@@ -176,20 +176,27 @@ def charts(figures, out_dir):
     import matplotlib.pyplot as plt
 
     names = list(figures)
-    # specular: worst-mip error vs full-chain time
-    fig, axes = plt.subplots(1, len(names), figsize=(5 * len(names), 4.2), squeeze=False)
-    for ax, name in zip(axes[0], names):
-        for label, result in figures[name]["specular"].items():
-            ax.scatter(result["time_s"], 100 * max(result["errors"][1:]), label=label + (" (extrap.)" if result["extrapolated"] else ""))
-        ax.axhline(2.0, color="grey", ls="--", lw=0.8)
-        ax.axvline(10.0, color="grey", ls=":", lw=0.8)
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.set_xlabel("full 256² 9-mip chain, wall s (2 cores)")
-        ax.set_ylabel("worst mip: mean relative error %")
-        ax.set_title(name)
-        ax.legend(fontsize=7)
-    fig.suptitle("GGX prefilter from a 1024x512 HDRI: accuracy vs time (dashed: 2% target, dotted: 10 s)")
+    # specular, per mip: error vs full-chain wall time, one panel per (HDRI, mip)
+    fig, axes = plt.subplots(len(names), MIPS, figsize=(2.3 * MIPS, 2.4 * len(names)), squeeze=False, sharex=True)
+    for row, name in enumerate(names):
+        for m in range(MIPS):
+            ax = axes[row, m]
+            for index, (label, result) in enumerate(figures[name]["specular"].items()):
+                ax.scatter(result["time_s"], 100 * max(result["errors"][m], 1e-4), s=18, color=f"C{index}",
+                           label=label + (" (extrap.)" if result["extrapolated"] else ""))
+            ax.axhline(2.0, color="grey", ls="--", lw=0.8)
+            ax.axvline(10.0, color="grey", ls=":", lw=0.8)
+            ax.set_xscale("log")
+            ax.set_yscale("log")
+            ax.set_title(f"{name[:12]} m{m} r={figures[name]['roughness'][m]:.2f}", fontsize=7)
+            ax.tick_params(labelsize=6)
+            if m == 0:
+                ax.set_ylabel("mean rel. error %", fontsize=7)
+            if row == len(names) - 1:
+                ax.set_xlabel("chain wall s", fontsize=7)
+    axes[0, 0].legend(fontsize=5, loc="lower left")
+    fig.suptitle("GGX prefilter, 256² x 9 mips from a 1024x512 HDRI, 2 cores: error per mip vs wall time "
+                 "(dashed: 2% target, dotted: 10 s; mip 0 is the same resample for every method)", fontsize=9)
     fig.tight_layout()
     fig.savefig(out_dir / "envmap_specular_chart.png", dpi=110)
     plt.close(fig)
@@ -230,9 +237,15 @@ def main():
     parser.add_argument("--texels", type=int, default=400, help="texels measured per mip (all for smaller mips)")
     parser.add_argument("--hdri", nargs="*", default=HDRIS)
     parser.add_argument("--out", default=str(ROOT / "docs"))
+    parser.add_argument("--charts-from", help="redraw the charts from an envmap_bench.json instead of measuring")
     args = parser.parse_args()
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
+    if args.charts_from:
+        figures = json.loads(Path(args.charts_from).read_text())["figures"]
+        print_tables(figures)
+        charts(figures, out_dir)
+        return
     print(f"cores: {os.cpu_count()}, load average at start: {os.getloadavg()}")
     figures = {name: bench_hdri(name, args.texels) for name in args.hdri}
     print_tables(figures)

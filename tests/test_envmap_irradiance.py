@@ -79,6 +79,9 @@ def test_sh9_is_exact_for_band_2_skies():
     values, _ = irr.compute_irradiance(env, CUBE, method="sh9")
     expected = np.pi + 2 * np.pi / 3 * 0.5 * CUBE[:, 1] + np.pi / 4 * 0.3 * CUBE[:, 0] * CUBE[:, 2]
     assert np.abs(values[:, 0] - expected).max() < 1e-3
+    # where SH9 is right, auto keeps it (its check against direct passes)
+    values, info = irr.compute_irradiance(env, CUBE, method="auto")
+    assert info["method"] == "sh9" and info["checks"]["sh9_error_vs_direct"] < irr.SH9_TOLERANCE
 
 
 @pytest.fixture(scope="module", params=["rooitou_park", "studio_small_03", "potsdamer_platz"])

@@ -22,6 +22,8 @@ with D (n.h) sampling (which overshoots 1 by 1% at n.v = 0.004 with 1024 samples
 Samples are a Hammersley set (deterministic).
 """
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 
 
@@ -90,6 +92,11 @@ def sample_ggx_vndf(xi, view, alpha):
     xi : (S, 2) uniform; view : (..., 3) unit, view_z > 0; alpha : (...) or scalar.
     pdf_h = G1(v) max(0, v.h) D(h) / (n.v) (``vndf_pdf``).
     """
+    return np.stack(_vndf_components(xi, view, alpha), axis=-1)
+
+
+def _vndf_components(xi, view, alpha):
+    """``sample_ggx_vndf`` as three (..., S) component arrays (no stacking: the table needs x and z only)."""
     alpha = np.asarray(alpha, dtype=np.float64)[..., None]
     vx, vy, vz = view[..., 0:1], view[..., 1:2], view[..., 2:3]  # (..., 1)
     # 1. the view in the hemisphere configuration (stretch by alpha)
@@ -101,7 +108,7 @@ def sample_ggx_vndf(xi, view, alpha):
     inv = np.where(lensq > 0, 1.0 / np.sqrt(np.maximum(lensq, 1e-300)), 0.0)
     t1x, t1y = np.where(lensq > 0, -hy * inv, 1.0), np.where(lensq > 0, hx * inv, 0.0)
     t2x, t2y, t2z = -hz * t1y, hz * t1x, hx * t1y - hy * t1x  # cross(h, t1), t1z = 0
-    # 3. a point on the projected disc, warped towards the visible half
+    # 3. a point on the projected disc, warped towards the visible half (per sample: (S,))
     r = np.sqrt(xi[:, 0])
     phi = 2.0 * np.pi * xi[:, 1]
     p1 = r * np.cos(phi)
@@ -109,12 +116,12 @@ def sample_ggx_vndf(xi, view, alpha):
     s = 0.5 * (1.0 + hz)
     p2 = (1.0 - s) * np.sqrt(np.maximum(1.0 - p1 * p1, 0.0)) + s * p2
     pz = np.sqrt(np.maximum(0.0, 1.0 - p1 * p1 - p2 * p2))
-    nx = p1 * t1x + p2 * t2x + pz * hx
-    ny = p1 * t1y + p2 * t2y + pz * hy
-    nz = p2 * t2z + pz * hz
-    # 4. back to the ellipsoid configuration
-    half = np.stack(np.broadcast_arrays(alpha * nx, alpha * ny, np.maximum(nz, 0.0)), axis=-1)
-    return half / np.linalg.norm(half, axis=-1, keepdims=True)
+    # 4. back to the ellipsoid configuration, normalised
+    nx = alpha * (p1 * t1x + p2 * t2x + pz * hx)
+    ny = alpha * (p1 * t1y + p2 * t2y + pz * hy)
+    nz = np.maximum(p2 * t2z + pz * hz, 0.0)
+    inv_length = 1.0 / np.sqrt(nx * nx + ny * ny + nz * nz)
+    return nx * inv_length, np.broadcast_to(ny * inv_length, nx.shape), nz * inv_length
 
 
 def vndf_pdf(half, view, alpha):
@@ -125,7 +132,7 @@ def vndf_pdf(half, view, alpha):
     return g1 * v_dot_h * ggx_d(half[..., 2], alpha) / n_dot_v
 
 
-def split_sum_lut(size=128, *, samples=1024, chunk_rows=16):
+def split_sum_lut(size=128, *, samples=1024, chunk_rows=8, workers=2):
     """Split-sum scale/bias table: (size, size, 2) float32, R = scale A, G = bias B.
 
     Texel (row i, column j) holds n.v = (j + 0.5)/size and roughness r = 1 - (i + 0.5)/size
@@ -136,9 +143,13 @@ def split_sum_lut(size=128, *, samples=1024, chunk_rows=16):
     roughness = 1.0 - (np.arange(size) + 0.5) / size
     xi = hammersley(samples)
     table = np.zeros((size, size, 2), dtype=np.float32)
-    for first in range(0, size, chunk_rows):
+
+    def fill(first):
         rows = slice(first, min(size, first + chunk_rows))
         table[rows] = integrate_split_sum(n_dot_v[None, :], roughness[rows, None], xi).astype(np.float32)
+
+    with ThreadPoolExecutor(max_workers=workers) as pool:  # row chunks are independent
+        list(pool.map(fill, range(0, size, chunk_rows)))
     return table
 
 
@@ -150,12 +161,12 @@ def integrate_split_sum(n_dot_v, roughness, xi):
     n_dot_v, roughness = np.broadcast_arrays(np.asarray(n_dot_v, np.float64), np.asarray(roughness, np.float64))
     alpha = roughness**2
     view = np.stack([np.sqrt(np.clip(1.0 - n_dot_v**2, 0.0, 1.0)), np.zeros_like(n_dot_v), n_dot_v], axis=-1)
-    # 1. visible half vectors per texel and sample: (..., S, 3)
-    half = sample_ggx_vndf(xi, view, alpha)
-    # 2. reflect v about h: n.l = 2 (v.h)(n.h) - n.v
+    # 1. visible half vectors per texel and sample: components (..., S)
+    hx, _, hz = _vndf_components(xi, view, alpha)
+    # 2. reflect v about h: n.l = 2 (v.h)(n.h) - n.v (the view has no y component)
     nv = n_dot_v[..., None]
-    v_dot_h = view[..., None, 0] * half[..., 0] + nv * half[..., 2]
-    n_dot_l = 2.0 * v_dot_h * half[..., 2] - nv
+    v_dot_h = view[..., None, 0] * hx + nv * hz
+    n_dot_l = 2.0 * v_dot_h * hz - nv
     lit = (n_dot_l > 0.0) & (v_dot_h > 0.0)
     # 3. weight G2 / G1(v), split by the Fresnel factor
     a = alpha[..., None]

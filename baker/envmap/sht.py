@@ -213,11 +213,13 @@ def zonal_convolve(image, row_solid_angles, kernel_coefficients, *, workers=2):
         else:
             for m_first in blocks:
                 transform_block(m_first)
-    # 3. back to the grid: f = G_0 + 2 Re sum_m G_m e^{i m phi}
-    modes = synthesis[..., :channels] + 1j * synthesis[..., channels:]
-    modes *= np.exp(1j * orders * phase0)[None, None, :, None]
-    full = np.zeros((len(kernels), height, width // 2 + 1, channels), dtype=np.complex128)
-    full[:, :, : band_limit + 1] = modes
-    full[:, :, 0] = full[:, :, 0].real
-    # irfft(X)_k = (1/W)(X_0 + 2 Re sum_m X_m e^{2 pi i m k / W}), so X_m = W G_m e^{i m phi_0}
-    return np.fft.irfft(full, n=width, axis=2) * width
+    # 3. back to the grid, one kernel at a time (bounds memory): f = G_0 + 2 Re sum_m G_m e^{i m phi};
+    #    irfft(X)_k = (1/W)(X_0 + 2 Re sum_m X_m e^{2 pi i m k / W}), so X_m = W G_m e^{i m phi_0}
+    out = np.empty((len(kernels), height, width, channels))
+    shift = np.exp(1j * orders * phase0)[None, :, None]
+    for index in range(len(kernels)):
+        full = np.zeros((height, width // 2 + 1, channels), dtype=np.complex128)
+        full[:, : band_limit + 1] = (synthesis[index, ..., :channels] + 1j * synthesis[index, ..., channels:]) * shift
+        full[:, 0] = full[:, 0].real
+        out[index] = np.fft.irfft(full, n=width, axis=1) * width
+    return out
