@@ -120,3 +120,9 @@ def test_missing_or_bad_source_names_the_file(tmp_path):
     write_image(tmp_path / "odd.exr", np.ones((10, 30, 3), np.float32), fmt="exr")
     with pytest.raises(ImageError, match="odd.exr.*neither 2:1"):
         run_envmap_job(job(source="odd.exr", cube={}), base_dir=tmp_path, out_dir=tmp_path / "out")
+
+
+def test_upsampling_is_reported(small_hdri, tmp_path):
+    """A 128 x 64 source carries 32^2 faces; asking for 128^2 works but says the texels are interpolated."""
+    report = run_envmap_job(job(cube={"size": 128, "layout": "cross"}), base_dir=small_hdri, out_dir=tmp_path)
+    assert any("over twice the source" in w for w in report["warnings"])

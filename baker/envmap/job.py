@@ -86,8 +86,10 @@ class SpecularOutput(_Output):
     roughness: Literal["linear", "filament"] = Field(
         "linear", description="Roughness of mip m of M: linear r = m/(M-1) (glTF-IBL-Sampler); filament: lod = 2r - r^2.")
     method: Literal["spectral", "importance", "dense"] = Field(
-        "spectral", description="spectral: exact texel-sum convolution through band-limited spherical harmonics (default, "
-        "fastest and most accurate in the bench); importance: filtered importance sampling; dense: texel sum on a source mip.")
+        "spectral", description="spectral: the exact texel-sum convolution through band-limited spherical harmonics (default; "
+        "~3 s and <= 0.5% error for the 256^2 9-mip chain in the bench); importance: filtered importance sampling "
+        "(~200 s at 1024 samples, 2-36% error on sunny/studio maps); dense: texel sum on a matched source mip "
+        "(~20 min; for comparisons).")
     samples: int = Field(1024, ge=1, le=65536, description="Samples per texel, method importance only.")
     seed: int = Field(0, ge=0, description="Seed of the per-texel sample rotation, method importance only.")
     verify_samples: int = Field(16, ge=0, le=4096, description="Texels per mip checked against the brute-force texel sum over the source (report metrics); 0 = skip.")
@@ -299,11 +301,17 @@ def run_envmap_job(job: EnvmapJob, *, base_dir: Path, out_dir: Path, progress=No
     default_size = env.pixels.shape[1] // 4 if env.kind == "equirect" else env.faces.shape[1]
     ktx_sources = {}
 
+    def check_upsampling(key, size):
+        if size > 2 * default_size:
+            report["warnings"].append(f"{key}: face size {size} is over twice the source's ({default_size}): "
+                                      "the extra texels are interpolated, not detail")
+
     # 2. projections
     if job.cube is not None:
         start = time.perf_counter()
         step("cube")
         size = job.cube.size or default_size
+        check_upsampling("cube", size)
         faces = radiance_cube(size)
         meta = {**BASE_METADATA, "baker:content": "radiance", "baker:filter": "area-weighted (2x2 sub-texels, bilinear source, matched mip)"}
         _write_cube(out_dir, "cube", faces, job.cube.format, job.cube.layout, meta, outputs, "cube")
@@ -376,6 +384,7 @@ def run_envmap_job(job: EnvmapJob, *, base_dir: Path, out_dir: Path, progress=No
         start = time.perf_counter()
         step("specular")
         options = job.specular
+        check_upsampling("specular", options.size)
         base = radiance_cube(options.size)
         mips, info = specular.prefilter_specular(
             env, size=options.size, mips=options.mips or None, mapping=options.roughness, method=options.method,

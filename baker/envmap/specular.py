@@ -120,7 +120,7 @@ def prefilter_spectral(env, roughness, sizes, *, progress=None):
         values = EquirectMap(radiance, pyramid=False).sample_level(dirs, 0)
         out[index] = values.reshape(6, sizes[index], sizes[index], 3)
         if progress:
-            progress("specular", count + 1, len(convolved))
+            progress("specular mips", count + 1, len(convolved))
     info = {
         "source_grid": [int(pixels.shape[1]), int(pixels.shape[0])],
         "band_limits": [int(x) for x in limits],
@@ -306,7 +306,7 @@ def prefilter_specular(env, *, size=256, mips=None, mapping="linear", method="sp
                 values = prefilter_dense(cube, dirs, roughness[m])
             out[m] = values.reshape(6, sizes[m], sizes[m], 3).astype(np.float32)
             if progress:
-                progress("specular", m, mips - 1)
+                progress("specular mips", m, mips - 1)
         info["samples"] = samples if method == "importance" else None
     else:
         raise ValueError(f"unknown specular method {method!r} (one of spectral, importance, dense)")
