@@ -125,17 +125,21 @@ class EmbreeCaster:
         n = len(origins)
         if not (origins.dtype == directions.dtype == tfar.dtype == np.float32):
             raise TypeError("intersect_raw takes float32 origins, directions and tfar")
-        face = np.empty(n, dtype=np.int32)
-        b1 = np.empty(n, dtype=np.float32)
-        b2 = np.empty(n, dtype=np.float32)
+        chunks = [slice(a, min(a + self.chunk, n)) for a in range(0, n, self.chunk)] or [slice(0, 0)]
+        if len(chunks) > 1:
+            face = np.empty(n, dtype=np.int32)
+            b1 = np.empty(n, dtype=np.float32)
+            b2 = np.empty(n, dtype=np.float32)
         seconds = cpu = 0.0
-        for a in range(0, n, self.chunk):
-            s = slice(a, min(a + self.chunk, n))
+        for s in chunks:
             began, began_cpu = time.perf_counter(), time.thread_time()
             result = self._scene.run(origins[s], directions[s], dists=tfar[s], output=1)
             seconds += time.perf_counter() - began
             cpu += time.thread_time() - began_cpu
-            face[s], b1[s], b2[s] = result["primID"], result["u"], result["v"]
+            if len(chunks) > 1:
+                face[s], b1[s], b2[s] = result["primID"], result["u"], result["v"]
+            else:  # one call: its own output arrays
+                face, b1, b2 = result["primID"], result["u"], result["v"]
         with self._lock:
             self.embree_seconds += seconds
             self.embree_cpu_seconds += cpu

@@ -116,3 +116,24 @@ def test_counters_accumulate(sphere):
 def test_rejects_mismatched_shapes(sphere):
     with pytest.raises(ValueError, match="differ in shape"):
         EmbreeCaster(*sphere).intersect(np.zeros((3, 3)), np.zeros((2, 3)))
+
+
+def test_intersect_raw_matches_intersect(sphere):
+    """The bakes' lean path: same hits, faces, distances and barycentrics, in Embree's own
+    types, whatever the chunk size; tfar is consumed (it holds t afterwards)."""
+    origins, directions = frozen_rays(seed=5)
+    o32, d32 = origins.astype(np.float32), directions.astype(np.float32)
+    reference = EmbreeCaster(*sphere).intersect(o32, d32, 0.0, 2.0)
+    for chunk in (100_000, 333):
+        caster = EmbreeCaster(*sphere, chunk=chunk)
+        tfar = np.full(len(o32), 2.0, np.float32)
+        face, t, b1, b2 = caster.intersect_raw(o32, d32, tfar)
+        hit = face >= 0
+        assert face.dtype == np.int32 and t is tfar and b1.dtype == np.float32
+        assert np.array_equal(hit, reference[0]) and np.array_equal(face[hit], reference[2][hit])
+        assert np.array_equal(t[hit], reference[1][hit].astype(np.float32))
+        assert np.array_equal(np.stack([b1, b2], 1)[hit], reference[3][hit].astype(np.float32))
+        assert np.all(t[~hit] == 2.0)
+        assert caster.rays_cast == len(o32) and caster.embree_cpu_seconds > 0
+    with pytest.raises(TypeError):
+        caster.intersect_raw(origins, d32, tfar)

@@ -577,7 +577,10 @@ def _rays(*rows):
     out = np.empty((rows[0][1].shape[1], 3), F32)
     for k in range(3):
         scale, a = rows[0]
-        np.multiply(a[k], F32(scale), out=out[:, k])
+        if scale == 1.0:
+            out[:, k] = a[k]
+        else:
+            np.multiply(a[k], F32(scale), out=out[:, k])
         for scale, a in rows[1:]:
             out[:, k] += F32(scale) * a[k]
     return out
