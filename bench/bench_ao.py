@@ -93,13 +93,14 @@ def rmse(a, b, mask):
     return float(np.sqrt(np.mean((a[mask].astype(np.float64) - b[mask]) ** 2)))
 
 
-def run_blender(bpy, res, samples, cache, reuse):
+def run_blender(bpy, res, samples, cache, reuse, repeat=1):
     """Cycles' AO bake in a subprocess. Returns ao (H, W) and dict(wall_s, cpu_s) of the bake call."""
     out = cache / f"blender_{res}_{samples}"
     summary = out / "bake_summary.json"
     if not (reuse and summary.is_file()):
         command = [bpy, str(BLENDER_SCRIPT), "--high", str(HIGH), "--low", str(LOW), "--out", str(out),
-                   "--res", str(res), "--maps", "ao", "--ao-samples", str(samples), "--margin", "16"]
+                   "--res", str(res), "--maps", "ao", "--ao-samples", str(samples), "--margin", "16",
+                   "--repeat", str(repeat)]
         print(f"blender: {res}^2 at {samples} samples ...", flush=True)
         log = subprocess.run(command, capture_output=True, text=True)
         if log.returncode != 0:
@@ -109,11 +110,12 @@ def run_blender(bpy, res, samples, cache, reuse):
     return ao, dict(wall_s=float(info["median_s"]), cpu_s=float(np.median(info["cpu_s"])))
 
 
-def time_at_rmse(records, target):
-    """Wall time at which a curve (sorted by samples) reaches RMSE `target`, log-log interpolated.
+def time_at_rmse(records, target, key="wall_s"):
+    """Time (``key``: wall_s or cpu_s) at which a curve (sorted by samples) reaches RMSE `target`,
+    log-log interpolated.
     Returns (seconds, how): how is 'interpolated', '<=' (the cheapest point is already below) or
     None when the curve never gets there."""
-    times = np.array([r["wall_s"] for r in records])
+    times = np.array([r[key] for r in records])
     errors = np.array([r["rmse"] for r in records])
     if errors[0] <= target:
         return float(times[0]), "<="
@@ -138,53 +140,55 @@ def probe(high):
 
 
 def chart(path, results, blender, res, reference_samples):
-    """RMSE against wall time, and against samples, log-log."""
+    """RMSE against wall time, against CPU time, and against samples, log-log."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (left, right) = plt.subplots(1, 2, figsize=(13, 5.6))
-    for method, records in results.items():
-        t = [r["wall_s"] for r in records]
-        e = [r["rmse"] for r in records]
-        n = [r["samples"] for r in records]
-        (line,) = left.loglog(t, e, "o-", label=f"baker '{method}'")
-        right.loglog(n, e, "o-", color=line.get_color(), label=f"baker '{method}'")
-        for ti, ei, ni in zip(t, e, n):
-            left.annotate(str(ni), (ti, ei), textcoords="offset points", xytext=(4, 3), fontsize=7,
-                          color=line.get_color())
-    if blender:
-        bt = [b["wall_s"] for b in blender if b.get("noise_rmse") is not None]
-        be = [b["noise_rmse"] for b in blender if b.get("noise_rmse") is not None]
-        bn = [b["samples"] for b in blender if b.get("noise_rmse") is not None]
-        left.loglog(bt, be, "ks--", label="Blender Cycles, same run (noise vs its own top bake)")
-        right.loglog(bn, be, "ks--", label="Blender Cycles (noise vs its own top bake)")
-        for ti, ei, ni in zip(bt, be, bn):
-            left.annotate(str(ni), (ti, ei), textcoords="offset points", xytext=(4, 3), fontsize=7)
+    fig, axes = plt.subplots(1, 3, figsize=(18, 5.8))
+    measured = [b for b in blender if b.get("noise_rmse") is not None]
+    for ax, key in zip(axes, ("wall_s", "cpu_s", "samples")):
+        for method, records in results.items():
+            x = [r[key] for r in records]
+            e = [r["rmse"] for r in records]
+            (line,) = ax.loglog(x, e, "o-", label=f"baker '{method}'")
+            if key != "samples":
+                for xi, ei, r in zip(x, e, records):
+                    ax.annotate(str(r["samples"]), (xi, ei), textcoords="offset points", xytext=(4, 3),
+                                fontsize=7, color=line.get_color())
+        if measured:
+            x = [b[key] for b in measured]
+            ax.loglog(x, [b["noise_rmse"] for b in measured], "ks--",
+                      label="Blender Cycles, same run (noise vs its own top bake)")
+            if key != "samples":
+                for xi, b in zip(x, measured):
+                    ax.annotate(str(b["samples"]), (xi, b["noise_rmse"]), textcoords="offset points",
+                                xytext=(4, 3), fontsize=7)
+        ax.axhline(TARGET_RMSE_64, color="tab:gray", lw=1, ls="--", label=f"RMSE {TARGET_RMSE_64} (target at 64)")
+        ax.grid(True, which="both", alpha=0.3)
+        ax.set_ylabel(f"RMSE vs {reference_samples}-sample reference (covered texels)")
+    left, middle, right = axes
     left.axvline(BLENDER_RECORDED_S, color="k", lw=1, ls=":", label=f"Blender recorded, 64 samples ({BLENDER_RECORDED_S} s)")
     left.axvline(TARGET_64 * BLENDER_RECORDED_S, color="tab:red", lw=1, ls=":",
-                 label=f"target at 64 samples: {TARGET_64}x")
+                 label=f"target at 64 samples: {TARGET_64}x recorded")
     left.axvline(TARGET_EQUAL_RMSE * BLENDER_RECORDED_S, color="tab:purple", lw=1, ls=":",
-                 label=f"target at equal RMSE: {TARGET_EQUAL_RMSE}x")
-    left.axhline(TARGET_RMSE_64, color="tab:gray", lw=1, ls="--", label=f"RMSE {TARGET_RMSE_64} (target at 64)")
-    left.set_xlabel("wall time of the whole map bake (s), this machine, 2 shared cores")
-    left.set_ylabel(f"RMSE vs {reference_samples}-sample reference (covered texels)")
+                 label=f"target at equal RMSE: {TARGET_EQUAL_RMSE}x recorded")
+    left.set_xlabel("wall time of the whole map bake (s); 2 cores shared with other jobs")
     left.set_title(f"bunny 69k -> 1k faces, AO {res}x{res}, distance 10% of diagonal")
-    left.legend(fontsize=7)
-    left.grid(True, which="both", alpha=0.3)
+    middle.set_xlabel("process CPU time of the bake (s): steadier under shared load")
+    middle.set_title("same bakes against CPU time")
     n = np.array([8, 1024])
     top = max(r["rmse"] for records in results.values() for r in records)
     right.loglog(n, top * (n / 8.0) ** -0.5, color="gray", lw=0.8, ls=":", label="N^-1/2")
     right.loglog(n, top * (n / 8.0) ** -0.75, color="gray", lw=0.8, ls="-.", label="N^-3/4")
     right.set_xlabel("samples per texel (N)")
-    right.set_ylabel("RMSE")
     right.set_title("error against samples")
-    right.legend(fontsize=7)
-    right.grid(True, which="both", alpha=0.3)
+    for ax in axes:
+        ax.legend(fontsize=7)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
+    fig.savefig(path, dpi=100)
     print(f"chart: {path}")
 
 
@@ -198,7 +202,8 @@ def main():
     parser.add_argument("--bpy", default=os.environ.get("BPY_PYTHON"), help="Blender's Python (bpy 5.2.4)")
     parser.add_argument("--blender-samples", default="16,64,256,1024")
     parser.add_argument("--chart", type=Path, default=ROOT / "docs/ao_speed_vs_accuracy.png")
-    parser.add_argument("--repeat", type=int, default=1, help="bakes per point; the fastest counts")
+    parser.add_argument("--repeat", type=int, default=1,
+                        help="bakes per point: baker's fastest and Cycles' median count (Cycles above 256 samples: once)")
     parser.add_argument("--reuse", action="store_true", help="reuse cached results (re-plot, add methods)")
     args = parser.parse_args()
     args.cache.mkdir(parents=True, exist_ok=True)
@@ -217,7 +222,8 @@ def main():
     results = {m: [] for m in methods}
     for n in sorted(set(counts) | set(blender_counts)):
         if n in blender_counts:
-            blender_runs[n] = run_blender(args.bpy, args.res, n, args.cache, args.reuse)
+            blender_runs[n] = run_blender(args.bpy, args.res, n, args.cache, args.reuse,
+                                          args.repeat if n <= 256 else 1)
             print(f"  {'Cycles':>8} {n:5d}: {blender_runs[n][1]['wall_s']:7.2f} s wall "
                   f"{blender_runs[n][1]['cpu_s']:7.2f} s CPU", flush=True)
         for method in methods if n in counts else []:
@@ -279,16 +285,18 @@ def main():
         if b64 and b64["noise_rmse"] is not None:
             goals.insert(0, ("Cycles 64-sample noise", b64["noise_rmse"]))
         for name, goal in goals:
-            seconds, how = time_at_rmse(records, goal)
-            if seconds is None:
-                print(f"  {method}: never reaches {name} ({goal:.4f}) in the sweep")
-                continue
-            bound = "" if how == "interpolated" else "<= "
-            line = (f"  {method}: reaches {name} ({goal:.4f}) in {bound}{seconds:.2f} s = "
-                    f"{bound}{seconds / BLENDER_RECORDED_S:.2f}x recorded Blender")
-            if b64 and name.startswith("Cycles"):
-                line += f", {bound}{seconds / b64['wall_s']:.2f}x Cycles 64 same run"
-            print(line + f" (target <= {TARGET_EQUAL_RMSE} at equal RMSE)")
+            for key, what in (("wall_s", "wall"), ("cpu_s", "CPU")):
+                seconds, how = time_at_rmse(records, goal, key)
+                if seconds is None:
+                    print(f"  {method}: never reaches {name} ({goal:.4f}) in the sweep")
+                    break
+                bound = "" if how == "interpolated" else "<= "
+                line = f"  {method}: reaches {name} ({goal:.4f}) in {bound}{seconds:.2f} s {what}"
+                if key == "wall_s":
+                    line += f" = {bound}{seconds / BLENDER_RECORDED_S:.2f}x recorded Blender"
+                if b64:
+                    line += f", {bound}{seconds / b64[key]:.2f}x Cycles 64 {what} same run"
+                print(line + f" (target <= {TARGET_EQUAL_RMSE} at equal RMSE)")
     chart(args.chart, results, blender, args.res, args.reference_samples)
 
 

@@ -40,9 +40,11 @@ keeps the offset meaningful for meshes centred on the origin. For the bunny (dia
 origin (coordinates 1e4, diagonal 1) gets 16 ulps = 1.6e-2: without it rays would hit their own
 triangle (tests/test_ao.py shows both).
 
-MEMORY AND THREADS. Points go in chunks of ``chunk`` rays (points x samples), each chunk computed
-end to end (directions, origins, one Embree call) by a pool worker with one worker per core: numpy
-and Embree both release the GIL, so direction generation overlaps tracing. Memory is a few chunks.
+MEMORY AND THREADS. `bake_ao` cuts its points into chunks of ``chunk`` rays (points x samples),
+each computed end to end (directions, origins, one Embree call) by a pool worker, one per core:
+numpy and Embree both release the GIL, so direction generation overlaps tracing. `bake_ao_map`
+runs whole tiles in the workers instead (raster, points, projection, then the tile's chunks), with
+a bounded look-ahead. Memory is a few chunks or tiles, whatever the map size and sample count.
 """
 
 import os
@@ -253,7 +255,7 @@ def sample_unit_square(method, keys, samples):
         return xi1, xi2
     if method == "jittered":
         cells, scale = _sample_table("jittered", samples)
-        # (cell + xi) / n rounds below 1 for cell = n - 1, xi <= 1 - 2^-24 only up to float32 ties
+        # (cell + xi) / n can round up to 1.0 in float32 for the last cell: clamp below 1
         u1 = np.minimum((cells[None, :, 0] + xi1) * scale[0], np.float32(1.0 - 2.0 ** -24))
         u2 = np.minimum((cells[None, :, 1] + xi2) * scale[1], np.float32(1.0 - 2.0 ** -24))
         return u1, u2
