@@ -217,7 +217,13 @@ def test_padding_and_background():
 def test_metrics_and_options(flat_low):
     high = grid(20, sines)
     _, _, metrics = bake_normal_map(flat_low, high, height=16, width=16, supersample=2, front=0.1, back=0.1)
-    assert metrics["sample_rays"] == 16 * 16 * 4 and metrics["rays"] == 2 * metrics["sample_rays"]
+    # 'nearest': one ray a sample, two more where it met the unexpected side, 8 probes a face
+    probes = 8 * len(flat_low["faces"])
+    assert metrics["sample_rays"] == 16 * 16 * 4
+    assert metrics["sample_rays"] + probes <= metrics["rays"] <= 3 * metrics["sample_rays"] + probes
+    _, _, first = bake_normal_map(flat_low, high, height=16, width=16, supersample=2, front=0.1,
+                                  back=0.1, rule="first")
+    assert first["rays"] == first["sample_rays"]
     assert metrics["covered_texels"] == 256 and metrics["overlap_fraction"] == 0.0
     assert metrics["embree_time_s"] > 0 and metrics["rays_per_s"] > 0
     for bad in (dict(space="world"), dict(convention="metal"), dict(high_normals="flat"),
@@ -228,3 +234,31 @@ def test_metrics_and_options(flat_low):
     with pytest.raises(ValueError, match="tangents"):
         bake_normal_map({k: v for k, v in flat_low.items() if k != "tangents"}, high, height=8,
                         width=8, front=0.1, back=0.1)
+
+
+def test_nearest_from_one_side_matches_the_two_ray_rule():
+    """'nearest' casts one ray over the whole segment from the side a face's samples usually hit
+    (and the two-ray rule where that ray met the other side): whatever the side, the hits are
+    the two-ray rule's. Layers on both sides of the samples, random normals and segments."""
+    from baker.bakes.normal import _cast, _nearest_two_rays
+    from baker.raycast import EmbreeCaster
+
+    layers = [grid(6, None) for _ in range(3)]
+    for layer, z in zip(layers, (-0.04, 0.015, 0.05)):
+        layer["positions"] = layer["positions"] + [0.0, 0.0, z]
+    high = dict(positions=np.concatenate([l["positions"] for l in layers]),
+                faces=np.concatenate([l["faces"] + 49 * k for k, l in enumerate(layers)]))
+    caster = EmbreeCaster(high["positions"], high["faces"])
+    rng = np.random.default_rng(8)
+    n = 4000
+    position = np.stack([rng.uniform(0.05, 0.95, n), rng.uniform(0.05, 0.95, n), rng.uniform(-0.03, 0.03, n)]).astype(np.float32)
+    normal = (np.array([[0.0], [0.0], [1.0]]) + 0.3 * rng.normal(size=(3, n))).astype(np.float32)
+    normal /= np.linalg.norm(normal, axis=0)
+    for front, back in ((0.06, 0.06), (0.02, 0.08), (0.1, 0.01)):
+        expected = _nearest_two_rays(position, normal, caster, front, back)
+        for side in (np.ones(n, np.float32), -np.ones(n, np.float32), np.where(rng.random(n) < 0.5, 1, -1).astype(np.float32)):
+            got = _cast(position, normal, None, side, dict(caster=caster, front=front, back=back, rule="nearest"))
+            assert np.array_equal(got[0], expected[0])
+            hit = got[0]
+            assert np.array_equal(got[1][hit], expected[1][hit])
+            assert np.abs(got[4][hit] - expected[4][hit]).max() < 1e-6

@@ -155,6 +155,8 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
         caster = EmbreeCaster(high_positions, high_faces, threads=threads)
     embree_before, rays_before = caster.embree_seconds, caster.rays_cast
     embree_cpu_before = getattr(caster, "embree_cpu_seconds", 0.0)
+    if rule == "nearest":
+        low_table["side"] = _nearest_sides(low, caster, float(front), float(back))
     context = dict(raster=raster, low=low_table, caster=caster, rule=rule, front=float(front),
                    back=float(back), space=space, convention=convention, distance=bool(distance),
                    hits=bool(hits), high_normals=high_table, supersample=s)
@@ -433,7 +435,9 @@ def _project_tile(window, ctx):
 
     # 2. projection rays and the chosen hit: face, barycentrics, signed distance, ray axis
     cage = attributes[layout["cage"]] if "cage" in layout else None
-    hit, face, b1, b2, signed, axis = _cast(position, normal, cage, ctx)
+    sides = low.get("side")
+    side = np.repeat(sides[spans.face], spans.length) if sides is not None else None
+    hit, face, b1, b2, signed, axis = _cast(position, normal, cage, side, ctx)
     missed = np.flatnonzero(~hit)
     if len(missed):  # Embree leaves a missed ray's fields undefined: make them harmless
         face[missed], b1[missed], b2[missed], signed[missed] = 0, 0.0, 0.0, 0.0
@@ -586,10 +590,11 @@ def _rays(*rows):
     return out
 
 
-def _cast(position, normal, cage, ctx):
+def _cast(position, normal, cage, side, ctx):
     """Cast the projection rays of N samples and pick one hit each (see RAY RULES).
 
-    position, normal : (3, N) float32 (normal unit); cage : (3, N) float32 or None.
+    position, normal : (3, N) float32 (normal unit); cage : (3, N) float32 or None; side : (N,)
+    float32 +-1 for 'nearest' (see _nearest_sides), else None.
     Returns hit (N,) bool, face (N,) int32, b1, b2 (N,) float32, signed distance (N,) float32 and
     the ray axis (3, N) float32 (hit point = P + signed * axis); fields undefined where not hit.
     """
@@ -607,7 +612,35 @@ def _cast(position, normal, cage, ctx):
         origin = _rays((1.0, position), (front, normal))
         face, t, b1, b2 = caster.intersect_raw(origin, _rays((-1.0, normal)), np.full(n, front + back, F32))
         return face >= 0, face, b1, b2, F32(front) - t, normal
-    # nearest: inward and outward from the surface point, the smaller distance wins (inward on a tie)
+    # nearest: one ray over the whole segment [P - back n, P + front n] from the side where the
+    # face's samples usually find their nearest hit; two more only where it met the other side
+    if side is None:  # the two-ray rule for every sample
+        return _nearest_two_rays(position, normal, caster, front, back) + (normal,)
+    # side (N,): +1 casts from inside outward (from P - back n), -1 from outside inward
+    start = np.where(side > 0, F32(-back), F32(front))  # origin = P + start * n
+    origin = np.empty((n, 3), F32)
+    for k in range(3):
+        np.multiply(normal[k], start, out=origin[:, k])
+        origin[:, k] += position[k]
+    direction = np.empty((n, 3), F32)
+    for k in range(3):
+        np.multiply(normal[k], side, out=direction[:, k])
+    face, t, b1, b2 = caster.intersect_raw(origin, direction, np.full(n, front + back, F32))
+    signed = side * t
+    signed += start  # the hit's position on the normal line: d = start + side * t
+    hit = face >= 0
+    other = np.flatnonzero(hit & (side * signed < 0))  # the first hit lay on the unexpected side
+    if len(other):
+        picked = _nearest_two_rays(position[:, other], normal[:, other], caster, front, back)
+        hit[other], face[other], b1[other], b2[other], signed[other] = picked
+    return hit, face, b1, b2, signed, normal
+
+
+def _nearest_two_rays(position, normal, caster, front, back):
+    """The 'nearest' rule by two casts from P: inward (-n) up to back, outward (+n) up to front,
+    capped at the inward hit; the smaller distance wins, inward on a tie. position, normal :
+    (3, N) float32. Returns hit (N,) bool, face (N,) int32, b1, b2, signed distance (N,) float32."""
+    n = position.shape[1]
     origin = _rays((1.0, position))
     direction = _rays((-1.0, normal))
     if back > 0:
@@ -617,8 +650,7 @@ def _cast(position, normal, cage, ctx):
         face, t_in = np.full(n, -1, np.int32), np.full(n, np.inf, F32)
         b1, b2, hit = np.zeros(n, F32), np.zeros(n, F32), np.zeros(n, bool)
     if front > 0:
-        # an outward hit only wins when closer than the inward one: cap the ray there (shorter
-        # rays traverse less of the BVH)
+        # an outward hit only wins when closer than the inward one: cap the ray there
         cap = np.full(n, front, F32)
         np.minimum(cap, t_in, out=cap, where=hit)
         np.negative(direction, out=direction)
@@ -631,4 +663,23 @@ def _cast(position, normal, cage, ctx):
         hit |= hit_out
     else:
         np.negative(t_in, out=t_in)
-    return hit, face, b1, b2, t_in, normal
+    return hit, face, b1, b2, t_in
+
+
+def _nearest_sides(low, caster, front, back):
+    """Per low-poly face, the side of the surface where its samples' nearest hits mostly lie:
+    (F,) float32 +1 (outside, d >= 0) or -1 (inside), from 4 probe points a face (the two-ray
+    rule at barycentrics (1/6, 1/6), (2/3, 1/6), (1/6, 2/3), (1/3, 1/3)). Only the cost of a
+    'nearest' bake depends on it, not its result."""
+    faces = np.asarray(low["faces"], np.int64)
+    if back == 0 or front == 0:
+        return np.full(len(faces), 1.0 if back == 0 else -1.0, F32)
+    weights = np.array([[2 / 3, 1 / 6, 1 / 6], [1 / 6, 2 / 3, 1 / 6], [1 / 6, 1 / 6, 2 / 3], [1 / 3, 1 / 3, 1 / 3]])
+    corners_p = np.asarray(low["positions"], np.float64)[faces]  # (F, 3, 3)
+    corners_n = np.asarray(low["normals"], np.float64)[faces]
+    position = np.einsum("kc,fcx->xfk", weights, corners_p).reshape(3, -1).astype(F32)
+    normal = np.einsum("kc,fcx->xfk", weights, corners_n).reshape(3, -1).astype(F32)
+    _normalize(normal)
+    hit, _, _, _, signed = _nearest_two_rays(position, normal, caster, front, back)
+    outward = np.where(hit, np.where(signed >= 0, 1, -1), 0).reshape(len(faces), 4).sum(axis=1)
+    return np.where(outward >= 0, 1.0, -1.0).astype(F32)
