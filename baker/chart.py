@@ -46,7 +46,7 @@ def sweep_job(job, key, values, *, base_dir: Path, out_dir: Path, on_event=None)
     dotted = ".".join(key)
     runs = []
     for value in values:
-        data = job.model_dump(mode="json")
+        data = job.model_dump(mode="json", exclude_unset=True)  # what the user wrote: re-validates cleanly
         node = data
         for part in key[:-1]:
             node = node.setdefault(part, {}) if isinstance(node.get(part), dict) or part not in node else node[part]

@@ -249,6 +249,8 @@ def verify_job(job, *, base_dir: Path, out_dir: Path) -> dict:
             _verify_height(job, out_dir, report, result)
         if job.type == "bake" and job.maps.ao is not None:
             _verify_ao(job, base_dir, out_dir, report, result)
+        if job.type == "envmap":
+            _verify_envmap(job, base_dir, out_dir, report, result)
     except BakerError as exc:
         result["errors"].append(str(exc))
     result["passed"] = not result["errors"] and all(check["passed"] for check in result["checks"])
@@ -449,3 +451,134 @@ def _verify_ao(job, base_dir, out_dir, report, result):
     metrics["noise_rmse"] = float(np.sqrt(np.mean(difference ** 2) / 2.0)) if len(difference) else 0.0
     result["metrics"]["ao"] = metrics
     result["checks"] += compare(metrics, budgets.model_dump(), map_name="ao")
+
+
+# ---------------------------------------------------------------------------------------- envmaps
+def read_cube(out_dir, files, prefix):
+    """(6, N, N, C) faces of one cube among an output list: '<prefix>px.exr'... or a '<...>cross' file."""
+    from baker.envmap.projections import FACE_NAMES, cross_to_faces
+    from baker.io.images import read_image
+
+    by_name = {Path(f).stem.removeprefix(Path(prefix).name): f for f in files if f.startswith(prefix)}
+    if all(name in by_name for name in FACE_NAMES):
+        return np.stack([read_image(out_dir / by_name[name]) for name in FACE_NAMES])
+    cross = [f for f in files if Path(f).stem == f"{prefix.rstrip('/_')}_cross" or Path(f).stem == f"{prefix}cross"]
+    if not cross:
+        raise BakerError(f"{out_dir}: no cube faces or cross for {prefix!r} among the outputs")
+    return cross_to_faces(read_image(out_dir / cross[0]))
+
+
+def cube_edge_ratio(faces):
+    """Worst face edge: mean relative jump across the edge / the mean step beside it inside both faces.
+
+    faces : (6, N, N, C). The jump between each edge texel and its neighbour across the edge (found
+    through the direction of the edge point, baker.envmap.projections) is compared with the mean
+    step one texel inside each of the two faces; the 24 face edges are scored separately, so one bad
+    edge is not averaged away. About 1 for a seamless map: the image changes across the edge as it
+    does next to it; a seam is a jump the slopes beside it do not explain.
+    """
+    from baker.envmap.projections import dir_to_face_st, face_st_to_dir
+
+    size = faces.shape[1]
+    luminance = _luminance(faces)
+    idx = np.arange(size)
+    sides = ((idx, 0 * idx, -1, 0), (idx, 0 * idx + size - 1, 1, 0), (0 * idx, idx, 0, -1), (0 * idx + size - 1, idx, 0, 1))
+    worst = 0.0
+    for face in range(6):
+        for rows, cols, ds, dt in sides:
+            # a hair beyond the edge point: the neighbour's edge texel at the same place along the edge;
+            # 1.5 texels beyond: the neighbour's next texel inward
+            def across(offset):
+                s = (cols + 0.5) / size if ds == 0 else np.full(size, 1.0 + offset if ds > 0 else -offset)
+                t = (rows + 0.5) / size if dt == 0 else np.full(size, 1.0 + offset if dt > 0 else -offset)
+                other, s2, t2 = dir_to_face_st(face_st_to_dir(np.full(size, face), s, t))
+                i2 = np.clip((t2 * size).astype(np.int64), 0, size - 1)
+                j2 = np.clip((s2 * size).astype(np.int64), 0, size - 1)
+                return luminance[other, i2, j2]
+
+            edge, beyond, beyond_inner = luminance[face, rows, cols], across(1e-9), across(1.5 / size)
+            jump = np.mean(_relative_difference(edge, beyond))
+            slope = 0.5 * (np.mean(_relative_difference(edge, luminance[face, rows - dt, cols - ds]))
+                           + np.mean(_relative_difference(beyond, beyond_inner)))
+            worst = max(worst, float(jump / max(slope, 1e-4)))
+    return worst
+
+
+def count_fireflies(faces, *, factor=4.0):
+    """Texels (away from face borders) brighter than ``factor`` times each of their 8 neighbours."""
+    lum = _luminance(faces)
+    if lum.shape[1] < 3:
+        return 0
+    centre = lum[:, 1:-1, 1:-1]
+    neighbours = np.max([lum[:, 1 + di:lum.shape[1] - 1 + di, 1 + dj:lum.shape[2] - 1 + dj]
+                         for di in (-1, 0, 1) for dj in (-1, 0, 1) if di or dj], axis=0)
+    floor = 1e-3 * float(lum.max())
+    return int(np.count_nonzero((centre > factor * neighbours) & (centre > floor)))
+
+
+def _verify_envmap(job, base_dir, out_dir, report, result):
+    import tempfile
+
+    from baker.envmap.job import run_envmap_job
+    from baker.envmap.projections import cube_texel_solid_angles
+    from baker.io.images import read_image, write_image
+
+    budgets, outputs, metrics = job.verify, report["outputs"], {}
+    source_energy = float(np.asarray(report["metrics"]["source"]["energy_rgb"])[:3] @ LUMINANCE)
+    mips = []
+    if "specular" in outputs:
+        for mip in range(len(report["metrics"]["specular"]["sizes"])):
+            mips.append(read_cube(out_dir, outputs["specular"], f"specular/m{mip}_") if any(
+                f.startswith("specular/") for f in outputs["specular"]) else read_cube(out_dir, outputs["specular"], f"specular_m{mip}_"))
+        errors = [abs(float((_luminance(f) * cube_texel_solid_angles(f.shape[1])).sum()) / source_energy - 1.0)
+                  for f in mips if f.shape[1] >= 4]
+        metrics["energy_error"] = max(errors) if errors else 0.0
+        metrics["edge_ratio"] = max(cube_edge_ratio(f) for f in mips if f.shape[1] >= 8)  # coarser: no slope to compare with
+        metrics["fireflies"] = sum(count_fireflies(f) for f in mips[1:])
+    elif "cube" in outputs:
+        metrics["edge_ratio"] = cube_edge_ratio(read_cube(out_dir, outputs["cube"], "cube/"))
+    if "irradiance" in outputs:
+        irradiance = read_cube(out_dir, outputs["irradiance"], "irradiance/")
+        metrics["irradiance_negative_fraction"] = float((irradiance[..., :3] < 0).any(axis=-1).mean())
+        metrics["fireflies"] = metrics.get("fireflies", 0) + count_fireflies(irradiance)
+        checks = report["metrics"]["irradiance"].get("checks", {})
+        if checks.get("sh9_min", 0.0) < 0:
+            result.setdefault("notes", []).append(
+                f"SH9 would ring negative on this map (min {checks['sh9_min']:.3g}); irradiance used "
+                f"'{report['metrics']['irradiance']['method']}'")
+
+    # white furnace: the job's own settings on a constant environment L = 1
+    if "specular" in outputs or "irradiance" in outputs:
+        width, height = report["metrics"]["source"]["size"]
+        with tempfile.TemporaryDirectory() as folder:
+            folder = Path(folder)
+            write_image(folder / "white.exr", np.ones((height, width, 3), np.float32), fmt="exr32")
+            white = job.model_copy(update={"source": str(folder / "white.exr"), "source_layout": "auto", "ktx2": False,
+                                           "cube": None, "sphere": None, "paraboloid": None, "equirect": None,
+                                           "brdf_lut": None})
+            if white.specular is not None:
+                white = white.model_copy(update={"specular": white.specular.model_copy(update={"verify_samples": 0, "layout": "faces"})})
+            if white.irradiance is not None:
+                white = white.model_copy(update={"irradiance": white.irradiance.model_copy(update={"layout": "faces", "sphere_size": 0})})
+            furnace = run_envmap_job(white, base_dir=folder, out_dir=folder / "out")
+            worst = 0.0
+            for mip in range(len(furnace["metrics"].get("specular", {}).get("sizes", []))):
+                faces = read_cube(folder / "out", furnace["outputs"]["specular"], f"specular/m{mip}_")
+                worst = max(worst, float(np.abs(faces[..., :3] - 1.0).max()))
+            if "irradiance" in furnace["outputs"]:
+                faces = read_cube(folder / "out", furnace["outputs"]["irradiance"], "irradiance/")
+                worst = max(worst, float(np.abs(faces[..., :3] / np.pi - 1.0).max()))
+            metrics["white_furnace"] = worst
+    result["metrics"]["envmap"] = metrics
+    result["checks"] += compare(metrics, budgets.model_dump(), map_name="envmap")
+
+
+LUMINANCE = np.array([0.2126, 0.7152, 0.0722])  # Rec.709
+
+
+def _luminance(pixels):
+    return np.asarray(pixels[..., :3], np.float64) @ LUMINANCE
+
+
+def _relative_difference(a, b):
+    return np.abs(a - b) / np.maximum(0.5 * (np.abs(a) + np.abs(b)), 1e-12)

@@ -119,6 +119,18 @@ class BrdfLutOutput(_Output):
 OUTPUT_KEYS = ("cube", "sphere", "paraboloid", "equirect", "irradiance", "specular", "brdf_lut")
 
 
+class EnvmapBudgets(BaseModel):
+    """Budgets for ``baker verify`` on an envmap job (metrics from the files on disk)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    white_furnace: float = Field(0.005, ge=0, description="Largest relative error when the job's own settings run on a constant environment: every specular mip = L, irradiance = pi L.")
+    energy_error: float = Field(0.01, ge=0, description="Largest |integral of L over the sphere, mip m / source - 1| over the stored specular mips with faces of 4 texels or more.")
+    edge_ratio: float = Field(3.0, ge=0, description="Worst cube face edge, worst mip with faces of 8 texels or more: mean jump across the edge over the mean step one texel inside both faces (1.0-1.5 measured on seamless maps).")
+    irradiance_negative_fraction: float = Field(0.0, ge=0, le=1, description="Share of stored irradiance texels below zero (SH ringing).")
+    fireflies: int = Field(0, ge=0, description="Texels of the convolved outputs (specular mips >= 1, irradiance) brighter than 4x every neighbour.")
+
+
 class EnvmapJob(BaseModel):
     """Environment-map job: resample a panorama and pre-convolve it for image-based lighting."""
 
@@ -139,6 +151,7 @@ class EnvmapJob(BaseModel):
     specular: SpecularOutput | None = Field(None, description="GGX mip chain; absent = not produced.")
     brdf_lut: BrdfLutOutput | None = Field(None, description="Split-sum BRDF table; absent = not produced.")
     ktx2: bool = Field(False, description="Also write cube, specular and irradiance (those produced) as KTX2 RGBA16F with their mips.")
+    verify: EnvmapBudgets = EnvmapBudgets()
 
     @model_validator(mode="before")
     @classmethod
