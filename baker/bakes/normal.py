@@ -26,13 +26,20 @@ A bake, step by step (per tile of texels, tiles in parallel):
    distance maps). The hit maps are not filled: they come with their valid mask.
 
 RAY RULES (``rule``; distances in mesh units, the config layer converts % of the diagonal):
-- ``'nearest'`` (default): two casts from P along the low's normal, inward (-n) up to ``back``, then
-  outward (+n) up to ``front`` (capped at the inward hit's distance, since only a closer outward hit
-  can win); the hit closer to P wins (inward on a tie). This is the hit of smallest
-  |signed distance| along the normal line: the high-poly surface nearest the low-poly surface, so
-  other parts of the high-poly that lie within ``front`` (an ear over a head, a leg beside a belly)
-  cannot capture the ray. d = -t for the inward hit, +t for the outward one. Measured on the spot
-  pair (front = back = 0.1, 3.8% of its diagonal), see docs/normal_bake.md.
+- ``'nearest'`` (default): the hit of smallest |signed distance| along the normal line within
+  [-back, front] (inward on a tie): the high-poly surface nearest the low-poly surface, so other
+  parts of the high-poly that lie within ``front`` (an ear over a head, a leg beside a belly)
+  cannot capture the ray. Measured on the spot pair (front = back = 0.1, 3.8% of its diagonal),
+  see docs/normal_bake.md. The two-ray form: casts from P inward (-n) up to ``back`` and outward
+  (+n) up to ``front`` (capped at the inward hit's distance, since only a closer outward hit can
+  win), d = -t for the inward hit, +t for the outward one. Cast that way it costs 2 rays a
+  sample; baker first casts ONE ray over the whole segment, from P - back*n outward or from
+  P + front*n inward, whichever side the sample's low-poly face usually finds its nearest hit on
+  (4 probe points a face, `_nearest_sides`): the first surface met from that side is the
+  nearest whenever it lies on that side (no surface between it and P), and only samples whose
+  first hit lay on the other side take the two-ray form (bunny: 1.52 rays a sample). Same
+  hits (tests/test_normal_bake.py compares both on layered scenes); the cost, not the result,
+  depends on the probes.
 - ``'first'``: one cast from P + front*n towards -n up to front + back; the first surface met wins,
   d = front - t. This is what Blender's "extrusion" cage and xNormal do: cheaper (one ray) and
   fine when the distances are small, but a large ``front`` lets outlying parts of the high-poly in.
@@ -120,8 +127,8 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
       hit_valid    : (H, W) bool, texels with at least one hitting sub-sample (None without hits);
       covered      : (H, W) bool, texels the UV layout covers (any sub-sample);
       metrics      : dict covered_texels, overlapping_texels, overlap_fraction (UV texels claimed
-                     twice, at any sub-sample), rays (cast into Embree: up to 2 per sample with
-                     'nearest'), sample_rays (covered sub-samples), missed_rays (sub-samples without
+                     twice, at any sub-sample), rays (cast into Embree, probes included:
+                     1 to 3 a sample with 'nearest', 1 with 'first'), sample_rays (covered sub-samples), missed_rays (sub-samples without
                      a hit), miss_fraction (missed_rays / sample_rays), missed_texels (covered
                      texels with no hit, filled from neighbours), missed_texel_fraction,
                      texels_with_misses (covered texels where at least one sub-sample missed),
