@@ -203,7 +203,7 @@ def main():
     parser.add_argument("--blender-samples", default="16,64,256,1024")
     parser.add_argument("--chart", type=Path, default=ROOT / "docs/ao_speed_vs_accuracy.png")
     parser.add_argument("--repeat", type=int, default=1,
-                        help="bakes per point: baker's fastest and Cycles' median count (Cycles above 256 samples: once)")
+                        help="bakes per point, the median counts (Cycles above 256 samples: once)")
     parser.add_argument("--reuse", action="store_true", help="reuse cached results (re-plot, add methods)")
     args = parser.parse_args()
     args.cache.mkdir(parents=True, exist_ok=True)
@@ -231,12 +231,13 @@ def main():
             if key in cached:
                 results[method].append(cached[key])
                 continue
-            best = None
+            runs = []
             for _ in range(args.repeat):
                 ao, _, record = bake(low, high, diagonal, args.res, n, method, SEED)
-                if best is None or record["wall_s"] < best["wall_s"]:
-                    best = record
-            best.update(samples=n, method=method, rmse=rmse(ao, ref, covered))
+                runs.append(record)
+            best = sorted(runs, key=lambda r: r["wall_s"])[len(runs) // 2]  # the median bake
+            best.update(samples=n, method=method, rmse=rmse(ao, ref, covered),
+                        wall_runs_s=[r["wall_s"] for r in runs], cpu_runs_s=[r["cpu_s"] for r in runs])
             results[method].append(best)
             cached[key] = best
             results_path.write_text(json.dumps(cached, indent=1))
