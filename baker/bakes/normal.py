@@ -195,10 +195,12 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
         for key in totals:
             totals[key] += result[key]
 
-    # padding depends on the coverage only: each band of rows (one tile row) is padded as soon
-    # as the rows within `padding` of it are stored, in the workers between tiles
+    # padding depends on the coverage only: each band of rows (whole tile rows, >= 256 texel rows
+    # so the rows read round it add little) is padded as soon as the rows within `padding` of it
+    # are stored, in the workers between tiles
     pad = int(padding)
-    bands = [slice(r, min(r + tile, height)) for r in range(0, height, tile)] if pad else []
+    band_rows = tile * -(-256 // tile)
+    bands = [slice(r, min(r + band_rows, height)) for r in range(0, height, band_rows)] if pad else []
     tiles_per_row = -(-width // tile)
     band_maps = []
     progress_rows = dict(next_band=0, stored=0)
