@@ -217,10 +217,10 @@ def test_padding_and_background():
 def test_metrics_and_options(flat_low):
     high = grid(20, sines)
     _, _, metrics = bake_normal_map(flat_low, high, height=16, width=16, supersample=2, front=0.1, back=0.1)
-    # 'nearest': one ray a sample, two more where it met the unexpected side, 8 probes a face
-    probes = 8 * len(flat_low["faces"])
+    # 'nearest': one ray a sample, two more where it met the unexpected side, and 2 rays for each
+    # of the side map's (16 * 2 / 8)^2 cells
     assert metrics["sample_rays"] == 16 * 16 * 4
-    assert metrics["sample_rays"] + probes <= metrics["rays"] <= 3 * metrics["sample_rays"] + probes
+    assert metrics["sample_rays"] <= metrics["rays"] <= 3 * metrics["sample_rays"] + 2 * 16
     _, _, first = bake_normal_map(flat_low, high, height=16, width=16, supersample=2, front=0.1,
                                   back=0.1, rule="first")
     assert first["rays"] == first["sample_rays"]

@@ -34,12 +34,13 @@ RAY RULES (``rule``; distances in mesh units, the config layer converts % of the
   (+n) up to ``front`` (capped at the inward hit's distance, since only a closer outward hit can
   win), d = -t for the inward hit, +t for the outward one. Cast that way it costs 2 rays a
   sample; baker first casts ONE ray over the whole segment, from P - back*n outward or from
-  P + front*n inward, whichever side the sample's low-poly face usually finds its nearest hit on
-  (4 probe points a face, `_nearest_sides`): the first surface met from that side is the
-  nearest whenever it lies on that side (no surface between it and P), and only samples whose
-  first hit lay on the other side take the two-ray form (bunny: 1.52 rays a sample). Same
-  hits (tests/test_normal_bake.py compares both on layered scenes); the cost, not the result,
-  depends on the probes.
+  P + front*n inward, whichever side the two-ray rule found the hit on at the centre of the
+  sample's cell of a coarse grid (8 x 8 samples a cell, `_nearest_side_map`): the first
+  surface met from that side is the nearest whenever it lies on that side (no surface between
+  it and P), and only samples whose first hit lay on the other side take the two-ray form
+  (bunny, 2048², 4 samples: 4% of them; 1.11 rays a sample with the map's own). Same hits
+  (tests/test_normal_bake.py compares both on layered scenes); the cost, not the result,
+  depends on the map.
 - ``'first'``: one cast from P + front*n towards -n up to front + back; the first surface met wins,
   d = front - t. This is what Blender's "extrusion" cage and xNormal do: cheaper (one ray) and
   fine when the distances are small, but a large ``front`` lets outlying parts of the high-poly in.
@@ -163,7 +164,8 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
     embree_before, rays_before = caster.embree_seconds, caster.rays_cast
     embree_cpu_before = getattr(caster, "embree_cpu_seconds", 0.0)
     if rule == "nearest":
-        low_table["side"] = _nearest_sides(low, caster, float(front), float(back))
+        low_table["side"] = _nearest_side_map(low, caster, float(front), float(back), height, width, s,
+                                              threads)
     context = dict(raster=raster, low=low_table, caster=caster, rule=rule, front=float(front),
                    back=float(back), space=space, convention=convention, distance=bool(distance),
                    hits=bool(hits), high_normals=high_table, supersample=s)
@@ -444,8 +446,7 @@ def _project_tile(window, ctx):
 
     # 2. projection rays and the chosen hit: face, barycentrics, signed distance, ray axis
     cage = attributes[layout["cage"]] if "cage" in layout else None
-    sides = low.get("side")
-    side = np.repeat(sides[spans.face], spans.length) if sides is not None else None
+    side = _sample_sides(low["side"], spans, col0, s, h, w, ctx) if low.get("side") is not None else None
     hit, face, b1, b2, signed, axis = _cast(position, normal, cage, side, ctx)
     missed = np.flatnonzero(~hit)
     if len(missed):  # Embree leaves a missed ray's fields undefined: make them harmless
@@ -603,7 +604,7 @@ def _cast(position, normal, cage, side, ctx):
     """Cast the projection rays of N samples and pick one hit each (see RAY RULES).
 
     position, normal : (3, N) float32 (normal unit); cage : (3, N) float32 or None; side : (N,)
-    float32 +-1 for 'nearest' (see _nearest_sides), else None.
+    float32 +-1 for 'nearest' (see _nearest_side_map), else None.
     Returns hit (N,) bool, face (N,) int32, b1, b2 (N,) float32, signed distance (N,) float32 and
     the ray axis (3, N) float32 (hit point = P + signed * axis); fields undefined where not hit.
     """
@@ -675,20 +676,64 @@ def _nearest_two_rays(position, normal, caster, front, back):
     return hit, face, b1, b2, t_in
 
 
-def _nearest_sides(low, caster, front, back):
-    """Per low-poly face, the side of the surface where its samples' nearest hits mostly lie:
-    (F,) float32 +1 (outside, d >= 0) or -1 (inside), from 4 probe points a face (the two-ray
-    rule at barycentrics (1/6, 1/6), (2/3, 1/6), (1/6, 2/3), (1/3, 1/3)). Only the cost of a
-    'nearest' bake depends on it, not its result."""
-    faces = np.asarray(low["faces"], np.int64)
+SIDE_CELL = 8  # samples per edge of a cell of the 'nearest' side map (see _nearest_side_map)
+
+
+def _nearest_side_map(low, caster, front, back, height, width, supersample, threads):
+    """Where the 'nearest' hits lie, on a coarse grid over the map: one cell per SIDE_CELL x
+    SIDE_CELL samples, +1 where the two-ray rule's hit at the cell centre is outward (d >= 0),
+    -1 inward, cells without a hit filled from their neighbours (+1 if none hit at all).
+
+    Only the cost of a 'nearest' bake depends on it, never its result: a sample casts one ray
+    from its cell's side and the two-ray rule only where that ray met the other side. On the
+    bunny (2048², 4 samples) the samples whose nearest hit is not on their cell's side are 4%
+    (8-sample cells) against 26% for one side a low-poly face; the map costs 2 rays a cell,
+    1/32 of a ray a sample. Returns dict side (Hc * Wc,) float32, rows Hc, cols Wc, or a
+    constant side when front or back is 0 (then only one side can hold hits).
+    """
     if back == 0 or front == 0:
-        return np.full(len(faces), 1.0 if back == 0 else -1.0, F32)
-    weights = np.array([[2 / 3, 1 / 6, 1 / 6], [1 / 6, 2 / 3, 1 / 6], [1 / 6, 1 / 6, 2 / 3], [1 / 3, 1 / 3, 1 / 3]])
-    corners_p = np.asarray(low["positions"], np.float64)[faces]  # (F, 3, 3)
-    corners_n = np.asarray(low["normals"], np.float64)[faces]
-    position = np.einsum("kc,fcx->xfk", weights, corners_p).reshape(3, -1).astype(F32)
-    normal = np.einsum("kc,fcx->xfk", weights, corners_n).reshape(3, -1).astype(F32)
-    _normalize(normal)
-    hit, _, _, _, signed = _nearest_two_rays(position, normal, caster, front, back)
-    outward = np.where(hit, np.where(signed >= 0, 1, -1), 0).reshape(len(faces), 4).sum(axis=1)
-    return np.where(outward >= 0, 1.0, -1.0).astype(F32)
+        return dict(constant=F32(1.0 if back == 0 else -1.0))
+    rows = max(1, -(-height * supersample // SIDE_CELL))
+    cols = max(1, -(-width * supersample // SIDE_CELL))
+    raster = UVRasterizer(low["uv"], low["faces"], rows, cols, supersample=1)
+    table = _low_face_table(low, None, raster.bary_maps, need_frame=False)
+    side = np.zeros(rows * cols, F32)
+
+    def cells(window):
+        row0, col0, h, w = window
+        spans = raster.tile(row0, col0, h, w).spans()
+        if len(spans) == 0:
+            return None
+        px = spans.column.astype(F32) + F32(col0 + 0.5)
+        base = (table["k0"][:, spans.face] + (spans.row + 0.5) * table["ky"][:, spans.face]).astype(F32)
+        values = np.repeat(base, spans.length, axis=1)
+        values += px * np.repeat(table["kx"][:, spans.face], spans.length, axis=1)
+        hit, _, _, _, signed = _nearest_two_rays(values[0:3], _normalize(values[3:6]), caster, front, back)
+        index = (np.repeat(spans.row, spans.length)) * cols + col0 + spans.column
+        return index[hit], np.where(signed[hit] >= 0, F32(1.0), F32(-1.0))
+
+    windows = tile_grid(rows, cols, 256)
+    if threads > 1 and len(windows) > 1:
+        with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="sides") as pool:
+            found = list(pool.map(cells, windows))
+    else:
+        found = [cells(window) for window in windows]
+    known = np.zeros(rows * cols, bool)
+    for item in found:
+        if item is not None:
+            side[item[0]], known[item[0]] = item[1], True
+    side = Dilation(known.reshape(rows, cols)).grow(None).apply(side.reshape(rows, cols)).reshape(-1)
+    side[side == 0] = 1.0
+    return dict(side=side, rows=rows, cols=cols)
+
+
+def _sample_sides(side_map, spans, col0, supersample, h, w, ctx):
+    """(N,) float32 +-1: each sample's cell side (sample (gy, gx) lies in cell
+    (gy * rows // (H S), gx * cols // (W S)), exact integers)."""
+    if "constant" in side_map:
+        return np.full(len(spans), side_map["constant"], F32)
+    raster = ctx["raster"]
+    rows, cols = side_map["rows"], side_map["cols"]
+    cell_row = spans.row * rows // (raster.height * supersample)  # (P,)
+    cell_col = (spans.column + col0 * supersample) * cols // (raster.width * supersample)  # (N,)
+    return np.take(side_map["side"], np.repeat(cell_row * cols, spans.length) + cell_col)
