@@ -148,14 +148,15 @@ def _run_bake(job: BakeJob, inputs, out_dir, run: JobRun):
         run.counts.update(ray_front=front, ray_back=back)
         caster = EmbreeCaster(target.positions, target.faces)
         try:
+            cage = _load_cage(inputs["cage"], low, layout.vertex_map[vertex_map]) if "cage" in inputs else None
             if maps.normal or maps.height or maps.displacement:
-                cage = _load_cage(inputs["cage"], low, layout.vertex_map[vertex_map]) if "cage" in inputs else None
                 with run.stage("project"):
                     textures.update(_bake_projection(job, low_arrays, target, cage, front, back, caster, out_dir, run))
             if maps.ao:
                 with run.stage("ao"):
-                    textures.update(_bake_ao(job, low_arrays, target if high is not None else None, front, back,
-                                             caster, out_dir, run))
+                    ao, metrics = bake_ao_texels(job, low_arrays, target if high is not None else None, cage,
+                                                 front, back, caster, seed=job.seed, progress=run.progress)
+                    textures.update(_write_ao(job, ao, metrics, out_dir, run))
         finally:
             caster.close()
 
@@ -244,33 +245,46 @@ def _bake_projection(job, low_arrays, high, cage, front, back, caster, out_dir, 
     return textures
 
 
-def _bake_ao(job, low_arrays, high, front, back, caster, out_dir, run):
-    """Ambient occlusion at each texel (on the high-poly where there is one); {glTF slot: file}."""
-    from baker.bakes.ao import bake_ao_map
-    from baker.io.images import EXTENSIONS, write_image
+def bake_ao_texels(job, low_arrays, high, cage, front, back, caster, *, seed, progress=None):
+    """The job's AO map: at each texel's hit on the high-poly (the projection's own rule, cage
+    included; one hit a texel), or on the low-poly itself without a high. Shared with verify's
+    seed + 1 re-bake. Returns (ao (H, W) float32, metrics)."""
+    from baker.bakes.ao import bake_ao_at_hits, bake_ao_map
+    from baker.bakes.normal import project
 
     options = job.maps.ao
     width, height = job.width_height
-    diagonal = float(np.linalg.norm(np.ptp(caster_positions(high, low_arrays), axis=0)))
-    distance = resolve_distance(options.distance, diagonal)
-    high_arrays = None if high is None else {"positions": high.positions, "faces": high.faces}
-    ao, covered, metrics = bake_ao_map(low_arrays, high_arrays, height=height, width=width, samples=options.samples,
-                                       distance=distance, seed=job.seed, padding=job.padding, method=options.method,
-                                       project=None if high is None else (front, back), caster=caster,
-                                       progress=run.progress)
+    target = high.positions if high is not None else low_arrays["positions"]
+    distance = resolve_distance(options.distance, float(np.linalg.norm(np.ptp(target, axis=0))))
+    if high is None:
+        ao, _, metrics = bake_ao_map(low_arrays, None, height=height, width=width, samples=options.samples,
+                                     distance=distance, seed=seed, padding=job.padding, method=options.method,
+                                     caster=caster, progress=progress)
+        return ao, metrics
+    hits = project(low_arrays, {"positions": high.positions, "faces": high.faces}, height=height, width=width,
+                   supersample=1, front=front, back=back, cage_positions=cage,
+                   rule=None if cage is not None else job.ray.rule, padding=0, hits=True, caster=caster,
+                   progress=progress)
+    ao, metrics = bake_ao_at_hits(hits, caster, samples=options.samples, distance=distance, seed=seed,
+                                  method=options.method, padding=job.padding)
+    metrics["projection_miss_fraction"] = hits["metrics"]["miss_fraction"]
+    return ao, metrics
+
+
+def _write_ao(job, ao, metrics, out_dir, run):
+    """Write ao.png; {glTF slot: file}."""
+    from baker.io.images import EXTENSIONS, write_image
+
+    options = job.maps.ao
     run.metrics["ao"] = metrics
-    if metrics.get("missed_points"):
-        run.warn(f"ao: {metrics['missed_points']} texel points found no high-poly (filled from neighbours)")
+    if metrics.get("missed_texels"):
+        run.warn(f"ao: {metrics['missed_texels']} texels found no high-poly (filled from neighbours)")
     name = "ao" + EXTENSIONS[options.format]
     write_image(out_dir / name, ao, fmt=options.format, metadata={
-        "baker:map": "ao", "baker:samples": options.samples, "baker:distance": distance, "baker:method": options.method,
-        "baker:encoding": "1 = unoccluded, linear"})
+        "baker:map": "ao", "baker:samples": options.samples, "baker:distance": metrics["distance"],
+        "baker:method": options.method, "baker:encoding": "1 = unoccluded, linear"})
     run.outputs["ao"] = name
     return {"occlusionTexture": out_dir / name}
-
-
-def caster_positions(high, low_arrays):
-    return high.positions if high is not None else low_arrays["positions"]
 
 
 def _unwrap(job, low, run):

@@ -423,13 +423,14 @@ def _verify_height(job, out_dir, report, result):
 
 
 def _verify_ao(job, base_dir, out_dir, report, result):
-    """Range and NaN of the stored AO, and its noise: a second bake with seed + 1, RMS difference / sqrt 2."""
-    from baker.bakes.ao import bake_ao_map
+    """Range and NaN of the stored AO, and its noise: the same bake with seed + 1, RMS difference / sqrt 2."""
     from baker.config import resolve_distance
     from baker.io.gltf import read_glb
     from baker.io.images import read_image
     from baker.io.mesh import load_mesh
     from baker.mesh import weld
+    from baker.pipeline import bake_ao_texels
+    from baker.raycast import EmbreeCaster
 
     options, budgets = job.maps.ao, job.verify.ao
     ao = read_image(out_dir / report["outputs"]["ao"])[..., 0].astype(np.float64)
@@ -439,13 +440,17 @@ def _verify_ao(job, base_dir, out_dir, report, result):
     metrics = {"nan_fraction": float((~np.isfinite(values)).mean()) if len(values) else 0.0,
                "out_of_range_fraction": float(((values < 0) | (values > 1)).mean()) if len(values) else 0.0}
     high = weld(load_mesh(base_dir / job.high)) if job.high else None
-    target = high.positions if high is not None else low["positions"]
-    distance = resolve_distance(options.distance, float(np.linalg.norm(np.ptp(target, axis=0))))
-    front, back = (resolve_distance(d, float(np.linalg.norm(np.ptp(target, axis=0)))) for d in (job.ray.front, job.ray.back))
-    other, _, _ = bake_ao_map(low, None if high is None else {"positions": high.positions, "faces": high.faces},
-                              height=ao.shape[0], width=ao.shape[1], samples=options.samples, distance=distance,
-                              seed=job.seed + 1, padding=0, method=options.method,
-                              project=None if high is None else (front, back))
+    positions = high.positions if high is not None else low["positions"]
+    faces = high.faces if high is not None else low["faces"]
+    diagonal = float(np.linalg.norm(np.ptp(positions, axis=0)))
+    front, back = (resolve_distance(d, diagonal) for d in (job.ray.front, job.ray.back))
+    if job.cage:  # the GLB does not keep the map back to the cage's vertices
+        result.setdefault("notes", []).append("ao noise: the seed + 1 re-bake projects by ray.rule, not the cage")
+    caster = EmbreeCaster(positions, faces)
+    try:
+        other, _ = bake_ao_texels(job, low, high, None, front, back, caster, seed=job.seed + 1)
+    finally:
+        caster.close()
     step = 1.0 / (255.0 if options.format == "png8" else 65535.0)
     difference = (ao - np.round(other / step) * step)[covered]
     metrics["noise_rmse"] = float(np.sqrt(np.mean(difference ** 2) / 2.0)) if len(difference) else 0.0

@@ -441,3 +441,37 @@ def test_ao_map_is_identical_across_tiles_and_threads():
     b, _, _ = bake_ao_map(low, high, height=20, width=20, supersample=2, samples=19, distance=2.0,
                           seed=8, threads=2)
     assert np.array_equal(a, b) and a.min() < 1.0
+
+
+def test_ao_at_projection_hits_open_plane_and_box_floor():
+    """bake_ao_at_hits on project()'s hit maps: a plane under nothing is exactly 1 at every covered
+    texel; the same plane under a lid at height 0.01 (rays up to 10) is exactly 0."""
+    import trimesh as _trimesh
+
+    from baker.bakes.ao import bake_ao_at_hits
+    from baker.bakes.normal import project
+    from baker.raycast import EmbreeCaster
+
+    n = 4
+    ticks = np.linspace(0.0, 1.0, n + 1)
+    x, y = np.meshgrid(ticks, ticks)
+    positions = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], 1)
+    index = np.arange((n + 1) ** 2).reshape(n + 1, n + 1)
+    a, b, c, d = index[:-1, :-1].ravel(), index[:-1, 1:].ravel(), index[1:, 1:].ravel(), index[1:, :-1].ravel()
+    faces = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
+    low = dict(positions=positions, faces=faces, normals=np.tile([0.0, 0, 1], (len(positions), 1)),
+               uv=positions[:, :2], tangents=np.tile([1.0, 0, 0, 1], (len(positions), 1)))
+    for lid, expected in ((False, 1.0), (True, 0.0)):
+        high_positions, high_faces = positions, faces
+        if lid:  # a large lid just above the plane closes every hemisphere (distance 10 < its extent)
+            top = _trimesh.creation.box(extents=[100, 100, 0.001])
+            top.apply_translation([0.5, 0.5, 0.0105])
+            high_positions = np.concatenate([positions, top.vertices])
+            high_faces = np.concatenate([faces, top.faces + len(positions)])
+        caster = EmbreeCaster(high_positions, high_faces)
+        hits = project(low, {"positions": high_positions, "faces": high_faces}, height=32, width=32, supersample=1,
+                       front=0.005, back=0.005, padding=0, hits=True, caster=caster)
+        ao, metrics = bake_ao_at_hits(hits, caster, samples=16, distance=10.0, seed=3, padding=0)
+        caster.close()
+        assert metrics["missed_texels"] == 0 and metrics["ao_points"] == hits["covered"].sum() == 32 * 32
+        assert np.all(ao[hits["covered"]] == expected)

@@ -599,3 +599,38 @@ def _project_nearest(points, normals, caster, positions, faces, vertex_normals, 
     hit_points = np.where(hit[:, None], interpolate(positions, faces, f, bary), 0.0)
     hit_normals = np.where(hit[:, None], _unit(interpolate(vertex_normals, faces, f, bary)), 0.0)
     return hit, hit_points, hit_normals
+
+
+def bake_ao_at_hits(hits, caster, *, samples=64, distance, seed=0, method="sobol", padding=16, offset=None,
+                    threads=None):
+    """AO map at the high-poly hit points of a projection (`baker.bakes.normal.project(..., hits=True)`).
+
+    hits : project()'s result with hit_position, hit_normal, hit_valid, covered (H, W) maps; one hit per
+           texel (supersample=1) puts every point exactly on the high-poly surface, so the AO rays
+           leave the surface they start on (a mean of several hits could sit below a curved one).
+    Texel (i, j) has id i W + j (see SEEDING); texels whose projection missed are filled from
+    neighbours inside the UV islands, then ``padding`` rings outside. Returns (ao (H, W) float32,
+    1 = unoccluded and outside the padded islands, metrics dict).
+    """
+    began = time.perf_counter()
+    valid, covered = hits["hit_valid"], hits["covered"]
+    height, width = covered.shape
+    rows, cols = np.nonzero(valid)
+    embree_before = getattr(caster, "embree_seconds", 0.0)
+    values = bake_ao(hits["hit_position"][valid].astype(np.float64), hits["hit_normal"][valid].astype(np.float64),
+                     caster, samples=samples, distance=distance, seed=seed, texel_ids=rows * width + cols,
+                     method=method, offset=offset, threads=threads)
+    ao = np.ones((height, width), np.float32)
+    ao[valid] = values
+    ao, filled = dilate(ao, valid, pixels=None, within=covered)
+    if padding:
+        ao, filled = dilate(ao, filled, pixels=int(padding))
+    ao = np.where(filled, ao, np.float32(1.0))
+    wall = time.perf_counter() - began
+    points = int(len(values))
+    return ao, dict(samples=int(samples), method=method, seed=int(seed), distance=float(distance),
+                    covered_texels=int(covered.sum()), ao_points=points,
+                    missed_texels=int((covered & ~valid).sum()), ao_rays=points * int(samples),
+                    occluded_fraction=float(1.0 - values.mean()) if points else 0.0,
+                    embree_time_s=float(getattr(caster, "embree_seconds", 0.0) - embree_before), wall_s=wall,
+                    rays_per_s=points * int(samples) / wall if wall > 0 else 0.0)
