@@ -164,3 +164,22 @@ def test_all_maps_job_writes_consistent_outputs(tmp_path):
     assert 0.0 <= ao.min() and ao.max() <= 1.0 and 0.5 < ao.mean() < 1.0  # a convex-ish bunny is mostly open
     material = pygltflib.GLTF2().load(str(out / "mesh.glb")).materials[0]
     assert material.normalTexture is not None and material.occlusionTexture is not None
+
+
+def test_chart_sweep_measures_error_falling_with_samples(tmp_path):
+    """baker chart: AO error against the highest sample count falls as samples grow; the chart lands in the report."""
+    from baker.io.images import read_image
+
+    high = SAMPLES / "bunny" / "stanford-bunny_full.obj"
+    path = config(tmp_path, [("bunny", SAMPLES / "bunny" / "bunny_low_1k_uv.obj",
+                              ["size: 64", f"high: {high}", "maps: {ao: {samples: 8}}"])])
+    assert baker("run", path, "--quiet").returncode == 0
+    result = baker("chart", path, "--job", "bunny", "--sweep", "maps.ao.samples=4,16,256", "--quiet")
+    assert result.returncode == 0, result.stderr
+    report = json.loads((tmp_path / "out" / "bunny" / "report.json").read_text())
+    chart = report["charts"][0]
+    errors = chart["errors"]["ao"]
+    assert chart["key"] == "maps.ao.samples" and chart["values"] == [4, 16, 256]
+    assert errors[0] > errors[1] > errors[2] == 0.0
+    assert read_image(tmp_path / "out" / "bunny" / chart["png"]).shape[2] >= 3
+    assert baker("chart", path, "--job", "bunny", "--sweep", "maps.ao.samples").returncode == 2  # no values
