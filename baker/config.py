@@ -173,6 +173,15 @@ class BakeMaps(Strict):
 
 
 # --------------------------------------------------------------------------------------------- verify
+class UVBudgets(Strict):
+    """Budgets for the UV layout and tangent frames of every bake job."""
+
+    uv_overlap_fraction: float = Field(0.001, ge=0, le=1, description="Share of covered texels claimed by two or more faces (at the job's size).")
+    uv_out_of_unit_fraction: float = Field(0.01, ge=0, le=1, description="Share of faces with a UV outside [0, 1].")
+    degenerate_uv_faces: int = Field(0, ge=0, description="Faces with (near-)zero UV area.")
+    fallback_frames: int = Field(0, ge=0, description="Vertices that got a fallback tangent frame.")
+
+
 class NormalBudgets(Strict):
     """Budgets for a normal map; ``baker verify`` fails the job when a metric exceeds its budget.
     Defaults measured on the shipped samples: correct bakes re-render at 0.4-1.5 deg mean, 2-6 deg p95;
@@ -205,6 +214,7 @@ class AOBudgets(Strict):
 class Verify(Strict):
     """How ``baker verify`` (and ``baker run --verify``) checks this job's outputs."""
 
+    uv: UVBudgets = UVBudgets()
     normal: NormalBudgets = NormalBudgets()
     height: HeightBudgets = HeightBudgets()
     ao: AOBudgets = AOBudgets()

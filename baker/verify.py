@@ -243,6 +243,8 @@ def verify_job(job, *, base_dir: Path, out_dir: Path) -> dict:
         result["errors"].append(f"{job.name}: the bake failed: {report.get('error')}")
         return _store(report_path, report, result, write_report)
     try:
+        if job.type == "bake":
+            result["checks"] += compare(report["metrics"], job.verify.uv.model_dump(), map_name="uv")
         if job.type == "bake" and job.maps.normal is not None:
             _verify_normal(job, base_dir, out_dir, report, result)
         if job.type == "bake" and (job.maps.height is not None or job.maps.displacement is not None):
