@@ -13,7 +13,7 @@ sync, BVH build and rays; ours covers bake_normal_map with the BVH build inside 
 
 Printed per row: wall time, process CPU time (all threads; on a machine shared with other jobs
 the wall time stretches with the load, the CPU time much less), rays cast (the 'nearest' rule
-casts 2 per sample), rays/s, the share of the wall time the workers spent inside Embree calls
+casts 1.1-1.2 per sample, see baker.bakes.normal), rays/s, the share of the wall time the workers spent inside Embree calls
 (summed worker time in Embree / (wall x workers)) and the share of the CPU time spent there, the
 angular error against a 64-sample bake of the same size (mean and 99th percentile over covered
 texels), and ratios: against Blender's recorded time, and against a baseline measured in this run
