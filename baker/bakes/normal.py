@@ -722,7 +722,9 @@ def _nearest_side_map(low, caster, front, back, height, width, supersample, thre
     for item in found:
         if item is not None:
             side[item[0]], known[item[0]] = item[1], True
-    side = Dilation(known.reshape(rows, cols)).grow(None).apply(side.reshape(rows, cols)).reshape(-1)
+    # cells without a hit take a neighbour's side (2 rings reach every cell a covered sample can
+    # fall in; farther cells hold no samples); any left over say +1
+    side = Dilation(known.reshape(rows, cols)).grow(2).apply(side.reshape(rows, cols)).reshape(-1)
     side[side == 0] = 1.0
     return dict(side=side, rows=rows, cols=cols)
 
