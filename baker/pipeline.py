@@ -102,7 +102,7 @@ def _run_bake(job: BakeJob, inputs, out_dir, run: JobRun):
                           removed_duplicate_faces=low.counts["duplicate_faces"])
         if high is not None:
             run.counts.update(high_vertices=len(high.positions), high_faces=len(high.faces))
-        for name, mesh in (("low", low), ("high", high)):
+        for mesh in (low, high):
             if mesh is not None and mesh.counts["degenerate_faces"] + mesh.counts["duplicate_faces"]:
                 run.warn(f"{mesh.source}: removed {mesh.counts['degenerate_faces']} degenerate and "
                          f"{mesh.counts['duplicate_faces']} duplicate faces")
@@ -117,7 +117,7 @@ def _run_bake(job: BakeJob, inputs, out_dir, run: JobRun):
             run.counts["normals"] = "file"
 
     with run.stage("uv"):
-        layout = _unwrap(job, low, run)
+        layout = _unwrap(job, low)
         run.counts.update({k: v for k, v in layout.counts.items() if k != "xatlas_s"})
         if "xatlas_s" in layout.counts:
             run.timings["xatlas"] = layout.counts["xatlas_s"]
@@ -287,7 +287,7 @@ def _write_ao(job, ao, metrics, out_dir, run):
     return {"occlusionTexture": out_dir / name}
 
 
-def _unwrap(job, low, run):
+def _unwrap(job, low):
     from baker import unwrap
 
     method = job.uv.method
