@@ -5,6 +5,7 @@
 - Texel (row i, column j) of an H x W image has its centre at u = (j + 0.5)/W, v = 1 - (i + 0.5)/H.
 - Tangent frames: T along +u, B along +v, N the interpolated normal, B = w * (N x T), w = +-1.
 - Normal maps linear, RGB = (n + 1)/2, green = +v ("opengl"); "directx" flips green.
+- A local frame about a normal (hemisphere sampling: AO, GGX importance sampling): Duff et al. 2017.
 """
 
 import numpy as np
@@ -54,3 +55,19 @@ def decode_normals(colors, *, convention="opengl"):
         n = n * np.array([1.0, -1.0, 1.0])
     length = np.linalg.norm(n, axis=-1, keepdims=True)
     return n / np.maximum(length, 1e-12)
+
+
+def orthonormal_basis(normals):
+    """Tangent frames about unit normals (Duff et al. 2017, branchless, continuous except at z = -1).
+
+    normals : (P, 3) float unit. Returns t, b : (P, 3) same dtype, with (t, b, n) right-handed
+    orthonormal (t x b = n).
+    """
+    n = np.asarray(normals)
+    x, y, z = n[:, 0], n[:, 1], n[:, 2]
+    sign = np.where(z >= 0, 1.0, -1.0).astype(n.dtype)
+    a = -1.0 / (sign + z)
+    c = x * y * a
+    t = np.stack([1.0 + sign * x * x * a, sign * c, -sign * x], axis=-1)
+    b = np.stack([c, sign + y * y * a, -y], axis=-1)
+    return t, b

@@ -54,6 +54,7 @@ from functools import lru_cache
 
 import numpy as np
 
+from baker.conventions import orthonormal_basis
 from baker.raycast import EmbreeCaster
 from baker.texels import UVRasterizer, dilate, interpolate, tile_grid
 
@@ -94,22 +95,6 @@ def invert_cosine_hemisphere(directions):
     u1 = d[..., 0] ** 2 + d[..., 1] ** 2
     u2 = np.mod(np.arctan2(d[..., 1], d[..., 0]) / (2.0 * np.pi), 1.0)
     return np.stack([u1, u2], axis=-1)
-
-
-def orthonormal_basis(normals):
-    """Tangent frames about unit normals (Duff et al. 2017, branchless, continuous except at z = -1).
-
-    normals : (P, 3) float unit. Returns t, b : (P, 3) same dtype, with (t, b, n) right-handed
-    orthonormal (t x b = n).
-    """
-    n = np.asarray(normals)
-    x, y, z = n[:, 0], n[:, 1], n[:, 2]
-    sign = np.where(z >= 0, 1.0, -1.0).astype(n.dtype)
-    a = -1.0 / (sign + z)
-    c = x * y * a
-    t = np.stack([1.0 + sign * x * x * a, sign * c, -sign * x], axis=-1)
-    b = np.stack([c, sign + y * y * a, -y], axis=-1)
-    return t, b
 
 
 # ----------------------------------------------------------------------------------------------

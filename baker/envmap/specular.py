@@ -27,6 +27,7 @@ import math
 
 import numpy as np
 
+from baker.conventions import orthonormal_basis
 from baker.envmap import projections as proj
 from baker.envmap import sht
 from baker.envmap.brdf import ggx_d, hammersley, sample_ggx_half
@@ -129,17 +130,6 @@ def prefilter_spectral(env, roughness, sizes, *, progress=None):
     return out, info
 
 
-def _tangent_frames(normals):
-    """Orthonormal (tangent, bitangent) for unit normals (R, 3): two (R, 3) float64 (Duff et al. 2017)."""
-    x, y, z = normals[:, 0], normals[:, 1], normals[:, 2]
-    sign = np.where(z >= 0.0, 1.0, -1.0)
-    a = -1.0 / (sign + z)
-    b = x * y * a
-    tangent = np.stack([1.0 + sign * x * x * a, sign * b, -sign * x], axis=-1)
-    bitangent = np.stack([b, sign + y * y * a, -y], axis=-1)
-    return tangent, bitangent
-
-
 def _splitmix64(values):
     """The splitmix64 finaliser on uint64 arrays (a stateless, well-mixed integer hash)."""
     with np.errstate(over="ignore"):
@@ -185,7 +175,7 @@ def prefilter_importance(cube, dirs, roughness, *, samples=1024, seed=0, texel_i
         xi = np.mod(base[None] + shift, 1.0)
         # 2. half vectors to world space, reflect n about h
         half, pdf_h = sample_ggx_half(xi, alpha)
-        tangent, bitangent = _tangent_frames(normals)
+        tangent, bitangent = orthonormal_basis(normals)
         h_ws = half[..., 0:1] * tangent[:, None] + half[..., 1:2] * bitangent[:, None] + half[..., 2:3] * normals[:, None]
         n_dot_h = half[..., 2]
         light = 2.0 * n_dot_h[..., None] * h_ws - normals[:, None]
