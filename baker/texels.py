@@ -22,6 +22,8 @@ Overlap. ``claims[texel]`` is the largest number of faces claiming any one sub-s
 lowest face index (deterministic).
 """
 
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 
 from baker.conventions import uv_to_pixel
@@ -331,6 +333,35 @@ def tile_grid(height, width, tile):
     """Tiles of a H x W map in row-major order: list of (row0, col0, h, w)."""
     return [(r, c, min(tile, height - r), min(tile, width - c))
             for r in range(0, height, tile) for c in range(0, width, tile)]
+
+
+def run_tiles(work, tiles, context, store, *, threads, progress=None, name="tiles"):
+    """Run ``work(tile, context)`` for every tile and hand each result to ``store(result, pool)``
+    in tile order (so outputs never depend on the thread count).
+
+    threads : 1 runs in this thread (``pool`` is None); more runs a pool with a bounded look-ahead
+    of 2 * threads tiles, so memory stays at a few tiles whatever the map size; ``store`` may submit
+    follow-up work to ``pool`` (it is shut down, and that work finished, before this returns).
+    progress : optional callable(done_tiles, total_tiles), called from this thread.
+    """
+    if threads == 1:
+        for k, t in enumerate(tiles):
+            store(work(t, context), None)
+            if progress:
+                progress(k + 1, len(tiles))
+        return
+    with ThreadPoolExecutor(max_workers=threads, thread_name_prefix=name) as pool:
+        pending = []
+        for k, t in enumerate(tiles):
+            pending.append(pool.submit(work, t, context))
+            if len(pending) > 2 * threads:
+                store(pending.pop(0).result(), pool)
+                if progress:
+                    progress(k + 1 - len(pending), len(tiles))
+        for f in pending:
+            store(f.result(), pool)
+        if progress:
+            progress(len(tiles), len(tiles))
 
 
 class UVRasterizer:

@@ -528,7 +528,7 @@ def _verify_envmap(job, base_dir, out_dir, report, result):
 
     from baker.envmap.job import run_envmap_job
     from baker.envmap.projections import cube_texel_solid_angles
-    from baker.io.images import read_image, write_image
+    from baker.io.images import write_image
 
     budgets, outputs, metrics = job.verify, report["outputs"], {}
     source_energy = float(np.asarray(report["metrics"]["source"]["energy_rgb"])[:3] @ LUMINANCE)

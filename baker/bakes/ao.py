@@ -56,7 +56,7 @@ import numpy as np
 
 from baker.conventions import orthonormal_basis
 from baker.raycast import EmbreeCaster
-from baker.texels import UVRasterizer, dilate, interpolate, tile_grid
+from baker.texels import UVRasterizer, dilate, interpolate, run_tiles, tile_grid
 
 METHODS = ("sobol", "r2", "jittered", "random")
 RAYS_PER_CHUNK = 1 << 16  # rays per worker task (points x samples); results do not depend on it
@@ -461,31 +461,14 @@ def bake_ao_map(low, high=None, *, height, width, supersample=1, samples=64, dis
                    offset=float(offset))
     tiles = tile_grid(height, width, tile)
 
-    def store(result):
+    def store(result, _pool):
         (row0, col0, h, w), tile_sums, tile_counts, tile_coverage, tile_tally = result
         window = (slice(row0, row0 + h), slice(col0, col0 + w))
         sums[window], counts[window], coverage[window] = tile_sums, tile_counts, tile_coverage
         for key, value in tile_tally.items():
             tally[key] += value
 
-    if threads == 1:
-        for k, t in enumerate(tiles):
-            store(_bake_tile(t, context))
-            if progress:
-                progress(k + 1, len(tiles))
-    else:
-        with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="ao") as pool:
-            pending = []  # bounded look-ahead: memory stays at a few tiles whatever the map size
-            for k, t in enumerate(tiles):
-                pending.append(pool.submit(_bake_tile, t, context))
-                if len(pending) > 2 * threads:
-                    store(pending.pop(0).result())
-                    if progress:
-                        progress(k + 1 - len(pending), len(tiles))
-            for f in pending:
-                store(f.result())
-            if progress:
-                progress(len(tiles), len(tiles))
+    run_tiles(_bake_tile, tiles, context, store, threads=threads, progress=progress, name="ao")
 
     # 3. texel means; misses filled from neighbours inside the islands; then padding outside them
     covered = coverage > 0

@@ -61,13 +61,13 @@ or not distances and hits are asked for.
 
 import os
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 
 from baker.conventions import encode_normals
 from baker.raycast import EmbreeCaster
-from baker.texels import Dilation, UVRasterizer, copy_texels, padding_sources, tile_grid
+from baker.texels import Dilation, UVRasterizer, copy_texels, padding_sources, run_tiles, tile_grid
 
 SPACES = ("tangent", "object")
 CONVENTIONS = ("opengl", "directx")
@@ -223,26 +223,8 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
             job = (_padding_sources_of_coverage, coverage, band, pad)
             band_maps.append(job[0](*job[1:]) if pool is None else pool.submit(*job))
 
-    if threads == 1:
-        for k, t in enumerate(tiles):
-            store_and_pad(_project_tile(t, context))
-            if progress:
-                progress(k + 1, len(tiles))
-    else:
-        with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="bake") as pool:
-            # bounded look-ahead, so memory stays at a few tiles whatever the map size
-            pending = []
-            for k, t in enumerate(tiles):
-                pending.append(pool.submit(_project_tile, t, context))
-                if len(pending) > 2 * threads:
-                    store_and_pad(pending.pop(0).result(), pool)
-                    if progress:
-                        progress(k + 1 - len(pending), len(tiles))
-            for f in pending:
-                store_and_pad(f.result(), pool)
-            band_maps = [f.result() for f in band_maps]
-            if progress:
-                progress(len(tiles), len(tiles))
+    run_tiles(_project_tile, tiles, context, store_and_pad, threads=threads, progress=progress, name="bake")
+    band_maps = [m.result() if isinstance(m, Future) else m for m in band_maps]
 
     # 3. misses: fill from neighbours inside the islands, then the padding copies (their sources
     #    are covered texels, whose values are final once filled). Only if some island had no hit

@@ -30,7 +30,7 @@ import numpy as np
 from baker.conventions import orthonormal_basis
 from baker.envmap import projections as proj
 from baker.envmap import sht
-from baker.envmap.brdf import ggx_d, hammersley, sample_ggx_half
+from baker.envmap.brdf import hammersley, sample_ggx_half
 from baker.envmap.resample import CubeMap, EquirectMap, resample, resample_equirect
 
 BAND_PER_ALPHA = 7.5  # L >= 7.5/alpha puts the GGX peak's spectral tail below ~1e-6 of k_0 (measured)
