@@ -235,6 +235,9 @@ class BakeJob(Strict):
     uv: UV = Field(UVKeep(), description="How the low-poly gets its UVs.")
     size: int | tuple[int, int] = Field(1024, description="Map size in texels: an int (square) or [width, height].")
     supersample: int = Field(2, ge=1, le=8, description="S: S x S stratified samples per texel.")
+    adaptive: float = Field(0.25, ge=0, lt=90, description=(
+        "Adaptive supersampling tolerance in degrees: one ray per texel first, then S x S rays only where "
+        "that map bends by more than this (edges, seams, misses); 0 = S x S rays in every texel."))
     padding: int = Field(16, ge=0, description="Texels of dilation outside the UV islands (mip-map bleeding guard).")
     ray: Ray = Ray()
     seed: int = Field(0, ge=0, description="Seed for every random choice; equal seeds give bit-identical outputs.")

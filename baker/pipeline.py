@@ -207,8 +207,8 @@ def _bake_projection(job, low_arrays, high, cage, front, back, caster, out_dir, 
     width, height = job.width_height
     normal = dict(space=maps.normal.space, convention=maps.normal.convention) if maps.normal else None
     result = project(low_arrays, {"positions": high.positions, "faces": high.faces}, height=height, width=width,
-                     supersample=job.supersample, front=front, back=back, cage_positions=cage,
-                     rule=None if cage is not None else job.ray.rule,
+                     supersample=job.supersample, adaptive=job.adaptive, front=front, back=back,
+                     cage_positions=cage, rule=None if cage is not None else job.ray.rule,
                      high_normals=maps.normal.high_normals if maps.normal else "smooth", padding=job.padding,
                      normal=normal, distance=bool(maps.height or maps.displacement), caster=caster,
                      progress=run.progress)

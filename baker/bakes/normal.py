@@ -67,7 +67,8 @@ import numpy as np
 
 from baker.conventions import encode_normals
 from baker.raycast import EmbreeCaster
-from baker.texels import Dilation, UVRasterizer, copy_texels, padding_sources, run_tiles, tile_grid
+from baker.texels import (Dilation, SampleSpans, UVRasterizer, copy_texels, padding_sources, run_tiles,
+                          tile_grid)
 
 SPACES = ("tangent", "object")
 CONVENTIONS = ("opengl", "directx")
@@ -79,7 +80,7 @@ F32 = np.float32
 
 def bake_normal_map(low, high, *, height, width, supersample=2, space="tangent", convention="opengl",
                     front, back, cage_positions=None, high_normals="smooth", padding=16, rule=None,
-                    progress=None, threads=None, caster=None, tile=None):
+                    adaptive=0.0, progress=None, threads=None, caster=None, tile=None):
     """Bake a normal map of ``high`` onto the UV layout of ``low`` (`project` with normal only).
 
     Arguments as for `project`; space : 'tangent' | 'object'; convention : 'opengl' | 'directx'.
@@ -88,13 +89,13 @@ def bake_normal_map(low, high, *, height, width, supersample=2, space="tangent",
     """
     result = project(low, high, height=height, width=width, supersample=supersample, front=front,
                      back=back, cage_positions=cage_positions, rule=rule, high_normals=high_normals,
-                     padding=padding, normal=dict(space=space, convention=convention),
+                     padding=padding, normal=dict(space=space, convention=convention), adaptive=adaptive,
                      progress=progress, threads=threads, caster=caster, tile=tile)
     return result["normal"], result["covered"], result["metrics"]
 
 
 def project(low, high, *, height, width, supersample=2, front, back, cage_positions=None, rule=None,
-            high_normals="smooth", padding=16, normal=None, distance=False, hits=False,
+            high_normals="smooth", padding=16, normal=None, distance=False, hits=False, adaptive=0.0,
             progress=None, threads=None, caster=None, tile=None):
     """Project ``high`` onto the UV layout of ``low``: normal map, signed distances, hit points.
 
@@ -143,15 +144,13 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
     """
     began = time.perf_counter()
     space, convention = _check_options(normal, distance, hits, high_normals, rule, cage_positions,
-                                       supersample, padding, front, back)
+                                       supersample, padding, front, back, adaptive)
     rule = "cage" if cage_positions is not None else (rule or "nearest")
     s = int(supersample)
     threads = max(1, int(threads or os.cpu_count() or 1))
-    tile = int(tile or max(16, int(np.sqrt(SAMPLES_PER_TILE)) // s))
+    adaptive = float(adaptive) if s > 1 else 0.0
 
-    # 1. tables computed once: the UV raster, the low-poly's attributes, the high's normals, BVH
-    raster = UVRasterizer(low["uv"], low["faces"], height, width, supersample=s)
-    low_table = _low_face_table(low, cage_positions, raster.bary_maps, need_frame=space == "tangent")
+    # 1. tables computed once: the high's normals and BVH (shared by both passes)
     high_positions = np.asarray(high["positions"], np.float64)
     high_faces = np.asarray(high["faces"], np.int64)
     if high_normals == "face":
@@ -163,16 +162,118 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
         caster = EmbreeCaster(high_positions, high_faces, threads=threads)
     embree_before, rays_before = caster.embree_seconds, caster.rays_cast
     embree_cpu_before = getattr(caster, "embree_cpu_seconds", 0.0)
-    if rule == "nearest":
-        low_table["side"] = _nearest_side_map(low, caster, float(front), float(back), height, width, s,
-                                              threads)
-    context = dict(raster=raster, low=low_table, caster=caster, rule=rule, front=float(front),
-                   back=float(back), space=space, convention=convention, distance=bool(distance),
-                   hits=bool(hits), high_normals=high_table, supersample=s)
+    shared = dict(caster=caster, rule=rule, front=float(front), back=float(back), space=space,
+                  convention=convention, high_normals=high_table, threads=threads, tile=tile,
+                  height=height, width=width)
 
-    # 2. tiles in parallel; each writes its own window of the full-size outputs
+    # 2. adaptive: one ray a texel first, then S x S only where that map is not smooth
+    def side_map(samples):  # where 'nearest' casts from (only the cost depends on it)
+        return (_nearest_side_map(low, caster, float(front), float(back), height, width, samples, threads)
+                if rule == "nearest" else None)
+
+    centre = smooth = None
+    if adaptive > 0:
+        centre = _bake_pass(low, cage_positions, 1, shared, distance=distance or rule == "nearest",
+                            hits=hits or distance, pad=0, progress=_part(progress, 0), side=side_map(1))
+        smooth = _smooth_texels(centre, adaptive, distance, threads)
+    if rule == "nearest" and centre is not None and front > 0 and back > 0:
+        side = _centre_side_map(centre)
+    else:
+        side = side_map(s)
+    result = _bake_pass(low, cage_positions, s, shared, distance=distance, hits=hits, pad=int(padding),
+                        progress=_part(progress, 1 if centre is not None else None), side=side,
+                        centre=centre, smooth=smooth)
+    out, count, coverage, claims, totals = (result[k] for k in ("out", "count", "coverage", "claims", "totals"))
+
+    # 3. misses: fill from neighbours inside the islands, then the padding copies (their sources
+    #    are covered texels, whose values are final once filled). Only if some island had no hit
+    #    at all does the padding have to start from the filled texels instead of the covered ones.
+    finish_began = time.perf_counter()
+    covered = coverage > 0
+    valid = count > 0
+    fill = Dilation(valid).grow(None, within=covered)
+    unfilled = int(np.count_nonzero(covered & ~fill.filled))
+    if padding and unfilled:
+        copies = [fill.grow(int(padding)).sources()]
+    else:
+        copies = [fill.sources()] + result["band_maps"]
+    for key in ("normal", "distance"):
+        if out[key] is not None:
+            for dst, src in copies:
+                copy_texels(out[key], dst, src)
+
+    covered_texels = int(np.count_nonzero(covered))
+    missed_texels = int(np.count_nonzero(covered & ~valid))
+    overlapping = int(np.count_nonzero(claims >= 2))
+    if centre is not None:
+        for key in ("sample_rays", "missed_rays", "tile_time_s"):
+            totals[key] += centre["totals"][key]
+    refined = covered_texels if smooth is None else int(np.count_nonzero(covered & ~smooth))
+    metrics = dict(
+        covered_texels=covered_texels,
+        overlapping_texels=overlapping,
+        overlap_fraction=overlapping / covered_texels if covered_texels else 0.0,
+        rays=int(caster.rays_cast - rays_before),
+        sample_rays=totals["sample_rays"],
+        missed_rays=totals["missed_rays"],
+        miss_fraction=totals["missed_rays"] / totals["sample_rays"] if totals["sample_rays"] else 0.0,
+        missed_texels=missed_texels,
+        missed_texel_fraction=missed_texels / covered_texels if covered_texels else 0.0,
+        texels_with_misses=totals["texels_with_misses"],
+        unfilled_texels=unfilled,
+        refined_texels=refined,
+        refined_fraction=refined / covered_texels if covered_texels else 0.0,
+        embree_time_s=float(caster.embree_seconds - embree_before),
+        embree_cpu_s=float(getattr(caster, "embree_cpu_seconds", 0.0) - embree_cpu_before),
+        tile_time_s=totals["tile_time_s"],
+        threads=threads,
+        supersample=s,
+        adaptive=adaptive,
+        rule=rule,
+    )
+    if distance:
+        hit_distances = out["distance"][valid]
+        metrics["distance_min"] = float(hit_distances.min()) if len(hit_distances) else 0.0
+        metrics["distance_max"] = float(hit_distances.max()) if len(hit_distances) else 0.0
+    wall = time.perf_counter() - began
+    metrics["finish_time_s"] = time.perf_counter() - finish_began
+    metrics["wall_s"] = wall
+    metrics["rays_per_s"] = metrics["rays"] / wall if wall > 0 else 0.0
+    return dict(normal=out["normal"], distance=out["distance"], hit_position=out["hit_position"],
+                hit_normal=out["hit_normal"], hit_valid=valid if hits else None, covered=covered,
+                metrics=metrics)
+
+
+def _part(progress, part):
+    """progress for one pass of an adaptive bake, in thousandths: the centre pass reports the
+    first tenth, the S x S pass the rest (part None: a bake of one pass)."""
+    if progress is None or part is None:
+        return progress
+    if part == 0:
+        return lambda done, total: progress(done * 100 // total, 1000)
+    return lambda done, total: progress(100 + done * 900 // total, 1000)
+
+
+def _bake_pass(low, cage_positions, s, shared, *, distance, hits, pad, progress, side=None,
+               centre=None, smooth=None):
+    """Rasterise at S x S and run the tiles; each writes its own window of the full-size maps.
+
+    With ``smooth`` (H, W) bool (adaptive, see _smooth_texels), those texels cast no rays and take
+    the ``centre`` pass's values. Returns dict out {normal, distance, hit_position, hit_normal}
+    images (None where not asked), count (H, W) int32 hitting sub-samples, coverage, claims,
+    totals, band_maps (the padding copies of each band, computed while the tiles run)."""
+    height, width, threads = shared["height"], shared["width"], shared["threads"]
+    # tiles of ~SAMPLES_PER_TILE cast samples (adaptive: of the refined texels' only)
+    cast = 1.0 if smooth is None else max(1.0 / (s * s), 1.0 - np.count_nonzero(smooth)
+                                          / max(1, np.count_nonzero(centre["count"])))
+    tile = int(shared["tile"] or max(16, int(np.sqrt(SAMPLES_PER_TILE / cast)) // s))
+    raster = UVRasterizer(low["uv"], low["faces"], height, width, supersample=s)
+    low_table = _low_face_table(low, cage_positions, raster.bary_maps, need_frame=shared["space"] == "tangent")
+    low_table["side"] = side
+    context = dict(shared, raster=raster, low=low_table, distance=bool(distance), hits=bool(hits),
+                   supersample=s, centre=centre, smooth=smooth)
     out = dict(
-        normal=np.empty((height, width, 3), np.float32) if space else None,
+        normal=np.empty((height, width, 3), np.float32) if shared["space"] else None,
         distance=np.empty((height, width), np.float32) if distance else None,
         hit_position=np.empty((height, width, 3), np.float32) if hits else None,
         hit_normal=np.empty((height, width, 3), np.float32) if hits else None)
@@ -200,7 +301,6 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
     # padding depends on the coverage only: each band of rows (whole tile rows, >= 256 texel rows
     # so the rows read round it add little) is padded as soon as the rows within `padding` of it
     # are stored, in the workers between tiles
-    pad = int(padding)
     band_rows = tile * -(-256 // tile)
     bands = [slice(r, min(r + band_rows, height)) for r in range(0, height, band_rows)] if pad else []
     tiles_per_row = -(-width // tile)
@@ -225,57 +325,85 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
 
     run_tiles(_project_tile, tiles, context, store_and_pad, threads=threads, progress=progress, name="bake")
     band_maps = [m.result() if isinstance(m, Future) else m for m in band_maps]
+    return dict(out=out, count=count, coverage=coverage, claims=claims, totals=totals, band_maps=band_maps)
 
-    # 3. misses: fill from neighbours inside the islands, then the padding copies (their sources
-    #    are covered texels, whose values are final once filled). Only if some island had no hit
-    #    at all does the padding have to start from the filled texels instead of the covered ones.
-    finish_began = time.perf_counter()
-    covered = coverage > 0
-    valid = count > 0
-    fill = Dilation(valid).grow(None, within=covered)
-    unfilled = int(np.count_nonzero(covered & ~fill.filled))
-    if pad and unfilled:
-        copies = [fill.grow(pad).sources()]
+
+def _smooth_texels(centre, tolerance, distance, threads, band=128):
+    """(H, W) bool: texels whose one-ray-a-texel values bend by at most ``tolerance`` degrees.
+
+    A texel is smooth when its centre ray and those of its 8 neighbours hit, and along each of
+    the 4 lines through it (row, column, 2 diagonals) the value at the centre is within
+    ``tolerance`` of the mean of the two opposite neighbours: the angle between the normal-map
+    vector (the hit normal without a normal map) and the normalised sum of its neighbours'; and
+    with ``distance``, |d_a + d_b - 2 d| <= tan(tolerance) |p_a - p_b| / 2 (the same bend, of the
+    height field over the hit points' spacing). The S x S mean of a field that bends by an angle
+    a across a texel differs from its centre value by at most a / 4 (a kink through the centre;
+    a / 12.8 for a smooth quadratic at S = 4), so smooth texels keep their centre value.
+    Computed in bands of rows, in parallel (bounded memory)."""
+    count = centre["count"]
+    height, width = count.shape
+    encoded = centre["out"]["normal"] is not None
+    vectors = centre["out"]["normal"] if encoded else centre["out"]["hit_normal"]
+    cos2 = F32(np.cos(np.radians(tolerance)) ** 2)
+    tan_half = F32(np.tan(np.radians(tolerance)) / 2)
+    smooth = np.zeros((height, width), bool)
+    lines = ((0, 1), (1, 0), (1, 1), (1, -1))
+
+    def rows(r0):
+        r1 = min(height, r0 + band)
+        lo, hi = max(0, r0 - 1), min(height, r1 + 1)
+        edge = ((int(lo == r0), int(hi == r1)), (1, 1))  # one invalid (zero) texel round the map
+
+        def planes(image):  # padded (C, rows, W + 2) float32 planes of the band and its halo
+            a = image[lo:hi]
+            a = a[..., None] if a.ndim == 2 else a
+            return [np.pad(a[..., k], edge) for k in range(a.shape[-1])]
+
+        def at(a, dy, dx):  # the band's texels shifted by (dy, dx)
+            return a[1 + dy:1 + dy + r1 - r0, 1 + dx:1 + dx + width]
+
+        valid = np.pad(count[lo:hi] > 0, edge)
+        v = planes(vectors)
+        if encoded:  # colours -> vectors (an axis flipped by the convention keeps the angles)
+            v = [p * F32(2) - F32(1) for p in v]
+        c = [at(p, 0, 0) for p in v]
+        c2 = c[0] * c[0] + c[1] * c[1] + c[2] * c[2]
+        ok = at(valid, 0, 0).copy()
+        for dy, dx in lines:
+            ok &= at(valid, dy, dx) & at(valid, -dy, -dx)
+            m = [at(p, dy, dx) + at(p, -dy, -dx) for p in v]
+            dot = m[0] * c[0] + m[1] * c[1] + m[2] * c[2]
+            # angle(m, c) <= tolerance  <=>  dot >= 0 and dot^2 >= cos^2 |m|^2 |c|^2
+            ok &= (dot >= 0) & (dot * dot >= cos2 * (m[0] * m[0] + m[1] * m[1] + m[2] * m[2]) * c2)
+        if distance:
+            d, p = planes(centre["out"]["distance"])[0], planes(centre["out"]["hit_position"])
+            for dy, dx in lines:
+                gap = [at(q, dy, dx) - at(q, -dy, -dx) for q in p]
+                spacing = np.sqrt(gap[0] * gap[0] + gap[1] * gap[1] + gap[2] * gap[2])
+                bend = np.abs(at(d, dy, dx) + at(d, -dy, -dx) - F32(2) * at(d, 0, 0))
+                ok &= bend <= tan_half * spacing
+        smooth[r0:r1] = ok
+
+    starts = range(0, height, band)
+    if threads > 1 and len(starts) > 1:
+        with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="smooth") as pool:
+            list(pool.map(rows, starts))
     else:
-        copies = [fill.sources()] + band_maps
-    for key in ("normal", "distance"):
-        if out[key] is not None:
-            for dst, src in copies:
-                copy_texels(out[key], dst, src)
+        for r0 in starts:
+            rows(r0)
+    return smooth
 
-    covered_texels = int(np.count_nonzero(covered))
-    missed_texels = int(np.count_nonzero(covered & ~valid))
-    overlapping = int(np.count_nonzero(claims >= 2))
-    metrics = dict(
-        covered_texels=covered_texels,
-        overlapping_texels=overlapping,
-        overlap_fraction=overlapping / covered_texels if covered_texels else 0.0,
-        rays=int(caster.rays_cast - rays_before),
-        sample_rays=totals["sample_rays"],
-        missed_rays=totals["missed_rays"],
-        miss_fraction=totals["missed_rays"] / totals["sample_rays"] if totals["sample_rays"] else 0.0,
-        missed_texels=missed_texels,
-        missed_texel_fraction=missed_texels / covered_texels if covered_texels else 0.0,
-        texels_with_misses=totals["texels_with_misses"],
-        unfilled_texels=unfilled,
-        embree_time_s=float(caster.embree_seconds - embree_before),
-        embree_cpu_s=float(getattr(caster, "embree_cpu_seconds", 0.0) - embree_cpu_before),
-        tile_time_s=totals["tile_time_s"],
-        threads=threads,
-        supersample=s,
-        rule=rule,
-    )
-    if distance:
-        hit_distances = out["distance"][valid]
-        metrics["distance_min"] = float(hit_distances.min()) if len(hit_distances) else 0.0
-        metrics["distance_max"] = float(hit_distances.max()) if len(hit_distances) else 0.0
-    wall = time.perf_counter() - began
-    metrics["finish_time_s"] = time.perf_counter() - finish_began
-    metrics["wall_s"] = wall
-    metrics["rays_per_s"] = metrics["rays"] / wall if wall > 0 else 0.0
-    return dict(normal=out["normal"], distance=out["distance"], hit_position=out["hit_position"],
-                hit_normal=out["hit_normal"], hit_valid=valid if hits else None, covered=covered,
-                metrics=metrics)
+
+def _centre_side_map(centre):
+    """The 'nearest' side map at texel resolution from the centre pass: +1 where the texel's
+    centre hit is outward (d >= 0), -1 inward; texels without one take a neighbour's (2 rings),
+    else +1 (see _nearest_side_map: only the cost depends on it)."""
+    count, d = centre["count"], centre["out"]["distance"]
+    known = count > 0
+    side = np.where(d >= 0, np.float32(1.0), np.float32(-1.0)) * known
+    side = Dilation(known).grow(2).apply(side)
+    side[side == 0] = 1.0
+    return dict(side=side.reshape(-1).astype(F32), rows=count.shape[0], cols=count.shape[1])
 
 
 def _padding_sources_of_coverage(coverage, rows, pixels):
@@ -287,7 +415,7 @@ def _padding_sources_of_coverage(coverage, rows, pixels):
 
 
 def _check_options(normal, distance, hits, high_normals, rule, cage_positions, supersample, padding,
-                   front, back):
+                   front, back, adaptive):
     """Every option is read: unknown values and meaningless combinations are errors.
     Returns (space, convention), both None without a normal map."""
     space = convention = None
@@ -313,6 +441,8 @@ def _check_options(normal, distance, hits, high_normals, rule, cage_positions, s
     if int(supersample) < 1 or int(padding) < 0:
         raise ValueError(f"project: supersample must be >= 1 and padding >= 0 "
                          f"(got {supersample}, {padding})")
+    if not (np.isfinite(adaptive) and 0 <= adaptive < 90):
+        raise ValueError(f"project: adaptive must be a tolerance in degrees in [0, 90) (got {adaptive})")
     if not (np.isfinite(front) and np.isfinite(back)) or front < 0 or back < 0 or front + back <= 0:
         raise ValueError(f"project: front and back must be finite, >= 0 and not both 0 "
                          f"(got front={front}, back={back})")
@@ -406,8 +536,13 @@ def _project_tile(window, ctx):
     row0, col0, h, w = window
     texels = ctx["raster"].tile(row0, col0, h, w)
     spans = texels.spans()
-    result = _empty_tile(window, texels, ctx)
+    smooth = None
+    if ctx["smooth"] is not None:  # adaptive: smooth texels cast nothing, they keep the centre's
+        smooth = ctx["smooth"][row0:row0 + h, col0:col0 + w].reshape(-1)
+        spans = _drop_texels(spans, smooth)
+    result = _empty_tile(window, texels, ctx, len(spans))
     if len(spans) == 0:
+        _take_centre(result, smooth, ctx)
         result["tile_time_s"] = time.perf_counter() - began
         return result
 
@@ -471,17 +606,53 @@ def _project_tile(window, ctx):
     result["count"] = hits_per_texel.reshape(h, w).astype(np.int32)
     result["missed_rays"] = len(missed)
     samples_per_texel = np.rint(texels.coverage * (s * s)).astype(np.int64).reshape(-1)
-    result["texels_with_misses"] = int(np.count_nonzero(hits_per_texel < samples_per_texel))
+    with_misses = hits_per_texel < samples_per_texel
+    if smooth is not None:
+        with_misses &= ~smooth
+    result["texels_with_misses"] = int(np.count_nonzero(with_misses))
+    _take_centre(result, smooth, ctx)
     result["tile_time_s"] = time.perf_counter() - began
     return result
 
 
-def _empty_tile(window, texels, ctx):
+def _drop_texels(spans, dropped):
+    """The spans without the samples of the ``dropped`` texels ((h*w,) bool). The kept samples keep
+    their order, span, face and row, so they are computed exactly as in the full bake."""
+    keep = ~dropped[spans.texel]
+    if keep.all():
+        return spans
+    starts = np.cumsum(spans.length) - spans.length
+    lengths = np.add.reduceat(keep.astype(np.int64), starts) if len(starts) else starts
+    some = lengths > 0
+    return SampleSpans(spans.face[some], spans.row[some], lengths[some], spans.column[keep],
+                       spans.texel[keep])
+
+
+def _take_centre(result, smooth, ctx):
+    """Adaptive: the smooth texels of a tile take the centre pass's values (and its hit count)."""
+    if smooth is None or not smooth.any():
+        return
+    row0, col0, h, w = result["window"]
+    window = (slice(row0, row0 + h), slice(col0, col0 + w))
+    index = np.flatnonzero(smooth)
+    centre = ctx["centre"]
+    for key in ("normal", "distance", "hit_position", "hit_normal"):
+        if result.get(key) is not None:
+            planes = np.array(result[key], dtype=F32)  # writable (an empty tile's is a broadcast)
+            values = centre["out"][key][window].reshape(h * w, -1)
+            planes[:, index] = values[index].T
+            result[key] = planes
+    count = result["count"].reshape(-1).copy()
+    count[index] = centre["count"][window].reshape(-1)[index]
+    result["count"] = count.reshape(h, w)
+
+
+def _empty_tile(window, texels, ctx, samples):
     """A tile's result dict with the background values (no hits anywhere); images are planar,
     (C, h*w) float32 (see _texel_means)."""
     _, _, h, w = window
     result = dict(window=window, coverage=texels.coverage, claims=texels.claims,
-                  count=np.zeros((h, w), np.int32), sample_rays=len(texels.spans()), missed_rays=0,
+                  count=np.zeros((h, w), np.int32), sample_rays=samples, missed_rays=0,
                   texels_with_misses=0, tile_time_s=0.0)
     if ctx["space"]:
         result["normal"] = np.broadcast_to(_encoding(ctx)[2][:, None], (3, h * w))
