@@ -156,6 +156,9 @@ def test_all_maps_job_writes_consistent_outputs(tmp_path):
     meta = read_metadata(out / "height.png")
     lo, hi = float(meta["baker:height_min"]), float(meta["baker:height_max"])
     assert (lo, hi) == (report["metrics"]["height"]["min"], report["metrics"]["height"]["max"]) and lo < 0 < hi
+    projection = report["metrics"]["projection"]  # the default adaptive supersampling, reported
+    assert projection["adaptive"] == 0.25 and projection["supersample"] == 2
+    assert 0 < projection["refined_texels"] <= projection["covered_texels"]
     decoded = lo + read_image(out / "height.png")[..., 0] * (hi - lo)
     displacement = read_image(out / "displacement.exr")[..., 0]
     inside = (displacement >= lo) & (displacement <= hi)

@@ -29,6 +29,7 @@ def test_minimal_config_gets_documented_defaults(tmp_path):
     job = config.jobs[0]
     assert config.output == "out" and base == tmp_path.resolve()
     assert job.uv.method == "keep" and job.width_height == (1024, 1024) and job.seed == 0 and job.high is None
+    assert job.supersample == 2 and job.adaptive == 0.25
 
 
 def test_size_as_width_height(tmp_path):
@@ -47,6 +48,7 @@ def test_size_as_width_height(tmp_path):
     ("    ray: {front: 1.5 %}\n", "jobs[0].ray.front: '1.5 %' is not a distance"),
     ("    maps: {normal: {space: object, convention: directx}}\n", "jobs[0].maps.normal: convention: 'directx' flips"),
     ("    maps: {normal: {format: tiff}}\n", "jobs[0].maps.normal.format: 'tiff' is not one of png8, png16, exr"),
+    ("    adaptive: -0.5\n", "jobs[0].adaptive: Input should be greater than or equal to 0"),
 ])
 def test_bad_values_name_their_path(tmp_path, extra, message):
     with pytest.raises(ConfigError) as error:
