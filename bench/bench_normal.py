@@ -105,23 +105,26 @@ def baseline_rays_per_s(low, high, threads):
     return len(origins) / (time.perf_counter() - began)
 
 
-def bake(low, high, size, samples, rule, threads, extra=False):
-    """One timed bake: (image, covered, metrics + cpu_s). extra: also distances and hit maps."""
+def bake(low, high, size, samples, rule, threads, extra=False, adaptive=0.0):
+    """One timed bake: (image, covered, metrics + cpu_s). extra: also distances and hit maps.
+    adaptive: the tolerance in degrees (0: S x S rays in every texel; not passed when 0, so the
+    --before packages, which predate it, run too)."""
     from baker.bakes.normal import bake_normal_map
 
     s = int(round(np.sqrt(samples)))
+    options = dict(adaptive=adaptive) if adaptive else {}
     began = time.process_time()
     if extra:
         from baker.bakes.normal import project
 
         result = project(low, high, height=size, width=size, supersample=s, front=FRONT, back=BACK,
                          padding=16, rule=rule, threads=threads, normal=dict(space="tangent"),
-                         distance=True, hits=True)
+                         distance=True, hits=True, **options)
         image, covered, metrics = result["normal"], result["covered"], result["metrics"]
     else:
         image, covered, metrics = bake_normal_map(low, high, height=size, width=size, supersample=s,
                                                   space="tangent", front=FRONT, back=BACK, padding=16,
-                                                  rule=rule, threads=threads)
+                                                  rule=rule, threads=threads, **options)
     metrics["cpu_s"] = time.process_time() - began
     return image, covered, metrics
 
@@ -164,19 +167,19 @@ def angle_error(image, reference, covered):
     return float(angle.mean()), float(np.percentile(angle, 99))
 
 
-def peak_child(size, samples, rule, threads):
+def peak_child(size, samples, rule, threads, adaptive):
     """Run one bake in a child process; returns its RSS before the bake and its peak (MiB)."""
     code = (f"import sys; sys.path.insert(0, {str(Path(__file__).parent)!r}); import bench_normal as b; "
-            f"b._peak_main({size}, {samples}, {rule!r}, {threads})")
+            f"b._peak_main({size}, {samples}, {rule!r}, {threads}, {adaptive!r})")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def _peak_main(size, samples, rule, threads):
+def _peak_main(size, samples, rule, threads, adaptive):
     low, high = load_pair()
     before = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     began = time.perf_counter()
-    _, _, metrics = bake(low, high, size, samples, rule, threads)
+    _, _, metrics = bake(low, high, size, samples, rule, threads, adaptive=adaptive)
     print(json.dumps(dict(rss_before_mib=before, peak_mib=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
                           wall_s=time.perf_counter() - began, rays=metrics["rays"])))
 
@@ -212,7 +215,11 @@ def main(argv=None):
     parser.add_argument("--blender-out", default="/tmp/baker_bench_blender")
     parser.add_argument("--before", help="git revision: bake each row with the package as it was there too")
     parser.add_argument("--distance", action="store_true", help="add rows with distances and hit maps too")
+    parser.add_argument("--adaptive", default="0,0.25",
+                        help="adaptive tolerances in degrees, one row each (0: S x S rays everywhere)")
+    parser.add_argument("--chart", help="write a wall time vs error chart (PNG) of the rows here")
     args = parser.parse_args(argv)
+    tolerances = [float(x) for x in args.adaptive.split(",")]
     sizes = [1024] if args.quick else [int(x) for x in args.sizes.split(",")]
     samples = [int(x) for x in args.samples.split(",")]
     rules = args.rules.split(",")
@@ -234,61 +241,103 @@ def main(argv=None):
             reference, covered, ref_metrics = bake(low, high, size, args.reference_samples, rules[0], args.threads)
             print(f"reference {size}^2 @ {args.reference_samples} samples ({rules[0]}): {ref_metrics['wall_s']:.1f} s")
         for rule in rules:
-            for n in samples:
-                for extra in ([False, True] if args.distance else [False]):
-                    image, _, m = bake(low, high, size, n, rule, args.threads, extra=extra)
-                    mean, p99 = angle_error(image, reference, covered) if args.reference_samples else (np.nan, np.nan)
-                    if blender_map is not None and n == samples[-1] and not extra:
-                        from baker.texels import rasterize_uv
+            for n, extra, adaptive in [(n, extra, a) for n in samples for a in tolerances
+                                       for extra in ([False, True] if args.distance else [False])
+                                       if n > 1 or a == tolerances[0]]:
+                image, _, m = bake(low, high, size, n, rule, args.threads, extra=extra, adaptive=adaptive)
+                mean, p99 = angle_error(image, reference, covered) if args.reference_samples else (np.nan, np.nan)
+                if blender_map is not None and n == samples[-1] and not extra:
+                    from baker.texels import rasterize_uv
 
-                        cov = np.zeros((size, size), bool)
-                        for t in rasterize_uv(low["uv"], low["faces"], size, size, supersample=1, tile=512):
-                            cov[t.row0:t.row0 + t.shape[0], t.col0:t.col0 + t.shape[1]] = t.covered
-                        flips = {"as stored": blender_map, "rows flipped": blender_map[::-1]}
-                        name, other = min(flips.items(), key=lambda kv: angle_error(image, kv[1], cov)[0])
-                        b_mean, b_p99 = angle_error(image, other, cov)
-                        print(f"  vs Blender's map ({name}): mean {b_mean:.2f} deg, p99 {b_p99:.2f} deg on covered texels")
-                    share = m["embree_time_s"] / (m["wall_s"] * m["threads"])
-                    bare = m["rays"] / baseline
-                    before = before_bake(tree, size, n, rule, args.threads) if tree and not extra else None
-                    rows.append(dict(size=size, samples=n, rule=rule + (" +dist+hits" if extra else ""),
-                                     wall_s=m["wall_s"], cpu_s=m["cpu_s"], rays=m["rays"],
-                                     rays_per_s=m["rays"] / m["wall_s"], embree_share=share,
-                                     embree_cpu_share=m.get("embree_cpu_s", 0.0) / m["cpu_s"] if m["cpu_s"] else 0.0,
-                                     err_mean=mean, err_p99=p99, miss=m["miss_fraction"],
-                                     vs_blender=m["wall_s"] / BLENDER_S[size] if size in BLENDER_S else None,
-                                     vs_baseline=m["wall_s"] / bare, bare_s=bare, load=os.getloadavg()[0],
-                                     vs_blender_run=m["wall_s"] / blender_s if blender_s else None,
-                                     before=before))
-                    r = rows[-1]
-                    was = (f"  before: {before['wall_s']:.2f} s wall, {before['cpu_s']:.2f} s cpu, embree "
-                           f"{before['embree_share'] * 100:.0f}%" if before else "")
-                    print(f"  {size}^2 {n:>2} samples {r['rule']:18s} {r['wall_s']:6.2f} s  cpu {r['cpu_s']:6.2f} s  "
-                          f"{r['rays'] / 1e6:6.1f} M rays {r['rays_per_s'] / 1e6:5.2f} M/s  embree {share * 100:4.0f}% "
-                          f"(cpu {r['embree_cpu_share'] * 100:3.0f}%)  err {mean:.3f} / {p99:.2f} deg  "
-                          f"x{r['vs_blender'] or float('nan'):.2f} Blender recorded  "
-                          f"x{r['vs_blender_run'] or float('nan'):.2f} Blender this run  x{r['vs_baseline']:.2f} bare "
-                          f"({bare:.2f} s)  load {r['load']:.1f}{was}", flush=True)
+                    cov = np.zeros((size, size), bool)
+                    for t in rasterize_uv(low["uv"], low["faces"], size, size, supersample=1, tile=512):
+                        cov[t.row0:t.row0 + t.shape[0], t.col0:t.col0 + t.shape[1]] = t.covered
+                    flips = {"as stored": blender_map, "rows flipped": blender_map[::-1]}
+                    name, other = min(flips.items(), key=lambda kv: angle_error(image, kv[1], cov)[0])
+                    b_mean, b_p99 = angle_error(image, other, cov)
+                    print(f"  vs Blender's map ({name}): mean {b_mean:.2f} deg, p99 {b_p99:.2f} deg on covered texels")
+                share = m["embree_time_s"] / (m["wall_s"] * m["threads"])
+                bare = m["rays"] / baseline
+                before = (before_bake(tree, size, n, rule, args.threads)
+                          if tree and not extra and adaptive == tolerances[0] else None)
+                rows.append(dict(size=size, samples=n, rule=rule + (" +dist+hits" if extra else ""),
+                                 adaptive=m.get("adaptive", 0.0), refined=m.get("refined_fraction", 1.0),
+                                 wall_s=m["wall_s"], cpu_s=m["cpu_s"], rays=m["rays"],
+                                 rays_per_s=m["rays"] / m["wall_s"], embree_share=share,
+                                 embree_cpu_share=m.get("embree_cpu_s", 0.0) / m["cpu_s"] if m["cpu_s"] else 0.0,
+                                 err_mean=mean, err_p99=p99, miss=m["miss_fraction"],
+                                 vs_blender=m["wall_s"] / BLENDER_S[size] if size in BLENDER_S else None,
+                                 vs_baseline=m["wall_s"] / bare, bare_s=bare, load=os.getloadavg()[0],
+                                 vs_blender_run=m["wall_s"] / blender_s if blender_s else None,
+                                 before=before))
+                r = rows[-1]
+                was = (f"  before: {before['wall_s']:.2f} s wall, {before['cpu_s']:.2f} s cpu, embree "
+                       f"{before['embree_share'] * 100:.0f}%" if before else "")
+                print(f"  {size}^2 {n:>2} samples {r['rule']:18s} adaptive {r['adaptive']:4.2f} "
+                      f"(refined {r['refined'] * 100:3.0f}%) {r['wall_s']:6.2f} s  cpu {r['cpu_s']:6.2f} s  "
+                      f"{r['rays'] / 1e6:6.1f} M rays {r['rays_per_s'] / 1e6:5.2f} M/s  embree {share * 100:4.0f}% "
+                      f"(cpu {r['embree_cpu_share'] * 100:3.0f}%)  err {mean:.3f} / {p99:.2f} deg  "
+                      f"x{r['vs_blender'] or float('nan'):.2f} Blender recorded  "
+                      f"x{r['vs_blender_run'] or float('nan'):.2f} Blender this run  x{r['vs_baseline']:.2f} bare "
+                      f"({bare:.2f} s)  load {r['load']:.1f}{was}", flush=True)
 
-    print("\n| size | samples | rule | wall s | cpu s | M rays | M rays/s | in Embree (wall / cpu) "
+    print("\n| size | samples | rule | adaptive (refined) | wall s | cpu s | M rays | M rays/s | in Embree (wall / cpu) "
           "| err mean / p99 (deg, vs 64) | bare-Embree s (ceiling) | / bare | / Blender recorded "
           "| / Blender this run | before: wall s / cpu s / in Embree | load |")
-    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|")
     for r in rows:
         blender = f"{r['vs_blender']:.2f}" if r["vs_blender"] is not None else "-"
         blender_run = f"{r['vs_blender_run']:.2f}" if r["vs_blender_run"] is not None else "-"
         b = r["before"]
         before = f"{b['wall_s']:.2f} / {b['cpu_s']:.2f} / {b['embree_share'] * 100:.0f}%" if b else "-"
-        print(f"| {r['size']}² | {r['samples']} | {r['rule']} | {r['wall_s']:.2f} | {r['cpu_s']:.2f} | "
+        print(f"| {r['size']}² | {r['samples']} | {r['rule']} | {r['adaptive']:g} ({r['refined'] * 100:.0f}%) | "
+              f"{r['wall_s']:.2f} | {r['cpu_s']:.2f} | "
               f"{r['rays'] / 1e6:.1f} | {r['rays_per_s'] / 1e6:.2f} | {r['embree_share'] * 100:.0f}% / "
               f"{r['embree_cpu_share'] * 100:.0f}% | {r['err_mean']:.3f} / {r['err_p99']:.2f} | {r['bare_s']:.2f} | "
               f"{r['vs_baseline']:.2f} | {blender} | {blender_run} | {before} | {r['load']:.1f} |")
 
+    if args.chart:
+        chart(rows, args.chart, args.reference_samples)
     if args.peak_size and not args.quick:
-        peak = peak_child(args.peak_size, 4, rules[0], args.threads)
-        print(f"\npeak memory {args.peak_size}² @ 4 samples ({rules[0]}): {peak['peak_mib']:.0f} MiB "
-              f"(before the bake {peak['rss_before_mib']:.0f} MiB), {peak['wall_s']:.1f} s, "
-              f"{peak['rays'] / 1e6:.0f} M rays")
+        for adaptive in tolerances:
+            peak = peak_child(args.peak_size, 4, rules[0], args.threads, adaptive)
+            print(f"\npeak memory {args.peak_size}² @ 4 samples ({rules[0]}, adaptive {adaptive:g}): "
+                  f"{peak['peak_mib']:.0f} MiB (before the bake {peak['rss_before_mib']:.0f} MiB), "
+                  f"{peak['wall_s']:.1f} s, {peak['rays'] / 1e6:.0f} M rays")
+
+
+def chart(rows, path, reference_samples):
+    """Wall time against mean error (vs the reference bake), one panel a map size, one line per
+    adaptive tolerance through the sample counts (the full S x S bake is tolerance 0)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sizes = sorted({r["size"] for r in rows})
+    fig, axes = plt.subplots(1, len(sizes), figsize=(5.5 * len(sizes), 4.2), squeeze=False)
+    for ax, size in zip(axes[0], sizes):
+        for rule in sorted({r["rule"] for r in rows}):
+            for adaptive in sorted({r["adaptive"] for r in rows}):
+                line = sorted((r for r in rows if r["size"] == size and r["rule"] == rule
+                               and (r["adaptive"] == adaptive or r["samples"] == 1)), key=lambda r: r["samples"])
+                if adaptive and len(line) < 2:
+                    continue
+                label = f"{rule}, " + (f"adaptive {adaptive:g}°" if adaptive else "S x S everywhere")
+                ax.plot([r["wall_s"] for r in line], [r["err_mean"] for r in line], "o-" if adaptive else "s--",
+                        label=label)
+                for r in line:
+                    ax.annotate(f"{r['samples']}", (r["wall_s"], r["err_mean"]), textcoords="offset points",
+                                xytext=(4, 4), fontsize=8)
+        ax.set_xlabel("wall s (BVH build included)")
+        ax.set_ylabel(f"mean angle to the {reference_samples}-sample bake (deg)")
+        ax.set_yscale("log")
+        ax.set_title(f"bunny normal map {size}², samples per texel annotated")
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    print(f"chart: {path}")
 
 
 if __name__ == "__main__":
