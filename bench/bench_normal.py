@@ -308,7 +308,8 @@ def main(argv=None):
 
 def chart(rows, path, reference_samples):
     """Wall time against mean error (vs the reference bake), one panel a map size, one line per
-    adaptive tolerance through the sample counts (the full S x S bake is tolerance 0)."""
+    adaptive tolerance through the sample counts (the full S x S bake is tolerance 0), for the
+    first rule of the run."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -317,13 +318,13 @@ def chart(rows, path, reference_samples):
     sizes = sorted({r["size"] for r in rows})
     fig, axes = plt.subplots(1, len(sizes), figsize=(5.5 * len(sizes), 4.2), squeeze=False)
     for ax, size in zip(axes[0], sizes):
-        for rule in sorted({r["rule"] for r in rows}):
+        for rule in [rows[0]["rule"]]:
             for adaptive in sorted({r["adaptive"] for r in rows}):
                 line = sorted((r for r in rows if r["size"] == size and r["rule"] == rule
                                and (r["adaptive"] == adaptive or r["samples"] == 1)), key=lambda r: r["samples"])
                 if adaptive and len(line) < 2:
                     continue
-                label = f"{rule}, " + (f"adaptive {adaptive:g}°" if adaptive else "S x S everywhere")
+                label = f"adaptive {adaptive:g}°" if adaptive else "S x S rays in every texel"
                 ax.plot([r["wall_s"] for r in line], [r["err_mean"] for r in line], "o-" if adaptive else "s--",
                         label=label)
                 for r in line:
@@ -332,7 +333,7 @@ def chart(rows, path, reference_samples):
         ax.set_xlabel("wall s (BVH build included)")
         ax.set_ylabel(f"mean angle to the {reference_samples}-sample bake (deg)")
         ax.set_yscale("log")
-        ax.set_title(f"bunny normal map {size}², samples per texel annotated")
+        ax.set_title(f"bunny normal map {size}², rule {rows[0]['rule']}; S x S annotated", fontsize=10)
         ax.grid(True, alpha=0.3)
         ax.legend(fontsize=8)
     fig.tight_layout()

@@ -21,6 +21,12 @@ A bake, step by step (per tile of texels, tiles in parallel):
 6. Per texel, over the sub-samples that hit: the mean of those vectors, renormalised, encoded
    RGB = (n + 1)/2 (baker.conventions.encode_normals; 'directx' flips green); the mean signed
    distance; the mean hit point P + d a and the mean h (renormalised).
+   ADAPTIVE SUPERSAMPLING (``adaptive`` > 0, S > 1): a centre pass first bakes one ray a texel
+   (steps 1-6 at S = 1); `_smooth_texels` marks the texels whose centre values and those of their
+   8 neighbours all hit and bend by at most ``adaptive`` degrees along the row, the column and
+   both diagonals; the S x S pass then drops those texels' samples (`_drop_texels`: the others
+   keep their spans, so they are computed exactly as in the full bake) and they take the centre
+   values (`_take_centre`). docs/normal_bake.md has the bound and the measurements.
 7. Texels none of whose rays hit are filled from neighbouring texels inside the UV islands; then
    `padding` rings of dilation outside them (one baker.texels.Dilation for the normal and the
    distance maps). The hit maps are not filled: they come with their valid mask.
@@ -111,7 +117,11 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
     padding : dilation rings (texels) outside the UV islands for the normal and distance maps.
     normal : None (no normal map) or dict(space='tangent' | 'object', convention='opengl' | 'directx').
     distance : bool, bake the signed distance map. hits : bool, return the per-texel hit maps.
-    progress : optional callable(done_tiles, total_tiles), called from this thread.
+    adaptive : tolerance in degrees (0: S x S rays in every texel): one ray a texel first, then
+           S x S rays only in the texels where that map bends by more than this; the others keep
+           their centre value, within adaptive / 4 of the S x S mean (see ADAPTIVE SUPERSAMPLING).
+    progress : optional callable(done, total), called from this thread (tiles; thousandths of the
+           work for an adaptive bake).
     threads : tile workers (default: one per core); results do not depend on it.
     caster : optional EmbreeCaster already built over high (positions, faces), to share it.
     tile : tile edge in texels (default: 2^16 samples per tile); results do not depend on it.
@@ -138,9 +148,11 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
                      island), rays_per_s (rays / wall_s), embree_time_s (time inside Embree calls
                      summed over workers), embree_cpu_s (their CPU time), tile_time_s (time in tile workers, summed),
                      finish_time_s (fill, padding and outputs after the tiles), wall_s (including
-                     the BVH build when no caster is given), threads, supersample, rule
-                     ('nearest' | 'first' | 'cage'), and with distance: distance_min, distance_max
-                     (over texels with a hit; 0 when none).
+                     the BVH build when no caster is given), threads, supersample, adaptive (the
+                     tolerance used; 0 at S = 1), refined_texels (covered texels cast S x S: all of
+                     them without adaptive), refined_fraction, rule ('nearest' | 'first' | 'cage'),
+                     and with distance: distance_min, distance_max (over texels with a hit; 0 when
+                     none). With adaptive, sample_rays and missed_rays count both passes.
     """
     began = time.perf_counter()
     space, convention = _check_options(normal, distance, hits, high_normals, rule, cage_positions,
@@ -176,6 +188,8 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
         centre = _bake_pass(low, cage_positions, 1, shared, distance=distance or rule == "nearest",
                             hits=hits or distance, pad=0, progress=_part(progress, 0), side=side_map(1))
         smooth = _smooth_texels(centre, adaptive, distance, threads)
+        for key in ("coverage", "claims", "band_maps"):  # the S x S pass gives these
+            del centre[key]
     if rule == "nearest" and centre is not None and front > 0 and back > 0:
         side = _centre_side_map(centre)
     else:
