@@ -118,6 +118,9 @@ class NormalMap(Strict):
     convention: Literal["opengl", "directx"] = Field("opengl", description="Green = +v (opengl, glTF, Blender) or -v (directx).")
     format: Literal["png8", "png16", "exr"] = Field("png16", description="Stored linear; exr is half float.")
     high_normals: Literal["smooth", "face"] = Field("smooth", description="High-poly shading normal: interpolated vertex normals, or face normals for faceted high-polys.")
+    sharp_angle: float = Field(60.0, gt=0, le=180, description=(
+        "With smooth high_normals: high-poly edges whose faces' normals differ by more than this many degrees "
+        "split the vertex normals (hard edges stay hard); 180 = never split."))
 
     @model_validator(mode="after")
     def _convention_needs_tangent_space(self):

@@ -138,6 +138,55 @@ def smooth_normals(positions, faces):
     return np.where(length > 1e-12, normals / np.maximum(length, 1e-300), np.array([0.0, 0.0, 1.0]))
 
 
+def corner_normals(positions, faces, sharp_angle=None):
+    """Angle-weighted smooth normals per face corner, split at sharp edges: (F, 3, 3) unit.
+
+    Corners of one (welded) vertex share a normal when they are linked through the fan of faces
+    around it by edges whose two faces' normals differ by less than ``sharp_angle`` degrees
+    (edges of exactly two faces; a boundary or non-manifold edge links nothing); each such group
+    gets the angle-weighted mean of its faces' normals. This is the auto-smooth of Blender and
+    trimesh's smooth_shade (20 deg), per vertex fan. ``sharp_angle`` None (or >= 180): no split,
+    the corners of ``smooth_normals``. A group whose mean vanishes gets its face normal.
+    """
+    positions = np.asarray(positions, np.float64)
+    faces = np.asarray(faces, np.int64)
+    if sharp_angle is None or sharp_angle >= 180:
+        return smooth_normals(positions, faces)[faces]
+    face_normals = np.cross(positions[faces[:, 1]] - positions[faces[:, 0]], positions[faces[:, 2]] - positions[faces[:, 0]])
+    face_normals /= np.maximum(np.linalg.norm(face_normals, axis=1, keepdims=True), 1e-300)
+    vertex = weld_index(positions)[faces]  # (F, 3) welded vertex of every corner
+    n_faces = len(faces)
+    # edge 3f + k runs from corner k to corner k + 1 of face f; find the edges shared by 2 faces
+    start, end = vertex.reshape(-1), vertex[:, [1, 2, 0]].reshape(-1)
+    key = np.minimum(start, end) * (int(vertex.max()) + 1) + np.maximum(start, end)
+    order = np.argsort(key, kind="stable")
+    run = np.flatnonzero(np.r_[True, key[order][1:] != key[order][:-1], True])
+    pair = run[:-1][np.diff(run) == 2]
+    edge_a, edge_b = order[pair], order[pair + 1]
+    face_a, face_b = edge_a // 3, edge_b // 3
+    cos = np.einsum("ij,ij->i", face_normals[face_a], face_normals[face_b])
+    smooth = cos >= np.cos(np.radians(sharp_angle))
+    edge_a, edge_b = edge_a[smooth], edge_b[smooth]
+    # link the corners at each end of a smooth edge: start of a with the corner of b at the
+    # same vertex (b's start if the faces run the edge the same way, else b's end), end likewise
+    next_corner = lambda edge: edge - edge % 3 + (edge % 3 + 1) % 3  # noqa: E731
+    same = start[edge_a] == start[edge_b]
+    links_from = np.concatenate([edge_a, next_corner(edge_a)])
+    links_to = np.concatenate([np.where(same, edge_b, next_corner(edge_b)), np.where(same, next_corner(edge_b), edge_b)])
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    graph = coo_matrix((np.ones(len(links_from), np.int8), (links_from, links_to)), shape=(3 * n_faces,) * 2)
+    groups, group = connected_components(graph, directed=False)
+    weighted = (face_normals[:, None, :] * corner_angles(positions, faces)[:, :, None]).reshape(-1, 3)
+    sums = np.stack([np.bincount(group, weights=weighted[:, c], minlength=groups) for c in range(3)], axis=1)
+    normals = sums[group]
+    length = np.linalg.norm(normals, axis=1, keepdims=True)
+    fallback = np.repeat(face_normals, 3, axis=0)
+    normals = np.where(length > 1e-12, normals / np.maximum(length, 1e-300), fallback)
+    return normals.reshape(n_faces, 3, 3)
+
+
 def weld(mesh: Mesh) -> Mesh:
     """Merge vertices with identical positions (UV and normal seams disappear); drops UVs and normals.
 

@@ -197,6 +197,14 @@ def _load_cage(path, low, vertex_map):
     return cage.positions[vertex_map]
 
 
+def _sharp_angle(job):
+    """The high-poly's sharp-edge angle for the projection (maps.normal's, else its default)."""
+    from baker.config import NormalMap
+
+    angle = (job.maps.normal or NormalMap()).sharp_angle
+    return None if angle >= 180 else angle
+
+
 def _bake_projection(job, low_arrays, high, cage, front, back, caster, out_dir, run):
     """Normal, height and displacement maps from one set of projection rays; {glTF slot: file}."""
     from baker.bakes.height import encode_height
@@ -209,7 +217,8 @@ def _bake_projection(job, low_arrays, high, cage, front, back, caster, out_dir, 
     result = project(low_arrays, {"positions": high.positions, "faces": high.faces}, height=height, width=width,
                      supersample=job.supersample, adaptive=job.adaptive, front=front, back=back,
                      cage_positions=cage, rule=None if cage is not None else job.ray.rule,
-                     high_normals=maps.normal.high_normals if maps.normal else "smooth", padding=job.padding,
+                     high_normals=maps.normal.high_normals if maps.normal else "smooth",
+                     sharp_angle=_sharp_angle(job), padding=job.padding,
                      normal=normal, distance=bool(maps.height or maps.displacement), caster=caster,
                      progress=run.progress)
     metrics = result["metrics"]
@@ -264,7 +273,8 @@ def bake_ao_texels(job, low_arrays, high, cage, front, back, caster, *, seed, pr
     hits = project(low_arrays, {"positions": high.positions, "faces": high.faces}, height=height, width=width,
                    supersample=1, front=front, back=back, cage_positions=cage,
                    rule=None if cage is not None else job.ray.rule, padding=0, hits=True, caster=caster,
-                   progress=progress)
+                   high_normals=job.maps.normal.high_normals if job.maps.normal else "smooth",
+                   sharp_angle=_sharp_angle(job), progress=progress)
     ao, metrics = bake_ao_at_hits(hits, caster, samples=options.samples, distance=distance, seed=seed,
                                   method=options.method, padding=job.padding)
     metrics["projection_miss_fraction"] = hits["metrics"]["miss_fraction"]

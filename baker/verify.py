@@ -21,7 +21,7 @@ import numpy as np
 
 from baker.conventions import decode_normals
 from baker.errors import BakerError
-from baker.mesh import smooth_normals, weld_index
+from baker.mesh import corner_normals, weld_index
 
 VIEW_DIRECTIONS = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
 VIEW_NAMES = ("px", "nx", "py", "ny", "pz", "nz")  # the camera looks along -direction, from the +direction side
@@ -282,10 +282,12 @@ def _verify_normal(job, base_dir, out_dir, report, result):
     convention = stored.get("baker:convention", options.convention)
     low = read_glb(out_dir / "mesh.glb")
     high_mesh = weld(load_mesh(base_dir / (job.high or job.low)))
-    high = {"positions": high_mesh.positions, "faces": high_mesh.faces,
-            "normals": smooth_normals(high_mesh.positions, high_mesh.faces)}
+    high = {"positions": high_mesh.positions, "faces": high_mesh.faces}
     if options.high_normals == "face":
-        high = _faceted(high)
+        high = _split_corners(high, None)
+    else:  # the bake's shading normals: smooth, split at its sharp edges
+        high = _split_corners(high, corner_normals(high_mesh.positions, high_mesh.faces,
+                                                   None if options.sharp_angle >= 180 else options.sharp_angle))
 
     metrics = dict(report["metrics"]["projection"])  # bake-time: miss and overlap fractions
     rerender, views = rerender_normal_check(low, high, normal_map, space=space, convention=convention,
@@ -314,12 +316,15 @@ def heat_map(error_deg, scale_deg):
     return np.where(np.isnan(error_deg)[..., None], 0.25, rgb)
 
 
-def _faceted(high):
-    """Split every face's corners so that interpolated normals are the face normals."""
+def _split_corners(high, normals):
+    """The mesh with every face corner its own vertex, carrying ``normals`` (F, 3, 3) corner
+    normals, or the face normals (faceted) when None."""
     corners = high["positions"][high["faces"]]
-    face_normals = _unit(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]))
+    if normals is None:
+        face_normals = _unit(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]))
+        normals = np.repeat(face_normals[:, None], 3, axis=1)
     return {"positions": corners.reshape(-1, 3), "faces": np.arange(corners.shape[0] * 3).reshape(-1, 3),
-            "normals": np.repeat(face_normals, 3, axis=0)}
+            "normals": np.asarray(normals).reshape(-1, 3)}
 
 
 # ---------------------------------------------------------------------------------------- height, AO

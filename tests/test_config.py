@@ -29,7 +29,7 @@ def test_minimal_config_gets_documented_defaults(tmp_path):
     job = config.jobs[0]
     assert config.output == "out" and base == tmp_path.resolve()
     assert job.uv.method == "keep" and job.width_height == (1024, 1024) and job.seed == 0 and job.high is None
-    assert job.supersample == 2 and job.adaptive == 0.25
+    assert job.supersample == 2 and job.adaptive == 0.25 and job.maps.normal is None
 
 
 def test_size_as_width_height(tmp_path):

@@ -191,3 +191,44 @@ def _locate_2d(points, triangles):
     face = hit.argmax(axis=1)
     rows = np.arange(len(points))
     return face, np.stack([1 - l1[rows, face] - l2[rows, face], l1[rows, face], l2[rows, face]], 1), hit.any(axis=1)
+
+
+def angle_between(a, b):
+    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
+    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
+    return np.degrees(np.arccos(np.clip(np.sum(a * b, axis=-1), -1.0, 1.0)))
+
+
+def test_corner_normals_split_at_sharp_edges_only():
+    from baker.mesh import corner_normals, smooth_normals
+
+    box = trimesh.creation.box()
+    # a box's 90 deg edges are sharp: every corner gets its face's normal exactly
+    split = corner_normals(box.vertices, box.faces, 60)
+    assert np.abs(split - box.face_normals[:, None, :]).max() < 1e-12
+    # no split: the corners of the welded smooth normals, (+-1, +-1, +-1) / sqrt(3)
+    for angle in (None, 180):
+        smooth = corner_normals(box.vertices, box.faces, angle)
+        assert np.array_equal(smooth, smooth_normals(box.vertices, box.faces)[box.faces])
+        assert np.allclose(np.abs(smooth), 1 / np.sqrt(3))
+    # a 16-sided prism: its sides (22.5 deg apart) stay smooth, each corner half a step from its
+    # face's normal and horizontal; its caps (90 deg from the sides) stay flat
+    prism = trimesh.creation.cylinder(radius=1.0, height=1.0, sections=16)
+    normals = corner_normals(prism.vertices, prism.faces, 60)
+    side = np.abs(prism.face_normals[:, 2]) < 0.5
+    assert np.allclose(angle_between(normals[side], prism.face_normals[side][:, None]), 22.5 / 2)
+    assert np.abs(normals[side][..., 2]).max() < 1e-12
+    assert np.abs(normals[~side] - prism.face_normals[~side][:, None]).max() < 1e-12
+    # the threshold is on the angle between the two faces' normals: below it, smooth again
+    assert np.allclose(corner_normals(prism.vertices, prism.faces, 95), smooth_normals(prism.vertices, prism.faces)[prism.faces])
+
+
+def test_corner_normals_on_a_scan_change_only_its_sharp_corners():
+    from baker.mesh import corner_normals, smooth_normals, weld
+
+    bunny = weld(load_mesh(SAMPLES / "bunny" / "stanford-bunny_full.obj"))
+    split = corner_normals(bunny.positions, bunny.faces, 60)
+    smooth = smooth_normals(bunny.positions, bunny.faces)[bunny.faces]
+    changed = angle_between(split, smooth) > 1e-6
+    # measured: 0.18% of the corners, those of the 0.1% of edges sharper than 60 deg
+    assert 0 < changed.mean() < 0.005, changed.mean()

@@ -201,6 +201,25 @@ def test_face_normals_option_on_a_faceted_high(flat_low):
     assert np.allclose(n[:, :15], left, atol=1e-5) and np.allclose(n[:, 17:] * [-1, 1, 1], left, atol=1e-5)
 
 
+def test_sharp_edges_of_a_smooth_high_stay_sharp(flat_low):
+    """A finely tessellated roof (two planes meeting at 90 deg): its smooth vertex normals split at
+    the ridge (sharp_angle 60), so the map is the exact plane normal up to the ridge texel; without
+    the split (None) the ridge vertices' averaged normal smears it over the cells beside it."""
+    def roof(x, y):
+        return 0.25 - np.abs(x - 0.5), -np.sign(x - 0.5), np.zeros_like(x)
+
+    high = grid(20, roof)  # the ridge x = 0.5 is a vertex column; cells 1/20 = 3.2 texels wide
+    high.pop("normals")  # let the bake build its own smooth normals
+    kwargs = dict(height=64, width=64, supersample=2, front=0.3, back=0.3, padding=0)
+    split = decode_normals(bake_normal_map(flat_low, high, sharp_angle=60, **kwargs)[0])
+    smooth = decode_normals(bake_normal_map(flat_low, high, sharp_angle=None, **kwargs)[0])
+    left = np.array([-1.0, 0.0, 1.0]) / np.sqrt(2.0)  # the x < 0.5 plane z = x - 1/4
+    beside = slice(26, 31)  # the texels of x in [0.41, 0.48]: within two cells of the ridge
+    assert angles_deg(split[:, beside], left).max() < 1e-3
+    assert angles_deg(smooth[:, beside], left).max() > 10.0
+    assert angles_deg(split[:, 33:38] * [-1, 1, 1], left).max() < 1e-3
+
+
 def test_padding_and_background():
     """A UV layout on the left half only: `padding` texels beyond it are filled, the rest is flat."""
     low = grid(4)

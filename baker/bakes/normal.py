@@ -13,7 +13,8 @@ A bake, step by step (per tile of texels, tiles in parallel):
    The sample's signed distance d: the hit is P + d a along the ray axis a (a = n = N/|N| for
    'nearest' and 'first'; from P towards the cage point with a cage), positive outward.
 4. The high-poly's shading normal h at the hit: interpolated vertex normals
-   (``high_normals='smooth'``) or the hit face's normal (``'face'``), unit length.
+   (``high_normals='smooth'``: angle-weighted, split at edges sharper than ``sharp_angle``, see
+   baker.mesh.corner_normals) or the hit face's normal (``'face'``), unit length.
 5. Tangent space: per sample, n = normalize(N), t = normalize(T - (T.n) n), b = w (n x t)
    (Gram-Schmidt of the interpolated, unnormalised vertex frame: what an engine's pixel shader
    rebuilds from the interpolated glTF NORMAL / TANGENT; B = w N x T as in baker.conventions), and
@@ -80,13 +81,14 @@ SPACES = ("tangent", "object")
 CONVENTIONS = ("opengl", "directx")
 HIGH_NORMALS = ("smooth", "face")
 RULES = ("nearest", "first")
+SHARP_ANGLE = 60.0  # degrees: high-poly edges sharper than this split its smooth normals (see project)
 SAMPLES_PER_TILE = 1 << 16  # tile edge = sqrt(this) / supersample texels (small tiles balance workers)
 F32 = np.float32
 
 
 def bake_normal_map(low, high, *, height, width, supersample=2, space="tangent", convention="opengl",
-                    front, back, cage_positions=None, high_normals="smooth", padding=16, rule=None,
-                    adaptive=0.0, progress=None, threads=None, caster=None, tile=None):
+                    front, back, cage_positions=None, high_normals="smooth", sharp_angle=SHARP_ANGLE,
+                    padding=16, rule=None, adaptive=0.0, progress=None, threads=None, caster=None, tile=None):
     """Bake a normal map of ``high`` onto the UV layout of ``low`` (`project` with normal only).
 
     Arguments as for `project`; space : 'tangent' | 'object'; convention : 'opengl' | 'directx'.
@@ -95,25 +97,28 @@ def bake_normal_map(low, high, *, height, width, supersample=2, space="tangent",
     """
     result = project(low, high, height=height, width=width, supersample=supersample, front=front,
                      back=back, cage_positions=cage_positions, rule=rule, high_normals=high_normals,
+                     sharp_angle=sharp_angle,
                      padding=padding, normal=dict(space=space, convention=convention), adaptive=adaptive,
                      progress=progress, threads=threads, caster=caster, tile=tile)
     return result["normal"], result["covered"], result["metrics"]
 
 
 def project(low, high, *, height, width, supersample=2, front, back, cage_positions=None, rule=None,
-            high_normals="smooth", padding=16, normal=None, distance=False, hits=False, adaptive=0.0,
-            progress=None, threads=None, caster=None, tile=None):
+            high_normals="smooth", sharp_angle=SHARP_ANGLE, padding=16, normal=None, distance=False,
+            hits=False, adaptive=0.0, progress=None, threads=None, caster=None, tile=None):
     """Project ``high`` onto the UV layout of ``low``: normal map, signed distances, hit points.
 
     low  : dict of arrays: positions (V, 3), faces (F, 3), normals (V, 3) unit, uv (V, 2) bottom-left
            origin, tangents (V, 4) (xyz unit, w = +-1, B = w N x T; needed for a tangent-space map).
     high : dict of arrays: positions (Vh, 3), faces (Fh, 3), optional normals (Vh, 3) unit
-           (default: angle-weighted smooth normals, baker.mesh.smooth_normals).
+           (default: angle-weighted smooth normals split at sharp edges, baker.mesh.corner_normals).
     height, width : map size in texels. supersample : S, S x S rays per texel.
     front, back : ray distances in mesh units outside / inside the low-poly surface (see RAY RULES).
     cage_positions : optional (V, 3) cage vertex positions, same topology as low.
     rule : 'nearest' (default) | 'first'; see RAY RULES.
     high_normals : 'smooth' (interpolated vertex normals) | 'face' (faceted high-polys).
+    sharp_angle : degrees; with 'smooth' and no high['normals'], edges whose faces' normals differ
+           by more than this split the vertex normals (None: never split).
     padding : dilation rings (texels) outside the UV islands for the normal and distance maps.
     normal : None (no normal map) or dict(space='tangent' | 'object', convention='opengl' | 'directx').
     distance : bool, bake the signed distance map. hits : bool, return the per-texel hit maps.
@@ -166,10 +171,9 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
     high_positions = np.asarray(high["positions"], np.float64)
     high_faces = np.asarray(high["faces"], np.int64)
     if high_normals == "face":
-        high_table = _high_normal_table(None, _face_normals(high_positions, high_faces), high_faces)
+        high_table = _high_normal_table(None, _face_normals(high_positions, high_faces))
     else:
-        high_table = _high_normal_table(_high_vertex_normals(high, high_positions, high_faces), None,
-                                        high_faces)
+        high_table = _high_normal_table(_high_corner_normals(high, high_positions, high_faces, sharp_angle), None)
     if caster is None:
         caster = EmbreeCaster(high_positions, high_faces, threads=threads)
     embree_before, rays_before = caster.embree_seconds, caster.rays_cast
@@ -470,13 +474,14 @@ def _face_normals(positions, faces):
     return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
 
 
-def _high_vertex_normals(high, positions, faces):
-    """The high-poly's vertex normals (Vh, 3): given ones, else angle-weighted smooth normals."""
+def _high_corner_normals(high, positions, faces, sharp_angle):
+    """The high-poly's shading normals at its face corners (Fh, 3, 3): the given vertex normals,
+    else angle-weighted smooth normals split at edges sharper than sharp_angle."""
     if high.get("normals") is not None:
-        return np.asarray(high["normals"], np.float64)
-    from baker.mesh import smooth_normals
+        return np.asarray(high["normals"], np.float64)[faces]
+    from baker.mesh import corner_normals
 
-    return smooth_normals(positions, faces)
+    return corner_normals(positions, faces, sharp_angle)
 
 
 def _low_face_table(low, cage_positions, bary_maps, *, need_frame):
@@ -520,15 +525,15 @@ def _low_face_table(low, cage_positions, bary_maps, *, need_frame):
                 ky=np.ascontiguousarray(ky.T), layout=layout, sign=sign.astype(F32))
 
 
-def _high_normal_table(vertex_normals, face_normals, faces):
+def _high_normal_table(corners, face_normals):
     """The high-poly's shading normal as a function of (face, b1, b2), one row per face.
 
+    corners : (Fh, 3, 3) corner normals, or None with face_normals (Fh, 3).
     Returns (Fh, 9) float32 rows (n0, n1 - n0, n2 - n0) of the corner normals, so that
     normal = row[0:3] + b1 row[3:6] + b2 row[6:9] (then normalised); or (Fh, 3) float32 face normals.
     """
     if face_normals is not None:
         return np.ascontiguousarray(face_normals, dtype=F32)
-    corners = vertex_normals[faces]  # (Fh, 3, 3)
     rows = np.concatenate([corners[:, 0], corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]], axis=1)
     return np.ascontiguousarray(rows, dtype=F32)
 
