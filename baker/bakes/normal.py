@@ -288,8 +288,6 @@ def _bake_pass(low, cage_positions, s, shared, *, distance, hits, pad, progress,
     raster = UVRasterizer(low["uv"], low["faces"], height, width, supersample=s)
     low_table = _low_face_table(low, cage_positions, raster.bary_maps, need_frame=shared["space"] == "tangent")
     low_table["side"] = side
-    context = dict(shared, raster=raster, low=low_table, distance=bool(distance), hits=bool(hits),
-                   supersample=s, centre=centre, smooth=smooth)
     out = dict(
         normal=np.empty((height, width, 3), np.float32) if shared["space"] else None,
         distance=np.empty((height, width), np.float32) if distance else None,
@@ -300,19 +298,12 @@ def _bake_pass(low, cage_positions, s, shared, *, distance, hits, pad, progress,
     claims = np.zeros((height, width), np.int16)
     totals = dict(sample_rays=0, missed_rays=0, texels_with_misses=0, tile_time_s=0.0)
     tiles = tile_grid(height, width, tile)
+    # the workers write their own windows of these (tiles never overlap)
+    maps = dict(out, count=count, coverage=coverage, claims=claims)
+    context = dict(shared, raster=raster, low=low_table, distance=bool(distance), hits=bool(hits),
+                   supersample=s, centre=centre, smooth=smooth, maps=maps)
 
     def store(result):
-        row0, col0, h, w = result["window"]
-        window = (slice(row0, row0 + h), slice(col0, col0 + w))
-        count[window], coverage[window], claims[window] = result["count"], result["coverage"], result["claims"]
-        for key, image in out.items():
-            if image is not None:  # planar (C, h*w) tile results into interleaved images
-                planes = result[key].reshape(-1, h, w)
-                if image.ndim == 2:
-                    image[window] = planes[0]
-                else:
-                    for c in range(len(planes)):
-                        image[window + (c,)] = planes[c]
         for key in totals:
             totals[key] += result[key]
 
@@ -546,6 +537,27 @@ def _normalize(v):
 
 
 def _project_tile(window, ctx):
+    """One tile (`_bake_tile`), its results written into its window of the full-size maps here in
+    the worker. Returns the tile's counts and times."""
+    result = _bake_tile(window, ctx)
+    row0, col0, h, w = window
+    index = (slice(row0, row0 + h), slice(col0, col0 + w))
+    maps = ctx["maps"]
+    for key in ("count", "coverage", "claims"):
+        maps[key][index] = result.pop(key)
+    for key in ("normal", "distance", "hit_position", "hit_normal"):
+        image = maps[key]
+        if image is not None:  # planar (C, h*w) tile results into interleaved images
+            planes = result.pop(key).reshape(-1, h, w)
+            if image.ndim == 2:
+                image[index] = planes[0]
+            else:
+                for c in range(len(planes)):
+                    image[index + (c,)] = planes[c]
+    return result
+
+
+def _bake_tile(window, ctx):
     """One tile: rasterise, cast, shade, sum per texel. Returns a dict of the tile's results.
 
     Per-sample arrays are component-major float32 (C, N): contiguous rows, the fast layout for
