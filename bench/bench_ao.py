@@ -7,13 +7,14 @@
 
 What it bakes: AO of `stanford-bunny_full.obj` (69k faces, welded, angle-weighted smooth normals)
 onto the authored UVs of `bunny_low_1k_uv.obj` (1,040 faces), ray distance 10% of the high-poly's
-bbox diagonal (Blender's recorded setting), one point per texel (supersample 1), padding 16. Each
-texel's low-poly point is projected onto the high-poly along the low-poly normal by the nearest
-rule (outward and inward casts up to 1% of the diagonal each, closer hit wins) and AO is taken at
-the hit with the high-poly's interpolated normal (`bake_ao_map(..., project=(front, back))`).
+bbox diagonal (Blender's recorded setting), one point per texel (supersample 1), padding 16, the
+way baker.pipeline bakes it: each texel's low-poly point is projected onto the high-poly along the
+low-poly normal by the 'nearest' rule (within 1% of the diagonal outward and inward, the nearer hit
+wins; `baker.bakes.normal.project(..., supersample=1, padding=0, hits=True)`), and AO is taken at
+the hit with the high-poly's interpolated normal (`baker.bakes.ao.bake_ao_at_hits`).
 
-What is timed: the whole `bake_ao_map` call (rasterisation, BVH build, projection, AO rays, miss fill,
-padding); wall seconds and process CPU seconds. RMSE is over the covered texels, against a
+What is timed: the BVH build, `project` (rasterisation, projection) and `bake_ao_at_hits` (AO rays,
+miss fill, padding); wall seconds and process CPU seconds. RMSE is over the covered texels, against a
 `--reference-samples` bake of the same estimator ('sobol', another seed), computed once and cached
 under --cache (not in the repository). The reference's own error adds in quadrature (small: at
 4096 Owen-scrambled Sobol' samples it is below a third of the 1024-sample figure).
@@ -36,7 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
-from baker.bakes.ao import bake_ao_map
+from baker.bakes.ao import bake_ao_at_hits
+from baker.bakes.normal import project
 from baker.io.images import read_image
 from baker.io.mesh import load_mesh
 from baker.mesh import smooth_normals, weld
@@ -53,10 +55,12 @@ TARGET_RMSE_64 = 0.02      # baker at 64 samples: RMSE <= 0.02
 DISTANCE = 0.10            # AO ray length, fraction of the high-poly's bbox diagonal
 PROJECT = 0.01             # projection front/back, fraction of the diagonal
 SEED, REFERENCE_SEED = 1, 977
+CACHE_TAG = "hits"         # in baker's cache names: bakes at project()'s hits, not the removed
+                           # bake_ao_map(project=...) path (its cached maps and times are not reused)
 
 
 def load_pair():
-    """The bunny pair as bake_ao_map dicts, and the high-poly's bbox diagonal."""
+    """The bunny pair as project() dicts, and the high-poly's bbox diagonal."""
     high = weld(load_mesh(HIGH))
     low = load_mesh(LOW)
     high_d = dict(positions=high.positions, faces=high.faces,
@@ -66,19 +70,27 @@ def load_pair():
 
 
 def bake(low, high, diagonal, res, samples, method, seed):
-    """One timed map bake. Returns ao (H, W), covered (H, W), record dict."""
+    """One timed map bake: the BVH, the projection's hits (one a texel), AO at them.
+    Returns ao (H, W), covered (H, W), record dict (rays and embree_time_s: projection and AO)."""
+    reach = PROJECT * diagonal
     cpu0, wall0 = time.process_time(), time.perf_counter()
-    ao, covered, metrics = bake_ao_map(low, high, height=res, width=res, supersample=1, samples=samples,
-                                       distance=DISTANCE * diagonal, seed=seed, padding=16,
-                                       method=method, project=(PROJECT * diagonal, PROJECT * diagonal))
+    caster = EmbreeCaster(high["positions"], high["faces"])
+    try:
+        hits = project(low, high, height=res, width=res, supersample=1, front=reach, back=reach, padding=0,
+                       hits=True, caster=caster)
+        ao, metrics = bake_ao_at_hits(hits, caster, samples=samples, distance=DISTANCE * diagonal, seed=seed,
+                                      method=method, padding=16)
+    finally:
+        caster.close()
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
-    keep = ("rays", "ao_rays", "covered_texels", "missed_texels", "occluded_fraction", "embree_time_s")
-    return ao, covered, dict(wall_s=wall, cpu_s=cpu, **{k: metrics[k] for k in keep})
+    keep = ("ao_rays", "covered_texels", "missed_texels", "occluded_fraction")
+    return ao, hits["covered"], dict(wall_s=wall, cpu_s=cpu, rays=caster.rays_cast,
+                                     embree_time_s=caster.embree_seconds, **{k: metrics[k] for k in keep})
 
 
 def reference(low, high, diagonal, res, samples, cache):
     """The reference map (cached): ao (H, W) float32, covered (H, W) bool."""
-    path = cache / f"reference_{res}_{samples}_sobol_seed{REFERENCE_SEED}.npz"
+    path = cache / f"reference_{res}_{samples}_sobol_seed{REFERENCE_SEED}_{CACHE_TAG}.npz"
     if path.is_file():
         data = np.load(path)
         return data["ao"], data["covered"]
@@ -209,7 +221,7 @@ def main():
     args.cache.mkdir(parents=True, exist_ok=True)
     counts = [int(s) for s in args.samples.split(",")]
     methods = args.methods.split(",")
-    results_path = args.cache / f"results_{args.res}.json"
+    results_path = args.cache / f"results_{args.res}_{CACHE_TAG}.json"
     cached = json.loads(results_path.read_text()) if args.reuse and results_path.is_file() else {}
 
     low, high, diagonal = load_pair()

@@ -407,29 +407,54 @@ def test_ao_map_of_an_open_plane_is_one_and_padded():
     assert metrics["ao_rays"] == 256 * 32 and metrics["occluded_fraction"] == 0.0
 
 
-@pytest.mark.parametrize("project", [None, (0.01, 0.01)])
-def test_ao_map_beside_a_wall_matches_the_closed_form_per_texel(project):
-    """The low-poly floor beside a wall (x = 1.05, 0.5 high); with project the low floor floats
-    1e-3 above a high-poly floor and its texels are projected onto it. Per texel the map matches
-    1 - F at the texel centre within 4 sigma, and its RMS error is the expected noise or less."""
-    size, samples = 24, 256
-    wall = quad([[1.05, -100, 0], [1.05, 100, 0], [1.05, 100, 0.5], [1.05, -100, 0.5]])
-    low = floor_low()
-    if project is None:
-        high = dict(zip(("positions", "faces"), merge((low["positions"], low["faces"]), wall)))
-    else:
-        floor = quad([[-100, -100, 0], [100, -100, 0], [100, 100, 0], [-100, 100, 0]])
-        high = dict(zip(("positions", "faces"), merge(floor, wall)))
-        high["normals"] = np.tile([0.0, 0.0, 1.0], (len(high["positions"]), 1))  # flat shading
-        low = dict(low, positions=low["positions"] + [0, 0, 1e-3])
-    ao, covered, metrics = bake_ao_map(low, high, height=size, width=size, samples=samples,
-                                       distance=np.inf, seed=3, project=project)
-    exact = wall_exact(texel_centres(size), 1.05, 0.5, 100.0).reshape(size, size)
-    s = sigma(exact, samples)
-    assert covered.all() and metrics["missed_points"] == 0
+WALL_X, WALL_H, SIZE, SAMPLES = 1.05, 0.5, 24, 256  # the wall scene of the two tests below
+
+
+def assert_matches_the_wall_closed_form(ao):
+    """Per texel the (SIZE, SIZE) map matches 1 - F at the texel centre within 4 sigma, and its RMS
+    error is the expected noise or less."""
+    exact = wall_exact(texel_centres(SIZE), WALL_X, WALL_H, 100.0).reshape(SIZE, SIZE)
+    s = sigma(exact, SAMPLES)
     assert np.all(np.abs(ao - exact) <= K_SIGMA * s + 1e-6)
     assert np.sqrt(np.mean((ao - exact) ** 2)) <= np.sqrt(np.mean(s ** 2))
     assert exact.min() < 0.8  # the wall matters across the map
+
+
+def test_ao_map_beside_a_wall_matches_the_closed_form_per_texel():
+    """The low-poly floor beside a wall (x = 1.05, 0.5 high), AO on the low-poly's own surface."""
+    wall = quad([[WALL_X, -100, 0], [WALL_X, 100, 0], [WALL_X, 100, WALL_H], [WALL_X, -100, WALL_H]])
+    low = floor_low()
+    high = dict(zip(("positions", "faces"), merge((low["positions"], low["faces"]), wall)))
+    ao, covered, metrics = bake_ao_map(low, high, height=SIZE, width=SIZE, samples=SAMPLES,
+                                       distance=np.inf, seed=3)
+    assert covered.all() and metrics["missed_points"] == 0
+    assert_matches_the_wall_closed_form(ao)
+
+
+def test_ao_at_projection_hits_beside_a_wall_matches_the_closed_form_per_texel():
+    """The same scene through the pipeline's path: the low floor floats 1e-3 above a high-poly floor,
+    project(..., hits=True) ('nearest', 0.01 each way) puts every texel on the high floor, and
+    bake_ao_at_hits takes AO there; the map matches the closed form as above."""
+    from baker.bakes.ao import bake_ao_at_hits
+    from baker.bakes.normal import project
+
+    wall = quad([[WALL_X, -100, 0], [WALL_X, 100, 0], [WALL_X, 100, WALL_H], [WALL_X, -100, WALL_H]])
+    floor = quad([[-100, -100, 0], [100, -100, 0], [100, 100, 0], [-100, 100, 0]])
+    high = dict(zip(("positions", "faces"), merge(floor, wall)))
+    high["normals"] = np.tile([0.0, 0.0, 1.0], (len(high["positions"]), 1))  # flat shading
+    low = floor_low()
+    low = dict(low, positions=low["positions"] + [0, 0, 1e-3])
+    caster = EmbreeCaster(high["positions"], high["faces"])
+    hits = project(low, high, height=SIZE, width=SIZE, supersample=1, front=0.01, back=0.01, padding=0,
+                   hits=True, caster=caster)
+    ao, metrics = bake_ao_at_hits(hits, caster, samples=SAMPLES, distance=np.inf, seed=3)
+    caster.close()
+    assert hits["covered"].all() and hits["hit_valid"].all() and metrics["missed_texels"] == 0
+    assert metrics["ao_points"] == SIZE * SIZE
+    # on the high floor (z = 0), not the low one 1e-3 above, with its +z normal
+    assert np.abs(hits["hit_position"][..., 2]).max() <= 1e-6
+    assert np.allclose(hits["hit_normal"], [0.0, 0.0, 1.0])
+    assert_matches_the_wall_closed_form(ao)
 
 
 def test_ao_map_is_identical_across_tiles_and_threads():

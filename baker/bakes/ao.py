@@ -43,8 +43,8 @@ triangle (tests/test_ao.py shows both).
 MEMORY AND THREADS. `bake_ao` cuts its points into chunks of ``chunk`` rays (points x samples),
 each computed end to end (directions, origins, one Embree call) by a pool worker, one per core:
 numpy and Embree both release the GIL, so direction generation overlaps tracing. `bake_ao_map`
-runs whole tiles in the workers instead (raster, points, projection, then the tile's chunks), with
-a bounded look-ahead. Memory is a few chunks or tiles, whatever the map size and sample count.
+runs whole tiles in the workers instead (raster, points, then the tile's chunks), with a bounded
+look-ahead. Memory is a few chunks or tiles, whatever the map size and sample count.
 """
 
 import os
@@ -378,23 +378,21 @@ def _chunk_visible(points, normals, keys, *, caster, samples, distance, method, 
 # AO maps
 
 def bake_ao_map(low, high=None, *, height, width, supersample=1, samples=64, distance, seed=0,
-                padding=16, method="sobol", project=None, offset=None, progress=None,
-                threads=None, caster=None, tile=None):
-    """Bake an ambient-occlusion map onto the UV layout of ``low``.
+                padding=16, method="sobol", offset=None, progress=None, threads=None, caster=None,
+                tile=None):
+    """Bake an ambient-occlusion map of the low-poly's own surface onto the UV layout of ``low``.
+
+    AO is taken at each low-poly surface point with its interpolated normal, so this is the bake for
+    a low-poly that is the surface (high None, or ``high`` an occluder around it). For AO on a
+    high-poly's surface, project first and bake at its hits: baker.bakes.normal.project(...,
+    supersample=1, padding=0, hits=True), then `bake_ao_at_hits` (as baker.pipeline does).
 
     low   : dict of arrays: positions (V, 3), faces (F, 3), normals (V, 3), uv (V, 2) bottom-left.
-    high  : optional dict: positions (Vh, 3), faces (Fh, 3), optional normals (Vh, 3) (default:
-            angle-weighted smooth normals). The occluding mesh; None: the low-poly occludes itself.
+    high  : optional dict: positions (Vh, 3), faces (Fh, 3), the occluding mesh (include the
+            low-poly's triangles in it if they should occlude too); None: the low-poly occludes itself.
     height, width : map size in texels. supersample : S, AO is evaluated at the S x S sub-sample
             points of each texel (`samples` rays each) and averaged over the covered ones.
     samples, distance, seed, method, offset : as for `bake_ao` (distance in mesh units, np.inf ok).
-    project : None: AO at the low-poly surface point with its interpolated normal (right when the
-            low-poly is the surface, high None or the same mesh). (front, back) in mesh units:
-            each point is first projected onto ``high`` along the low-poly normal by the nearest
-            rule (casts outward up to front and inward up to back, the closer hit wins, as
-            baker.bakes.normal's 'nearest'), and AO is taken at the hit with the high-poly's
-            interpolated normal. Points whose rays miss are not baked; their texels are filled
-            from neighbouring texels inside the UV islands (counted in metrics).
     padding : dilation rings (texels) outside the UV islands. progress : callable(done, total) tiles.
     threads : workers (default one per core); caster : optional EmbreeCaster over the occluder;
     tile : tile edge in texels (default: SAMPLES_PER_TILE sub-samples a tile). Results depend on
@@ -404,9 +402,10 @@ def bake_ao_map(low, high=None, *, height, width, supersample=1, samples=64, dis
       ao      : (H, W) float32 in [0, 1], 1 = unoccluded (row 0 = top); 1.0 outside the padded islands;
       covered : (H, W) bool, texels the UV layout covers (any sub-sample);
       metrics : dict samples, supersample, method, seed, distance, offset, covered_texels,
-                sample_points (covered sub-samples), ao_points (baked), missed_points (projection
-                misses), missed_texels (covered texels with no baked point, filled), unfilled_texels,
-                ao_rays, projection_rays, rays (all cast), occluded_fraction (occluded / AO rays),
+                sample_points (covered sub-samples), ao_points (baked), missed_points (sub-samples
+                not baked: their interpolated normal is zero), missed_texels (covered texels with no
+                baked point, filled from neighbours inside the islands), unfilled_texels, ao_rays,
+                rays (all cast), occluded_fraction (occluded / AO rays),
                 rays_per_s (rays / wall), embree_time_s (summed over workers), wall_s, threads.
     """
     began = time.perf_counter()
@@ -418,12 +417,6 @@ def bake_ao_map(low, high=None, *, height, width, supersample=1, samples=64, dis
     if int(samples) != samples or samples < 1 or not distance > 0:
         raise ValueError(f"bake_ao_map: samples must be an integer >= 1 and distance > 0 "
                          f"(got {samples}, {distance})")
-    if project is not None:
-        front, back = (float(x) for x in project)
-        if high is None or not (np.isfinite(front) and np.isfinite(back)) or min(front, back) < 0 \
-                or front + back <= 0:
-            raise ValueError(f"bake_ao_map: project=(front, back) needs a high-poly and finite distances "
-                             f">= 0, not both 0 (got {project})")
     threads = max(1, int(threads or os.cpu_count() or 1))
     tile = int(tile or max(16, int(np.sqrt(SAMPLES_PER_TILE)) // s))
 
@@ -437,27 +430,17 @@ def bake_ao_map(low, high=None, *, height, width, supersample=1, samples=64, dis
     occ_faces = np.asarray(occluder["faces"], np.int64)
     if caster is None:
         caster = EmbreeCaster(occ_positions, occ_faces, threads=threads)
-    high_normals = None
-    if project is not None:
-        high_normals = high.get("normals")
-        if high_normals is None:
-            from baker.mesh import smooth_normals
-
-            high_normals = smooth_normals(occ_positions, occ_faces)
-        high_normals = np.asarray(high_normals, np.float64)
     if offset is None:
         offset = self_intersection_offset(np.concatenate([occ_positions, low_positions]))
     embree_before, rays_before = caster.embree_seconds, caster.rays_cast
 
-    # 2. tiles in parallel (each end to end: raster, points, projection, AO); each fills its window
+    # 2. tiles in parallel (each end to end: raster, points, AO); each fills its window
     sums = np.zeros((height, width), np.float64)
     counts = np.zeros((height, width), np.int32)
     coverage = np.zeros((height, width), np.float32)
-    tally = dict(sample_points=0, ao_points=0, missed_points=0, visible=0, projection_rays=0)
+    tally = dict(sample_points=0, ao_points=0, missed_points=0, visible=0)
     context = dict(raster=raster, width=width, s=s, low=(low_positions, low_faces, low_normals),
-                   high=(occ_positions, occ_faces, high_normals),
-                   project=None if project is None else (front, back), caster=caster,
-                   samples=int(samples), distance=float(distance), seed=seed, method=method,
+                   caster=caster, samples=int(samples), distance=float(distance), seed=seed, method=method,
                    offset=float(offset))
     tiles = tile_grid(height, width, tile)
 
@@ -470,7 +453,7 @@ def bake_ao_map(low, high=None, *, height, width, supersample=1, samples=64, dis
 
     run_tiles(_bake_tile, tiles, context, store, threads=threads, progress=progress, name="ao")
 
-    # 3. texel means; misses filled from neighbours inside the islands; then padding outside them
+    # 3. texel means; unbaked texels filled from neighbours inside the islands; then padding outside
     covered = coverage > 0
     baked = counts > 0
     ao_map = np.where(baked, sums / np.maximum(counts, 1), 0.0).astype(np.float32)
@@ -489,7 +472,7 @@ def bake_ao_map(low, high=None, *, height, width, supersample=1, samples=64, dis
         offset=float(offset), covered_texels=int(np.count_nonzero(covered)),
         sample_points=tally["sample_points"], ao_points=tally["ao_points"],
         missed_points=tally["missed_points"], missed_texels=missed_texels, unfilled_texels=unfilled,
-        ao_rays=ao_rays, projection_rays=tally["projection_rays"], rays=rays,
+        ao_rays=ao_rays, rays=rays,
         occluded_fraction=(ao_rays - tally["visible"]) / ao_rays if ao_rays else 0.0,
         rays_per_s=rays / wall if wall > 0 else 0.0,
         embree_time_s=float(caster.embree_seconds - embree_before), wall_s=wall, threads=threads)
@@ -503,7 +486,7 @@ def _bake_tile(window, ctx):
     s, width = ctx["s"], ctx["width"]
     texels = ctx["raster"].tile(row0, col0, h, w)
     index, face, px, py = texels.covered_samples()  # (N,) each
-    tally = dict(sample_points=len(index), ao_points=0, missed_points=0, visible=0, projection_rays=0)
+    tally = dict(sample_points=len(index), ao_points=0, missed_points=0, visible=0)
     if len(index) == 0:
         return window, np.zeros((h, w)), np.zeros((h, w), np.int32), texels.coverage, tally
 
@@ -517,16 +500,9 @@ def _bake_tile(window, ctx):
     row, col = np.divmod(texel, w)
     ids = ((row0 + row) * width + (col0 + col)) * (s * s) + sub
 
-    # 2. optionally onto the high-poly
-    valid = np.ones(len(index), dtype=bool)
-    if ctx["project"] is not None:
-        front, back = ctx["project"]
-        valid, points, normals = _project_nearest(points, normals, ctx["caster"], *ctx["high"],
-                                                  front, back)
-        tally["projection_rays"] = len(index) * ((front > 0) + (back > 0))
-    valid &= np.linalg.norm(normals, axis=1) > 0
-
-    # 3. AO at the valid points, summed per texel (bincount: a fixed order)
+    # 2. AO at the points with a normal (a zero interpolated normal has no hemisphere), summed per
+    #    texel (bincount: a fixed order)
+    valid = np.linalg.norm(normals, axis=1) > 0
     visible = _visible_counts(points[valid], normals[valid], ids[valid], ctx["caster"],
                               samples=ctx["samples"], distance=ctx["distance"], seed=ctx["seed"],
                               method=ctx["method"], offset=ctx["offset"], chunk=RAYS_PER_CHUNK,
@@ -543,30 +519,6 @@ def _unit(v):
     """Normalise rows of (N, 3); zero rows stay zero."""
     length = np.linalg.norm(v, axis=1, keepdims=True)
     return np.where(length > 0, v / np.maximum(length, 1e-300), 0.0)
-
-
-def _project_nearest(points, normals, caster, positions, faces, vertex_normals, front, back):
-    """Project points onto the caster's mesh along their normals, nearest hit (inward on a tie).
-
-    points, normals : (N, 3) float64 (normals unit); positions, faces, vertex_normals : the mesh.
-    Returns hit (N,) bool, hit points (N, 3) (from face and barycentrics, so they lie on the float64
-    triangle), interpolated unit vertex normals there (N, 3); both zero where hit is False.
-    (The same rule as baker.bakes.normal's 'nearest'; kept here so AO maps bake on their own.)
-    """
-    n = len(points)
-    hit, t, face, bary = np.zeros(n, bool), np.full(n, np.inf), np.full(n, -1), np.zeros((n, 2))
-    if back > 0:
-        hit, t, face, bary = caster.intersect(points, -normals, 0.0, back, threads=1)
-    if front > 0:
-        hit_out, t_out, face_out, bary_out = caster.intersect(points, normals, 0.0, front, threads=1)
-        outward = hit_out & (t_out < t)  # t = inf on a miss
-        hit = hit | hit_out
-        face = np.where(outward, face_out, face)
-        bary = np.where(outward[:, None], bary_out, bary)
-    f = np.where(hit, face, 0)
-    hit_points = np.where(hit[:, None], interpolate(positions, faces, f, bary), 0.0)
-    hit_normals = np.where(hit[:, None], _unit(interpolate(vertex_normals, faces, f, bary)), 0.0)
-    return hit, hit_points, hit_normals
 
 
 def bake_ao_at_hits(hits, caster, *, samples=64, distance, seed=0, method="sobol", padding=16, offset=None,
