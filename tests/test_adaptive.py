@@ -104,6 +104,10 @@ def test_misses_and_island_borders_are_refined():
     adaptive, full, centre = bakes(low, high, height=64, width=64, normal=dict(space="tangent"))
     m, f = adaptive["metrics"], full["metrics"]
     assert m["missed_texels"] == f["missed_texels"]
+    # the miss counts are those of the full bake: every sub-sample counted, the misses all in
+    # refined texels
+    assert (m["sample_rays"], m["missed_rays"]) == (f["sample_rays"], f["missed_rays"])
+    assert m["rays"] > f["rays"]  # the centre pass on top, since everything was refined
     assert abs(m["missed_texel_fraction"] - 0.5) < 0.02
     # every texel whose centre ray missed, and the border column beside them, took S x S rays
     from_full, _ = sources(adaptive, full, centre, ("normal",))
@@ -155,3 +159,7 @@ def test_on_a_scanned_mesh_the_adaptive_map_tracks_the_full_one():
     assert np.percentile(err, 99) <= TOLERANCE / 4, np.percentile(err, 99)
     assert err.max() <= TOLERANCE, err.max()
     assert adaptive["metrics"]["refined_fraction"] < 0.9
+    # the reported miss fraction estimates the full bake's (not the refined texels' own)
+    m, f = adaptive["metrics"], full["metrics"]
+    assert m["sample_rays"] == f["sample_rays"]
+    assert abs(m["miss_fraction"] - f["miss_fraction"]) <= 0.05 * f["miss_fraction"] + 1e-5, (m, f)

@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import trimesh
 
-from conftest import SAMPLES, grid, write_obj
+from conftest import ROOT, SAMPLES, grid, write_obj
 
 
 def baker(*args, env=None, cwd=None):
@@ -70,6 +70,14 @@ def test_report_contents(tmp_path):
     assert 0 < metrics["uv_out_of_unit_fraction"] < 0.01  # Spot's authored UVs poke out by a hair (0.17% of faces)
     assert metrics["uv_overlap_fraction"] == 0.0
     assert any("outside [0, 1]" in warning for warning in report["warnings"])
+
+
+def test_the_readme_main_job_passes_its_verify(tmp_path):
+    """configs/spot.yaml (the README's main job) bakes and passes every verify budget."""
+    result = baker("run", ROOT / "configs" / "spot.yaml", "--verify", "--quiet", "--out", tmp_path / "out")
+    assert result.returncode == 0, result.stdout + result.stderr
+    report = json.loads((tmp_path / "out" / "spot" / "report.json").read_text())
+    assert report["status"] == "ok" and report["verify"]["passed"] is True
 
 
 def test_reruns_are_bit_identical(tmp_path):

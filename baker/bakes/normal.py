@@ -157,7 +157,10 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
                      tolerance used; 0 at S = 1), refined_texels (covered texels cast S x S: all of
                      them without adaptive), refined_fraction, rule ('nearest' | 'first' | 'cage'),
                      and with distance: distance_min, distance_max (over texels with a hit; 0 when
-                     none). With adaptive, sample_rays and missed_rays count both passes.
+                     none). With adaptive, sample_rays still counts every covered sub-sample and
+                     missed_rays the misses of the refined texels (a smooth texel's centre ray
+                     and those of its 8 neighbours hit), so miss_fraction estimates the full
+                     bake's; rays counts what was cast.
     """
     began = time.perf_counter()
     space, convention = _check_options(normal, distance, hits, high_normals, rule, cage_positions,
@@ -224,8 +227,7 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
     missed_texels = int(np.count_nonzero(covered & ~valid))
     overlapping = int(np.count_nonzero(claims >= 2))
     if centre is not None:
-        for key in ("sample_rays", "missed_rays", "tile_time_s"):
-            totals[key] += centre["totals"][key]
+        totals["tile_time_s"] += centre["totals"]["tile_time_s"]
     refined = covered_texels if smooth is None else int(np.count_nonzero(covered & ~smooth))
     metrics = dict(
         covered_texels=covered_texels,
@@ -571,7 +573,7 @@ def _bake_tile(window, ctx):
     if ctx["smooth"] is not None:  # adaptive: smooth texels cast nothing, they keep the centre's
         smooth = ctx["smooth"][row0:row0 + h, col0:col0 + w].reshape(-1)
         spans = _drop_texels(spans, smooth)
-    result = _empty_tile(window, texels, ctx, len(spans))
+    result = _empty_tile(window, texels, ctx, len(texels.spans()))
     if len(spans) == 0:
         _take_centre(result, smooth, ctx)
         result["tile_time_s"] = time.perf_counter() - began
