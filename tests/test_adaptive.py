@@ -107,7 +107,7 @@ def test_misses_and_island_borders_are_refined():
     # the miss counts are those of the full bake: every sub-sample counted, the misses all in
     # refined texels
     assert (m["sample_rays"], m["missed_rays"]) == (f["sample_rays"], f["missed_rays"])
-    assert m["rays"] > f["rays"]  # the centre pass on top, since everything was refined
+    assert m["rays"] < 0.7 * f["rays"]  # the hit half is flat: its texels keep their centre ray
     assert abs(m["missed_texel_fraction"] - 0.5) < 0.02
     # every texel whose centre ray missed, and the border column beside them, took S x S rays
     from_full, _ = sources(adaptive, full, centre, ("normal",))
