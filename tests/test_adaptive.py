@@ -47,9 +47,12 @@ def sources(adaptive, full, centre, keys):
     return same(adaptive, full), same(adaptive, centre)
 
 
-def test_each_texel_is_the_full_bake_or_its_centre_ray(scene):
+@pytest.mark.parametrize("ray", ["first", "cage"])
+def test_each_texel_is_the_full_bake_or_its_centre_ray(scene, ray):
     low, high = scene
-    adaptive, full, centre = bakes(low, high, normal=dict(space="tangent"), distance=True)
+    options = dict(rule="first") if ray == "first" else dict(
+        rule=None, cage_positions=low["positions"] + [0.0, 0.0, 0.1])
+    adaptive, full, centre = bakes(low, high, normal=dict(space="tangent"), distance=True, **options)
     from_full, from_centre = sources(adaptive, full, centre, ("normal", "distance"))
     covered = full["covered"]
     assert (from_full | from_centre)[covered].all()
