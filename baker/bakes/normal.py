@@ -357,26 +357,22 @@ def _smooth_texels(centre, tolerance, distance, threads, band=128):
     vectors = centre["out"]["normal"] if encoded else centre["out"]["hit_normal"]
     cos2 = F32(np.cos(np.radians(tolerance)) ** 2)
     tan_half = F32(np.tan(np.radians(tolerance)) / 2)
-    smooth = np.zeros((height, width), bool)
+    smooth = np.zeros((height, width), bool)  # the map's border texels lack neighbours: never smooth
     lines = ((0, 1), (1, 0), (1, 1), (1, -1))
 
-    def rows(r0):
-        r1 = min(height, r0 + band)
-        lo, hi = max(0, r0 - 1), min(height, r1 + 1)
-        edge = ((int(lo == r0), int(hi == r1)), (1, 1))  # one invalid (zero) texel round the map
+    def rows(r0):  # texel rows r0:r1 of the interior, read with one row and column round them
+        r1 = min(height - 1, r0 + band)
+        valid = count[r0 - 1:r1 + 1] > 0
+        if not valid[1:-1].any():
+            return
 
-        def planes(image):  # padded (C, rows, W + 2) float32 planes of the band and its halo
-            a = image[lo:hi]
-            a = a[..., None] if a.ndim == 2 else a
-            return [np.pad(a[..., k], edge) for k in range(a.shape[-1])]
+        def at(a, dy, dx):  # the band's interior texels shifted by (dy, dx), a view
+            return a[1 + dy:1 + dy + r1 - r0, 1 + dx:width - 1 + dx]
 
-        def at(a, dy, dx):  # the band's texels shifted by (dy, dx)
-            return a[1 + dy:1 + dy + r1 - r0, 1 + dx:1 + dx + width]
-
-        valid = np.pad(count[lo:hi] > 0, edge)
-        v = planes(vectors)
+        v = vectors[r0 - 1:r1 + 1]
         if encoded:  # colours -> vectors (an axis flipped by the convention keeps the angles)
-            v = [p * F32(2) - F32(1) for p in v]
+            v = v * F32(2) - F32(1)
+        v = [v[..., k] for k in range(3)]
         c = [at(p, 0, 0) for p in v]
         c2 = c[0] * c[0] + c[1] * c[1] + c[2] * c[2]
         ok = at(valid, 0, 0).copy()
@@ -387,15 +383,16 @@ def _smooth_texels(centre, tolerance, distance, threads, band=128):
             # angle(m, c) <= tolerance  <=>  dot >= 0 and dot^2 >= cos^2 |m|^2 |c|^2
             ok &= (dot >= 0) & (dot * dot >= cos2 * (m[0] * m[0] + m[1] * m[1] + m[2] * m[2]) * c2)
         if distance:
-            d, p = planes(centre["out"]["distance"])[0], planes(centre["out"]["hit_position"])
+            d = centre["out"]["distance"][r0 - 1:r1 + 1]
+            p = [centre["out"]["hit_position"][r0 - 1:r1 + 1, :, k] for k in range(3)]
             for dy, dx in lines:
                 gap = [at(q, dy, dx) - at(q, -dy, -dx) for q in p]
                 spacing = np.sqrt(gap[0] * gap[0] + gap[1] * gap[1] + gap[2] * gap[2])
                 bend = np.abs(at(d, dy, dx) + at(d, -dy, -dx) - F32(2) * at(d, 0, 0))
                 ok &= bend <= tan_half * spacing
-        smooth[r0:r1] = ok
+        smooth[r0:r1, 1:width - 1] = ok
 
-    starts = range(0, height, band)
+    starts = range(1, height - 1, band)
     if threads > 1 and len(starts) > 1:
         with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="smooth") as pool:
             list(pool.map(rows, starts))
@@ -406,15 +403,12 @@ def _smooth_texels(centre, tolerance, distance, threads, band=128):
 
 
 def _centre_side_map(centre):
-    """The 'nearest' side map at texel resolution from the centre pass: +1 where the texel's
-    centre hit is outward (d >= 0), -1 inward; texels without one take a neighbour's (2 rings),
-    else +1 (see _nearest_side_map: only the cost depends on it)."""
+    """The 'nearest' side map at texel resolution from the centre pass: -1 where the texel's
+    centre hit is inward (d < 0), else +1 (texels whose centre ray missed too: their rays mostly
+    miss again, and a wrong side only costs the two-ray follow-up, see _nearest_side_map)."""
     count, d = centre["count"], centre["out"]["distance"]
-    known = count > 0
-    side = np.where(d >= 0, np.float32(1.0), np.float32(-1.0)) * known
-    side = Dilation(known).grow(2).apply(side)
-    side[side == 0] = 1.0
-    return dict(side=side.reshape(-1).astype(F32), rows=count.shape[0], cols=count.shape[1])
+    side = np.where((count > 0) & (d < 0), F32(-1.0), F32(1.0))
+    return dict(side=side.reshape(-1), rows=count.shape[0], cols=count.shape[1])
 
 
 def _padding_sources_of_coverage(coverage, rows, pixels):
