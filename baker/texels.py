@@ -60,6 +60,7 @@ class TexelTile:
     """The rasterised samples of one tile of the map: rows row0:row0+h, columns col0:col0+w.
 
     coverage  : (h, w) float32, fraction of the texel's sub-samples that some face covers.
+    samples   : int, the covered sub-samples of the tile (all texels, skipped ones included).
     claims    : (h, w) int16, most faces claiming any one sub-sample (>= 2: overlapping UVs).
     face      : (h, w, S*S) int32, low-poly face of each sub-sample, -1 where uncovered (computed on
                 first use, like bary: the bakes only need `spans`).
@@ -67,8 +68,9 @@ class TexelTile:
                 uncovered (computed on first use).
     """
 
-    def __init__(self, row0, col0, supersample, shape, coverage, claims, bary_maps, spans):
+    def __init__(self, row0, col0, supersample, shape, coverage, claims, bary_maps, spans, samples):
         self.row0 = row0
+        self.samples = samples
         self.col0 = col0
         self.supersample = supersample
         self._shape = shape
@@ -288,14 +290,16 @@ def _row_spans(table, gy0, gx0, nsy, nsx):
     return (gy - gy0)[keep], lo[keep], hi[keep], face[keep]
 
 
-def _rasterize_tile(row0, col0, h, w, s, table):
+def _rasterize_tile(row0, col0, h, w, s, table, skip=None):
     """Rasterise the faces overlapping one tile. Returns a TexelTile (see rasterize_uv)."""
     nsx, nsy = w * s, h * s
     row, lo, hi, face = _row_spans(table, row0 * s, col0 * s, nsy, nsx)
+    length = hi - lo + 1
+    if skip is not None and not _spans_overlap(row, lo, hi):
+        return _rasterize_tile_skipping(row0, col0, h, w, s, table, skip, row, lo, hi, face)
 
     # 1. expand the spans into samples (in face order: spatially coherent); per sample only its
     #    column and its texel, per span the rest
-    length = hi - lo + 1
     start = np.cumsum(length) - length
     column = np.arange(int(length.sum())) + np.repeat(lo - start, length)
 
@@ -303,8 +307,7 @@ def _rasterize_tile(row0, col0, h, w, s, table):
     #    the spans, sorted by row and start). Then claims per sample; a sample claimed by several
     #    faces takes the lowest face index, and the tile's samples become single-sample spans in
     #    sample-grid order
-    order = np.lexsort((lo, row))
-    overlap = bool(np.any((row[order][1:] == row[order][:-1]) & (lo[order][1:] <= hi[order][:-1])))
+    overlap = _spans_overlap(row, lo, hi)
     if overlap:
         slot = np.repeat(row * nsx, length) + column
         claims = np.bincount(slot, minlength=nsx * nsy)
@@ -325,8 +328,47 @@ def _rasterize_tile(row0, col0, h, w, s, table):
     else:
         tile_claims = (count > 0).astype(np.int16)
     spans = SampleSpans(face=face, row=row + row0 * s, length=length, column=column, texel=texel)
+    if skip is not None:  # overlapping UVs: single-sample spans, dropped sample by sample
+        keep = ~skip[texel]
+        spans = SampleSpans(face=face[keep], row=spans.row[keep], length=length[keep], column=column[keep],
+                            texel=texel[keep])
     return TexelTile(row0=row0, col0=col0, supersample=s, shape=(h, w), coverage=coverage,
-                     claims=tile_claims, bary_maps=table["bary"], spans=spans)
+                     claims=tile_claims, bary_maps=table["bary"], spans=spans,
+                     samples=int(count.sum()))
+
+
+def _spans_overlap(row, lo, hi):
+    """Whether two spans of one sample row intersect (overlapping UVs), from the spans sorted by
+    row and start."""
+    order = np.lexsort((lo, row))
+    return bool(np.any((row[order][1:] == row[order][:-1]) & (lo[order][1:] <= hi[order][:-1])))
+
+
+def _rasterize_tile_skipping(row0, col0, h, w, s, table, skip, row, lo, hi, face):
+    """_rasterize_tile without overlapping UVs, expanding only the samples of texels not in
+    ``skip``: each span is cut at the texel columns into segments (one texel's samples in it),
+    which give every texel's coverage; the kept segments are expanded in the full tile's order,
+    and each span keeps its face and row (its samples may then have gaps)."""
+    count_segments = hi // s - lo // s + 1
+    span = np.repeat(np.arange(len(row)), count_segments)
+    first = np.repeat(np.cumsum(count_segments) - count_segments, count_segments)
+    texel_col = lo[span] // s + (np.arange(len(span)) - first)
+    seg_lo = np.maximum(lo[span], texel_col * s)
+    seg_length = np.minimum(hi[span], texel_col * s + s - 1) - seg_lo + 1
+    seg_texel = row[span] // s * w + texel_col
+    count = np.bincount(seg_texel, weights=seg_length, minlength=h * w).astype(np.int64)
+    keep = ~skip[seg_texel]
+    seg_lo, seg_length, seg_texel, span = seg_lo[keep], seg_length[keep], seg_texel[keep], span[keep]
+    start = np.cumsum(seg_length) - seg_length
+    column = np.arange(int(seg_length.sum())) + np.repeat(seg_lo - start, seg_length)
+    length = np.bincount(span, weights=seg_length, minlength=len(row)).astype(np.int64)
+    some = length > 0
+    spans = SampleSpans(face=face[some], row=row[some] + row0 * s, length=length[some], column=column,
+                        texel=np.repeat(seg_texel, seg_length))
+    count = count.reshape(h, w)
+    return TexelTile(row0=row0, col0=col0, supersample=s, shape=(h, w),
+                     coverage=count.astype(np.float32) / (s * s), claims=(count > 0).astype(np.int16),
+                     bary_maps=table["bary"], spans=spans, samples=int(count.sum()))
 
 
 def tile_grid(height, width, tile):
@@ -387,9 +429,12 @@ class UVRasterizer:
         (from the snapped corners; zero for faces of zero UV area)."""
         return self._table["bary"]
 
-    def tile(self, row0, col0, h, w):
-        """Rasterise rows row0:row0+h, columns col0:col0+w. Returns a TexelTile."""
-        return _rasterize_tile(row0, col0, h, w, self.supersample, self._table)
+    def tile(self, row0, col0, h, w, skip=None):
+        """Rasterise rows row0:row0+h, columns col0:col0+w. Returns a TexelTile.
+
+        skip : optional (h*w,) bool, texels whose samples the tile's spans leave out (their coverage
+        and claims are still counted): the kept samples are those of the full tile, in its order."""
+        return _rasterize_tile(row0, col0, h, w, self.supersample, self._table, skip)
 
 
 def rasterize_uv(uv, faces, height, width, *, supersample=2, tile=256):

@@ -283,3 +283,33 @@ def test_one_dilation_pads_several_images():
     assert np.array_equal(d.apply(b), dilate(b, covered, pixels=4)[0])
     out = a.copy()
     assert d.apply(out, out=out) is out and np.array_equal(out, d.apply(a))
+
+
+@pytest.mark.parametrize("overlap", [False, True])
+def test_skipped_texels_leave_exactly_their_samples_out(overlap):
+    """UVRasterizer.tile(skip=...) (adaptive supersampling): the spans hold the full tile's samples
+    of the other texels, in the same order, with the same face and row; coverage, claims and the
+    sample count are the full tile's."""
+    from baker.texels import UVRasterizer
+
+    uv, faces = grid_layout(3)
+    uv = uv * 0.8 + 0.05  # uncovered texels round the layout, faces meeting inside texels
+    if overlap:  # a second copy of the lower-left face over the layout
+        uv = np.concatenate([uv, uv[faces[0]] + 0.01])
+        faces = np.concatenate([faces, [[len(uv) - 3, len(uv) - 2, len(uv) - 1]]])
+    rng = np.random.default_rng(3)
+    for s in (1, 2, 3):
+        raster = UVRasterizer(uv, faces, 21, 18, supersample=s)
+        for window in [(0, 0, 21, 18), (5, 4, 9, 7)]:
+            full = raster.tile(*window)
+            skip = rng.random(window[2] * window[3]) < 0.6
+            part = raster.tile(*window, skip=skip)
+            assert np.array_equal(part.coverage, full.coverage) and np.array_equal(part.claims, full.claims)
+            assert part.samples == full.samples == len(full.spans())
+            a, b = full.spans(), part.spans()
+            keep = ~skip[a.texel]
+            assert np.array_equal(b.column, a.column[keep]) and np.array_equal(b.texel, a.texel[keep])
+            # each kept sample keeps its span's face and row
+            assert np.array_equal(np.repeat(b.face, b.length), np.repeat(a.face, a.length)[keep])
+            assert np.array_equal(np.repeat(b.row, b.length), np.repeat(a.row, a.length)[keep])
+            assert (b.length > 0).all() and 0 < len(b) < len(a)

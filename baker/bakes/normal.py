@@ -25,9 +25,9 @@ A bake, step by step (per tile of texels, tiles in parallel):
    ADAPTIVE SUPERSAMPLING (``adaptive`` > 0, S > 1): a centre pass first bakes one ray a texel
    (steps 1-6 at S = 1); `_smooth_texels` marks the texels whose centre values and those of their
    8 neighbours all hit and bend by at most ``adaptive`` degrees along the row, the column and
-   both diagonals; the S x S pass then drops those texels' samples (`_drop_texels`: the others
-   keep their spans, so they are computed exactly as in the full bake) and they take the centre
-   values (`_take_centre`). docs/normal_bake.md has the bound and the measurements.
+   both diagonals; the S x S pass then leaves those texels' samples out of its spans (the
+   rasteriser's ``skip``: the others keep their spans, so they are computed exactly as in the
+   full bake) and they take the centre values (`_take_centre`). docs/normal_bake.md has the bound and the measurements.
 7. Texels none of whose rays hit are filled from neighbouring texels inside the UV islands; then
    `padding` rings of dilation outside them (one baker.texels.Dilation for the normal and the
    distance maps). The hit maps are not filled: they come with their valid mask.
@@ -74,8 +74,7 @@ import numpy as np
 
 from baker.conventions import encode_normals
 from baker.raycast import EmbreeCaster
-from baker.texels import (Dilation, SampleSpans, UVRasterizer, copy_texels, padding_sources, run_tiles,
-                          tile_grid)
+from baker.texels import Dilation, UVRasterizer, copy_texels, padding_sources, run_tiles, tile_grid
 
 SPACES = ("tangent", "object")
 CONVENTIONS = ("opengl", "directx")
@@ -561,13 +560,12 @@ def _bake_tile(window, ctx):
     """
     began = time.perf_counter()
     row0, col0, h, w = window
-    texels = ctx["raster"].tile(row0, col0, h, w)
-    spans = texels.spans()
     smooth = None
     if ctx["smooth"] is not None:  # adaptive: smooth texels cast nothing, they keep the centre's
         smooth = ctx["smooth"][row0:row0 + h, col0:col0 + w].reshape(-1)
-        spans = _drop_texels(spans, smooth)
-    result = _empty_tile(window, texels, ctx, len(texels.spans()))
+    texels = ctx["raster"].tile(row0, col0, h, w, skip=smooth)
+    spans = texels.spans()
+    result = _empty_tile(window, texels, ctx, texels.samples)
     if len(spans) == 0:
         _take_centre(result, smooth, ctx)
         result["tile_time_s"] = time.perf_counter() - began
@@ -640,19 +638,6 @@ def _bake_tile(window, ctx):
     _take_centre(result, smooth, ctx)
     result["tile_time_s"] = time.perf_counter() - began
     return result
-
-
-def _drop_texels(spans, dropped):
-    """The spans without the samples of the ``dropped`` texels ((h*w,) bool). The kept samples keep
-    their order, span, face and row, so they are computed exactly as in the full bake."""
-    keep = ~dropped[spans.texel]
-    if keep.all():
-        return spans
-    starts = np.cumsum(spans.length) - spans.length
-    lengths = np.add.reduceat(keep.astype(np.int64), starts) if len(starts) else starts
-    some = lengths > 0
-    return SampleSpans(spans.face[some], spans.row[some], lengths[some], spans.column[keep],
-                       spans.texel[keep])
 
 
 def _take_centre(result, smooth, ctx):
