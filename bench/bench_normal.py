@@ -3,6 +3,7 @@
     python bench/bench_normal.py                  # 1024^2 and 2048^2, 1/4/16 samples, 64-sample refs
     python bench/bench_normal.py --quick          # 1024^2 only
     python bench/bench_normal.py --sizes 2048 --samples 4,16 --rules first
+    python bench/bench_normal.py --adaptive 0,0.1,0.25,0.5 --chart docs/normal_adaptive_chart.png
 
 The pair: stanford-bunny_full.obj (69k faces) onto bunny_low_1k_uv.obj (1,040 faces, UVs kept),
 ray distances as Blender's bake (cage extrusion 0.00438 -> front, max ray distance 0.00876 ->
@@ -19,7 +20,10 @@ angular error against a 64-sample bake of the same size (mean and 99th percentil
 texels), and ratios: against Blender's recorded time, and against a baseline measured in this run
 (the time the same number of rays takes in bare Embree calls from the same thread pool: 1.0 would
 mean the rest of the bake costs nothing; this is the Embree ceiling).
---before REV bakes every row a second time with the package as it was at git revision REV (in a
+--adaptive gives the adaptive-supersampling tolerances (degrees) to bake each row with (0: S x S
+rays in every texel; the default 0,0.25 compares the full bake with the config's default), and
+the table says which share of the covered texels each refined; --chart draws wall time against
+the error for the first rule. --before REV bakes every row a second time with the package as it was at git revision REV (in a
 child process, same machine, same run), for a before/after table; --distance adds rows with the
 height/hit maps asked for too (project(distance=True, hits=True)).
 Peak memory at 4096^2 is measured in a child process (ru_maxrss, so it includes Python and the
