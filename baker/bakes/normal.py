@@ -289,12 +289,19 @@ def _bake_pass(low, cage_positions, s, shared, *, distance, hits, pad, progress,
     raster = UVRasterizer(low["uv"], low["faces"], height, width, supersample=s)
     low_table = _low_face_table(low, cage_positions, raster.bary_maps, need_frame=shared["space"] == "tangent")
     low_table["side"] = side
+    def image(key, channels):
+        # adaptive: the S x S pass writes into the centre pass's own images (each tile reads its
+        # window's centre values for the smooth texels, `_take_centre`, before it writes the window)
+        if centre is not None and centre["out"][key] is not None:
+            return centre["out"][key]
+        return np.empty((height, width, channels) if channels > 1 else (height, width), np.float32)
+
     out = dict(
-        normal=np.empty((height, width, 3), np.float32) if shared["space"] else None,
-        distance=np.empty((height, width), np.float32) if distance else None,
-        hit_position=np.empty((height, width, 3), np.float32) if hits else None,
-        hit_normal=np.empty((height, width, 3), np.float32) if hits else None)
-    count = np.zeros((height, width), np.int32)
+        normal=image("normal", 3) if shared["space"] else None,
+        distance=image("distance", 1) if distance else None,
+        hit_position=image("hit_position", 3) if hits else None,
+        hit_normal=image("hit_normal", 3) if hits else None)
+    count = centre["count"] if centre is not None else np.zeros((height, width), np.int32)
     coverage = np.zeros((height, width), np.float32)
     claims = np.zeros((height, width), np.int16)
     totals = dict(sample_rays=0, missed_rays=0, texels_with_misses=0, tile_time_s=0.0)
@@ -641,7 +648,8 @@ def _bake_tile(window, ctx):
 
 
 def _take_centre(result, smooth, ctx):
-    """Adaptive: the smooth texels of a tile take the centre pass's values (and its hit count)."""
+    """Adaptive: the smooth texels of a tile take the centre pass's values (and its hit count),
+    read from the centre's images before this tile's window of them is overwritten."""
     if smooth is None or not smooth.any():
         return
     row0, col0, h, w = result["window"]
