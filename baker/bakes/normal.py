@@ -349,19 +349,22 @@ def _smooth_texels(centre, tolerance, distance, threads, band=128):
     """(H, W) bool: texels whose one-ray-a-texel values bend by at most ``tolerance`` degrees.
 
     A texel is smooth when its centre ray and those of its 8 neighbours hit, and along each of
-    the 4 lines through it (row, column, 2 diagonals) the value at the centre is within
-    ``tolerance`` of the mean of the two opposite neighbours: the angle between the normal-map
-    vector (the hit normal without a normal map) and the normalised sum of its neighbours'; and
-    with ``distance``, |d_a + d_b - 2 d| <= tan(tolerance) |p_a - p_b| / 2 (the same bend, of the
-    height field over the hit points' spacing). The S x S mean of a field that bends by an angle
-    a across a texel differs from its centre value by at most a / 4 (a kink through the centre;
-    a / 12.8 for a smooth quadratic at S = 4), so smooth texels keep their centre value.
-    Computed in bands of rows, in parallel (bounded memory)."""
+    the 4 lines through it (row, column, 2 diagonals) the unit vector n of the normal map (the
+    hit normal without a normal map) bends by at most the tolerance: |n_a + n_b - 2 n| / 2 <=
+    tolerance (radians), the deviation of the centre from the mean of the two opposite
+    neighbours (to first order the angle between them); and with ``distance``, the height
+    field's |d_a + d_b - 2 d| <= tan(tolerance) |p_a - p_b| / 2 over the hit points' spacing.
+    The S x S mean of a field that bends by a across a texel lies within a / 4 of its centre
+    value (a kink through the centre; a / 12.8 for a smooth quadratic at S = 4), so smooth texels
+    keep their centre value. Computed in bands of rows, in parallel (bounded memory)."""
     count = centre["count"]
     height, width = count.shape
     encoded = centre["out"]["normal"] is not None
     vectors = centre["out"]["normal"] if encoded else centre["out"]["hit_normal"]
-    cos2 = F32(np.cos(np.radians(tolerance)) ** 2)
+    # encoded colours c = (n + 1) / 2 per channel (a flipped channel keeps the norms), so
+    # |n_a + n_b - 2 n| / 2 = |c_a + c_b - 2 c|
+    limit = np.radians(tolerance) * (1.0 if encoded else 2.0)
+    limit2 = F32(limit * limit)
     tan_half = F32(np.tan(np.radians(tolerance)) / 2)
     smooth = np.zeros((height, width), bool)  # the map's border texels lack neighbours: never smooth
     lines = ((0, 1), (1, 0), (1, 1), (1, -1))
@@ -375,19 +378,18 @@ def _smooth_texels(centre, tolerance, distance, threads, band=128):
         def at(a, dy, dx):  # the band's interior texels shifted by (dy, dx), a view
             return a[1 + dy:1 + dy + r1 - r0, 1 + dx:width - 1 + dx]
 
-        v = vectors[r0 - 1:r1 + 1]
-        if encoded:  # colours -> vectors (an axis flipped by the convention keeps the angles)
-            v = v * F32(2) - F32(1)
-        v = [v[..., k] for k in range(3)]
-        c = [at(p, 0, 0) for p in v]
-        c2 = c[0] * c[0] + c[1] * c[1] + c[2] * c[2]
+        v = [vectors[r0 - 1:r1 + 1, :, k] for k in range(3)]
+        twice = [F32(2) * at(p, 0, 0) for p in v]
         ok = at(valid, 0, 0).copy()
         for dy, dx in lines:
             ok &= at(valid, dy, dx) & at(valid, -dy, -dx)
-            m = [at(p, dy, dx) + at(p, -dy, -dx) for p in v]
-            dot = m[0] * c[0] + m[1] * c[1] + m[2] * c[2]
-            # angle(m, c) <= tolerance  <=>  dot >= 0 and dot^2 >= cos^2 |m|^2 |c|^2
-            ok &= (dot >= 0) & (dot * dot >= cos2 * (m[0] * m[0] + m[1] * m[1] + m[2] * m[2]) * c2)
+            bend2 = None
+            for p, c2 in zip(v, twice):
+                d = at(p, dy, dx) + at(p, -dy, -dx)
+                d -= c2
+                d *= d
+                bend2 = d if bend2 is None else bend2 + d
+            ok &= bend2 <= limit2
         if distance:
             d = centre["out"]["distance"][r0 - 1:r1 + 1]
             p = [centre["out"]["hit_position"][r0 - 1:r1 + 1, :, k] for k in range(3)]
