@@ -634,9 +634,15 @@ def _bake_tile(window, ctx):
         texel = texel[hit]
         values = {key: v[:, hit] for key, v in values.items()}
     hits_per_texel = np.bincount(texel, minlength=h * w)
-    sums = {key: np.stack([np.bincount(texel, weights=c, minlength=h * w) for c in v])
-            for key, v in values.items()}  # (C, h*w) float64
-    result.update(_texel_means(sums, hits_per_texel, h, w, ctx))
+    if s == 1:  # one sample a texel at most (a sample claimed twice went to one face): no sums
+        hit_texels, per_texel = texel, 1
+        sums = {key: v.astype(np.float64) for key, v in values.items()}
+    else:
+        hit_texels = np.flatnonzero(hits_per_texel)
+        per_texel = hits_per_texel[hit_texels]
+        sums = {key: np.stack([np.bincount(texel, weights=c, minlength=h * w)[hit_texels] for c in v])
+                for key, v in values.items()}  # (C, texels hit) float64
+    result.update(_texel_means(sums, per_texel, hit_texels, h, w, ctx))
     result["count"] = hits_per_texel.reshape(h, w).astype(np.int32)
     result["missed_rays"] = len(missed)
     samples_per_texel = np.rint(texels.coverage * (s * s)).astype(np.int64).reshape(-1)
@@ -698,15 +704,14 @@ def _encoding(ctx):
     return scale, offset, encode_normals(np.array(flat), convention=convention).astype(F32)
 
 
-def _texel_means(sums, counts, h, w, ctx):
+def _texel_means(sums, k, hit, h, w, ctx):
     """Per-texel results from the sums over hitting sub-samples, planar (C, h*w) float32 images
     (contiguous channels: fast to fill and to scatter into), the background value where nothing hit.
-    sums : {name: (C, h*w) float64}; counts : (h*w,) int."""
-    hit = np.flatnonzero(counts)
-    k = counts[hit]
+    sums : {name: (C, n) float64} over the n texels ``hit`` (indices into h*w); k : (n,) int or 1,
+    their hitting sub-samples."""
     out = {}
     if "normal" in sums:  # mean of unit vectors, renormalised, encoded
-        n = [np.take(c, hit) for c in sums["normal"]]
+        n = sums["normal"]
         length = np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
         inv = np.divide(1.0, length, out=np.zeros_like(length), where=length > 0)
         flat = np.flatnonzero(length == 0)  # sums of unit vectors that cancel exactly: background
@@ -722,13 +727,13 @@ def _texel_means(sums, counts, h, w, ctx):
         out["normal"] = encoded
     if "distance" in sums:
         distance = np.zeros((1, h * w), F32)
-        distance[0][hit] = sums["distance"][0][hit] / k
+        distance[0][hit] = sums["distance"][0] / k
         out["distance"] = distance
     if "hit_position" in sums:
         position = np.zeros((3, h * w), F32)
         for c in range(3):
-            position[c][hit] = sums["hit_position"][c][hit] / k
-        n = [np.take(c, hit) for c in sums["hit_normal"]]
+            position[c][hit] = sums["hit_position"][c] / k
+        n = sums["hit_normal"]
         inv = 1.0 / np.maximum(np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]), 1e-300)
         normal = np.zeros((3, h * w), F32)
         for c in range(3):
