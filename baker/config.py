@@ -126,6 +126,8 @@ class NormalMap(Strict):
     def _convention_needs_tangent_space(self):
         if self.space == "object" and self.convention == "directx":
             raise ValueError("convention: 'directx' flips the tangent-space green axis; with space: object leave it out")
+        if self.high_normals == "face" and "sharp_angle" in self.model_fields_set:
+            raise ValueError("sharp_angle: splits smooth high-poly normals; with high_normals: face leave it out")
         return self
 
 

@@ -49,6 +49,8 @@ def test_size_as_width_height(tmp_path):
     ("    maps: {normal: {space: object, convention: directx}}\n", "jobs[0].maps.normal: convention: 'directx' flips"),
     ("    maps: {normal: {format: tiff}}\n", "jobs[0].maps.normal.format: 'tiff' is not one of png8, png16, exr"),
     ("    adaptive: -0.5\n", "jobs[0].adaptive: Input should be greater than or equal to 0"),
+    ("    maps: {normal: {high_normals: face, sharp_angle: 30}}\n", "jobs[0].maps.normal: sharp_angle: splits smooth"),
+    ("    maps: {normal: {sharp_angle: 0}}\n", "jobs[0].maps.normal.sharp_angle: Input should be greater than 0"),
 ])
 def test_bad_values_name_their_path(tmp_path, extra, message):
     with pytest.raises(ConfigError) as error:
