@@ -120,19 +120,25 @@ def corner_angles(positions, faces):
     return angles
 
 
+def face_normals(positions, faces):
+    """Unit geometric normals (F, 3) of counter-clockwise faces (zero for degenerate faces)."""
+    corners = positions[faces]
+    n = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+
+
 def smooth_normals(positions, faces):
     """Angle-weighted vertex normals, welded by position so UV seams do not split the shading.
 
     positions : (V, 3); faces : (F, 3). Returns (V, 3) unit normals (a vertex with no usable face
     gets +Z). Angle weighting is independent of how the surface is triangulated.
     """
-    face_normals = np.cross(positions[faces[:, 1]] - positions[faces[:, 0]], positions[faces[:, 2]] - positions[faces[:, 0]])
-    face_normals /= np.maximum(np.linalg.norm(face_normals, axis=1, keepdims=True), 1e-300)
+    normals_of_faces = face_normals(positions, faces)
     weights = corner_angles(positions, faces)
     welded = weld_index(positions)
     accumulated = np.zeros((welded.max() + 1, 3))
     for k in range(3):
-        np.add.at(accumulated, welded[faces[:, k]], face_normals * weights[:, k:k + 1])
+        np.add.at(accumulated, welded[faces[:, k]], normals_of_faces * weights[:, k:k + 1])
     normals = accumulated[welded]
     length = np.linalg.norm(normals, axis=1, keepdims=True)
     return np.where(length > 1e-12, normals / np.maximum(length, 1e-300), np.array([0.0, 0.0, 1.0]))
@@ -152,8 +158,7 @@ def corner_normals(positions, faces, sharp_angle=None):
     faces = np.asarray(faces, np.int64)
     if sharp_angle is None or sharp_angle >= 180:
         return smooth_normals(positions, faces)[faces]
-    face_normals = np.cross(positions[faces[:, 1]] - positions[faces[:, 0]], positions[faces[:, 2]] - positions[faces[:, 0]])
-    face_normals /= np.maximum(np.linalg.norm(face_normals, axis=1, keepdims=True), 1e-300)
+    normals_of_faces = face_normals(positions, faces)
     vertex = weld_index(positions)[faces]  # (F, 3) welded vertex of every corner
     n_faces = len(faces)
     # edge 3f + k runs from corner k to corner k + 1 of face f; find the edges shared by 2 faces
@@ -164,7 +169,7 @@ def corner_normals(positions, faces, sharp_angle=None):
     pair = run[:-1][np.diff(run) == 2]
     edge_a, edge_b = order[pair], order[pair + 1]
     face_a, face_b = edge_a // 3, edge_b // 3
-    cos = np.einsum("ij,ij->i", face_normals[face_a], face_normals[face_b])
+    cos = np.einsum("ij,ij->i", normals_of_faces[face_a], normals_of_faces[face_b])
     smooth = cos >= np.cos(np.radians(sharp_angle))
     edge_a, edge_b = edge_a[smooth], edge_b[smooth]
     # link the corners at each end of a smooth edge: start of a with the corner of b at the
@@ -178,11 +183,11 @@ def corner_normals(positions, faces, sharp_angle=None):
 
     graph = coo_matrix((np.ones(len(links_from), np.int8), (links_from, links_to)), shape=(3 * n_faces,) * 2)
     groups, group = connected_components(graph, directed=False)
-    weighted = (face_normals[:, None, :] * corner_angles(positions, faces)[:, :, None]).reshape(-1, 3)
+    weighted = (normals_of_faces[:, None, :] * corner_angles(positions, faces)[:, :, None]).reshape(-1, 3)
     sums = np.stack([np.bincount(group, weights=weighted[:, c], minlength=groups) for c in range(3)], axis=1)
     normals = sums[group]
     length = np.linalg.norm(normals, axis=1, keepdims=True)
-    fallback = np.repeat(face_normals, 3, axis=0)
+    fallback = np.repeat(normals_of_faces, 3, axis=0)
     normals = np.where(length > 1e-12, normals / np.maximum(length, 1e-300), fallback)
     return normals.reshape(n_faces, 3, 3)
 

@@ -201,8 +201,7 @@ def _sharp_angle(job):
     """The high-poly's sharp-edge angle for the projection (maps.normal's, else its default)."""
     from baker.config import NormalMap
 
-    angle = (job.maps.normal or NormalMap()).sharp_angle
-    return None if angle >= 180 else angle
+    return (job.maps.normal or NormalMap()).sharp_angle
 
 
 def _bake_projection(job, low_arrays, high, cage, front, back, caster, out_dir, run):

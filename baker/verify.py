@@ -21,7 +21,7 @@ import numpy as np
 
 from baker.conventions import decode_normals
 from baker.errors import BakerError
-from baker.mesh import corner_normals, weld_index
+from baker.mesh import corner_normals, face_normals, weld_index
 
 VIEW_DIRECTIONS = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0, 1], [0, 0, -1]], float)
 VIEW_NAMES = ("px", "nx", "py", "ny", "pz", "nz")  # the camera looks along -direction, from the +direction side
@@ -286,8 +286,7 @@ def _verify_normal(job, base_dir, out_dir, report, result):
     if options.high_normals == "face":
         high = _split_corners(high, None)
     else:  # the bake's shading normals: smooth, split at its sharp edges
-        high = _split_corners(high, corner_normals(high_mesh.positions, high_mesh.faces,
-                                                   None if options.sharp_angle >= 180 else options.sharp_angle))
+        high = _split_corners(high, corner_normals(high_mesh.positions, high_mesh.faces, options.sharp_angle))
 
     metrics = dict(report["metrics"]["projection"])  # bake-time: miss and overlap fractions
     rerender, views = rerender_normal_check(low, high, normal_map, space=space, convention=convention,
@@ -321,8 +320,7 @@ def _split_corners(high, normals):
     normals, or the face normals (faceted) when None."""
     corners = high["positions"][high["faces"]]
     if normals is None:
-        face_normals = _unit(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]))
-        normals = np.repeat(face_normals[:, None], 3, axis=1)
+        normals = np.repeat(face_normals(high["positions"], high["faces"])[:, None], 3, axis=1)
     return {"positions": corners.reshape(-1, 3), "faces": np.arange(corners.shape[0] * 3).reshape(-1, 3),
             "normals": np.asarray(normals).reshape(-1, 3)}
 

@@ -73,6 +73,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 import numpy as np
 
 from baker.conventions import encode_normals
+from baker.mesh import corner_normals, face_normals
 from baker.raycast import EmbreeCaster
 from baker.texels import Dilation, UVRasterizer, copy_texels, padding_sources, run_tiles, tile_grid
 
@@ -173,7 +174,7 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
     high_positions = np.asarray(high["positions"], np.float64)
     high_faces = np.asarray(high["faces"], np.int64)
     if high_normals == "face":
-        high_table = _high_normal_table(None, _face_normals(high_positions, high_faces))
+        high_table = _high_normal_table(None, face_normals(high_positions, high_faces))
     else:
         high_table = _high_normal_table(_high_corner_normals(high, high_positions, high_faces, sharp_angle), None)
     if caster is None:
@@ -311,10 +312,6 @@ def _bake_pass(low, cage_positions, s, shared, *, distance, hits, pad, progress,
     context = dict(shared, raster=raster, low=low_table, distance=bool(distance), hits=bool(hits),
                    supersample=s, centre=centre, smooth=smooth, maps=maps)
 
-    def store(result):
-        for key in totals:
-            totals[key] += result[key]
-
     # padding depends on the coverage only: each band of rows (whole tile rows, >= 256 texel rows
     # so the rows read round it add little) is padded as soon as the rows within `padding` of it
     # are stored, in the workers between tiles
@@ -334,7 +331,8 @@ def _bake_pass(low, cage_positions, s, shared, *, distance, hits, pad, progress,
             yield band
 
     def store_and_pad(result, pool=None):
-        store(result)
+        for key in totals:
+            totals[key] += result[key]
         progress_rows["stored"] += 1
         for band in ready_bands():
             job = (_padding_sources_of_coverage, coverage, band, pad)
@@ -462,20 +460,11 @@ def _check_options(normal, distance, hits, high_normals, rule, cage_positions, s
     return space, convention
 
 
-def _face_normals(positions, faces):
-    """Unit geometric normals (F, 3) of counter-clockwise faces."""
-    corners = positions[faces]
-    n = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-    return n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
-
-
 def _high_corner_normals(high, positions, faces, sharp_angle):
     """The high-poly's shading normals at its face corners (Fh, 3, 3): the given vertex normals,
     else angle-weighted smooth normals split at edges sharper than sharp_angle."""
     if high.get("normals") is not None:
         return np.asarray(high["normals"], np.float64)[faces]
-    from baker.mesh import corner_normals
-
     return corner_normals(positions, faces, sharp_angle)
 
 
@@ -574,7 +563,7 @@ def _bake_tile(window, ctx):
         smooth = ctx["smooth"][row0:row0 + h, col0:col0 + w].reshape(-1)
     texels = ctx["raster"].tile(row0, col0, h, w, skip=smooth)
     spans = texels.spans()
-    result = _empty_tile(window, texels, ctx, texels.samples)
+    result = _empty_tile(window, texels, ctx)
     if len(spans) == 0:
         _take_centre(result, smooth, ctx)
         result["tile_time_s"] = time.perf_counter() - began
@@ -675,12 +664,12 @@ def _take_centre(result, smooth, ctx):
     result["count"] = count.reshape(h, w)
 
 
-def _empty_tile(window, texels, ctx, samples):
+def _empty_tile(window, texels, ctx):
     """A tile's result dict with the background values (no hits anywhere); images are planar,
     (C, h*w) float32 (see _texel_means)."""
     _, _, h, w = window
     result = dict(window=window, coverage=texels.coverage, claims=texels.claims,
-                  count=np.zeros((h, w), np.int32), sample_rays=samples, missed_rays=0,
+                  count=np.zeros((h, w), np.int32), sample_rays=texels.samples, missed_rays=0,
                   texels_with_misses=0, tile_time_s=0.0)
     if ctx["space"]:
         result["normal"] = np.broadcast_to(_encoding(ctx)[2][:, None], (3, h * w))
