@@ -276,8 +276,14 @@ def test_nearest_from_one_side_matches_the_two_ray_rule():
     for front, back in ((0.06, 0.06), (0.02, 0.08), (0.1, 0.01), (0.0, 0.05), (0.05, 0.0)):
         expected = _nearest_two_rays(position, normal, caster, front, back)
         for side in (np.ones(n, np.float32), -np.ones(n, np.float32), np.where(rng.random(n) < 0.5, 1, -1).astype(np.float32)):
-            got = _cast(position, normal, None, side, dict(caster=caster, front=front, back=back, rule="nearest"))
-            assert np.array_equal(got[0], expected[0])
-            hit = got[0]
-            assert np.array_equal(got[1][hit], expected[1][hit])
-            assert np.abs(got[4][hit] - expected[4][hit]).max() < 1e-6
+            # the one-ray cast as baker.bakes.normal._low_samples builds it: P + start n, side n
+            start = np.where(side > 0, -back, front).astype(np.float32)
+            origin = np.ascontiguousarray((position + start * normal).T)
+            direction = np.ascontiguousarray((side * normal).T)
+            attributes = np.concatenate([position, normal])
+            got = _cast(attributes, dict(position=slice(0, 3), normal=slice(3, 6)), origin, direction, side,
+                        dict(caster=caster, front=front, back=back, rule="nearest"))
+            hit = got[0] >= 0
+            assert np.array_equal(hit, expected[0])
+            assert np.array_equal(got[0][hit], expected[1][hit])
+            assert np.abs(got[3][hit] - expected[4][hit]).max() < 1e-6

@@ -70,6 +70,7 @@ import os
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
 
+import numba
 import numpy as np
 
 from baker.conventions import encode_normals
@@ -289,7 +290,10 @@ def _bake_pass(low, cage_positions, s, shared, *, distance, hits, pad, progress,
     tile = int(shared["tile"] or max(16, int(np.sqrt(SAMPLES_PER_TILE / cast)) // s))
     raster = UVRasterizer(low["uv"], low["faces"], height, width, supersample=s)
     low_table = _low_face_table(low, cage_positions, raster.bary_maps, need_frame=shared["space"] == "tangent")
-    low_table["side"] = side
+    # the one-ray cast's side map as the kernel reads it: cells, rows, cols ('first': one cell, -1)
+    side = side or dict(constant=F32(-1.0))
+    low_table["side"] = ((np.array([side["constant"]], F32), 1, 1) if "constant" in side
+                         else (side["side"], side["rows"], side["cols"]))
     def image(key, channels):
         # adaptive: the S x S pass writes into the centre pass's own images (each tile reads its
         # window's centre values for the smooth texels, `_take_centre`, before it writes the window)
@@ -553,8 +557,9 @@ def _project_tile(window, ctx):
 def _bake_tile(window, ctx):
     """One tile: rasterise, cast, shade, sum per texel. Returns a dict of the tile's results.
 
-    Per-sample arrays are component-major float32 (C, N): contiguous rows, the fast layout for
-    numpy, transposed to (N, 3) only for Embree.
+    The per-sample work runs in compiled loops (`_low_samples` before Embree, `_shade_and_sum`
+    after it; see PER-SAMPLE KERNELS); per-sample arrays are component-major float32 (C, N),
+    the rays (N, 3) as Embree takes them.
     """
     began = time.perf_counter()
     row0, col0, h, w = window
@@ -569,71 +574,32 @@ def _bake_tile(window, ctx):
         result["tile_time_s"] = time.perf_counter() - began
         return result
 
-    # 1. the low-poly at each covered sample: per span the part constant along its sample row,
-    #    per sample one multiply-add (px is exact: (global column + 0.5) / S)
+    # 1. the low-poly at each covered sample, and (not with a cage) its ray
     s, low = ctx["supersample"], ctx["low"]
     layout = low["layout"]
-    px = (spans.column.astype(F32) + F32(col0 * s + 0.5)) / F32(s)  # (N,)
-    py = (spans.row + 0.5) / s  # (P,)
-    base = (low["k0"][:, spans.face] + py * low["ky"][:, spans.face]).astype(F32)  # (C, P)
-    attributes = np.repeat(base, spans.length, axis=1)  # (C, N)
-    slope = np.repeat(low["kx"][:, spans.face], spans.length, axis=1)
-    slope *= px
-    attributes += slope
-    del slope
-    position = attributes[layout["position"]]
-    normal = _normalize(attributes[layout["normal"]])  # unit n
+    cells, cell_rows, cell_cols = low["side"]
+    attributes, origin, direction, side = _low_samples(
+        low["k0"], low["kx"], low["ky"], spans.face, spans.row, spans.length, spans.column, col0, s,
+        layout["normal"].start, cells, cell_rows, cell_cols, ctx["height"] * s, ctx["width"] * s,
+        F32(ctx["front"]), F32(ctx["back"]), ctx["rule"] != "cage")
 
-    # 2. projection rays and the chosen hit: face, barycentrics, signed distance, ray axis
-    cage = attributes[layout["cage"]] if "cage" in layout else None
-    side = _sample_sides(low["side"], spans, col0, s, h, w, ctx) if low.get("side") is not None else None
-    hit, face, b1, b2, signed, axis = _cast(position, normal, cage, side, ctx)
-    missed = np.flatnonzero(~hit)
-    if len(missed):  # Embree leaves a missed ray's fields undefined: make them harmless
-        face[missed], b1[missed], b2[missed], signed[missed] = 0, 0.0, 0.0, 0.0
+    # 2. Embree, and the chosen hit: face (-1: none), barycentrics, signed distance, ray axis
+    face, b1, b2, signed, axis = _cast(attributes, layout, origin, direction, side, ctx)
 
-    # 3. the high-poly's unit shading normal at the hit
-    table = np.take(ctx["high_normals"], face, axis=0)  # (N, 9) or (N, 3)
-    if table.shape[1] == 3:
-        shading = np.ascontiguousarray(table.T)
-    else:
-        shading = np.empty((3, len(face)), F32)
-        for c in range(3):
-            np.multiply(b1, table[:, 3 + c], out=shading[c])
-            shading[c] += b2 * table[:, 6 + c]
-            shading[c] += table[:, c]
-    _normalize(shading)
-
-    # 4. the values summed per texel
-    values = {}
-    if ctx["space"] == "tangent":
-        values["normal"] = _to_tangent_space(shading, normal, attributes[layout["tangent"]],
-                                             np.repeat(low["sign"][spans.face], spans.length))
-    elif ctx["space"] == "object":
-        values["normal"] = shading
-    if ctx["distance"]:
-        values["distance"] = signed[None]
-    if ctx["hits"]:
-        values["hit_position"] = position + signed * axis
-        values["hit_normal"] = shading
-
-    # 5. sums over the sub-samples that hit (bincount adds in sample order: tile-independent)
-    texel = spans.texel
-    if len(missed):
-        texel = texel[hit]
-        values = {key: v[:, hit] for key, v in values.items()}
-    hits_per_texel = np.bincount(texel, minlength=h * w)
-    if s == 1:  # one sample a texel at most (a sample claimed twice went to one face): no sums
-        hit_texels, per_texel = texel, 1
-        sums = {key: v.astype(np.float64) for key, v in values.items()}
-    else:
-        hit_texels = np.flatnonzero(hits_per_texel)
-        per_texel = hits_per_texel[hit_texels]
-        sums = {key: np.stack([np.bincount(texel, weights=c, minlength=h * w)[hit_texels] for c in v])
-                for key, v in values.items()}  # (C, texels hit) float64
-    result.update(_texel_means(sums, per_texel, hit_texels, h, w, ctx))
+    # 3. per sample the high-poly's shading normal and the values asked for, summed per texel
+    space = {"tangent": 1, "object": 2}.get(ctx["space"], 0)
+    sums, hits_per_texel = _shade_and_sum(
+        spans.face, spans.length, spans.texel, face, b1, b2, signed, attributes, axis,
+        layout["tangent"].start if space == 1 else -1, low["sign"], ctx["high_normals"], space,
+        ctx["distance"], ctx["hits"], h * w)
+    hit_texels = np.flatnonzero(hits_per_texel)
+    columns = iter(np.ascontiguousarray(sums[hit_texels].T))  # (K, texels hit), in value order
+    wanted = (("normal", 3 if space else 0), ("distance", 1 if ctx["distance"] else 0),
+              ("hit_position", 3 if ctx["hits"] else 0), ("hit_normal", 3 if ctx["hits"] else 0))
+    named = {key: np.stack([next(columns) for _ in range(k)]) for key, k in wanted if k}
+    result.update(_texel_means(named, hits_per_texel[hit_texels], hit_texels, h, w, ctx))
     result["count"] = hits_per_texel.reshape(h, w).astype(np.int32)
-    result["missed_rays"] = len(missed)
+    result["missed_rays"] = len(spans) - int(hits_per_texel.sum())
     samples_per_texel = np.rint(texels.coverage * (s * s)).astype(np.int64).reshape(-1)
     with_misses = hits_per_texel < samples_per_texel
     if smooth is not None:
@@ -731,29 +697,6 @@ def _texel_means(sums, k, hit, h, w, ctx):
     return out
 
 
-def _to_tangent_space(h, n, tangent, sign):
-    """h (3, N) unit high normals in the frame t = normalize(T - (T.n) n), b = w (n x t), n.
-
-    n : (3, N) unit; tangent : (3, N) interpolated T (overwritten); sign : (N,) w = +-1.
-    Returns (3, N) float32 (h.t, h.b, h.n).
-    """
-    along = tangent[0] * n[0] + tangent[1] * n[1] + tangent[2] * n[2]
-    for c in range(3):
-        tangent[c] -= along * n[c]
-    inv = F32(1.0) / np.maximum(np.sqrt(tangent[0] * tangent[0] + tangent[1] * tangent[1]
-                                        + tangent[2] * tangent[2]), F32(1e-30))
-    t = tangent
-    out = np.empty_like(h)
-    # h.t and h.b = w h.(n x t) = w det[h, n, t], both with t unnormalised, then scaled by 1/|t|
-    np.multiply(h[0] * t[0] + h[1] * t[1] + h[2] * t[2], inv, out=out[0])
-    det = h[0] * (n[1] * t[2] - n[2] * t[1])
-    det += h[1] * (n[2] * t[0] - n[0] * t[2])
-    det += h[2] * (n[0] * t[1] - n[1] * t[0])
-    np.multiply(det, inv * sign, out=out[1])
-    np.add(h[0] * n[0] + h[1] * n[1], h[2] * n[2], out=out[2])
-    return out
-
-
 def _rays(*rows):
     """(N, 3) float32 C-contiguous ray array from a (3, N) array or a sum of scaled (3, N) arrays:
     _rays((scale, array), ...)."""
@@ -769,50 +712,37 @@ def _rays(*rows):
     return out
 
 
-def _cast(position, normal, cage, side, ctx):
+def _cast(attributes, layout, origin, direction, side, ctx):
     """Cast the projection rays of N samples and pick one hit each (see RAY RULES).
 
-    position, normal : (3, N) float32 (normal unit); cage : (3, N) float32 or None; side : (N,)
-    float32 +-1 for 'nearest' (see _nearest_side_map), else None.
-    Returns hit (N,) bool, face (N,) int32, b1, b2 (N,) float32, signed distance (N,) float32 and
-    the ray axis (3, N) float32 (hit point = P + signed * axis); fields undefined where not hit.
+    attributes : (C, N) float32 from `_low_samples` (normal rows unit); origin, direction (N, 3)
+    float32 and side (N,) float32 +-1: the one-ray cast of 'first' (side -1) and 'nearest' (see
+    _nearest_side_map); empty with a cage, whose rays are built here.
+    Returns face (N,) int32 (-1: no hit), b1, b2 (N,) float32, signed distance (N,) float32 and
+    the ray axis (3, N) float32 (hit point = P + signed * axis); fields undefined where no hit.
     """
     caster, front, back = ctx["caster"], ctx["front"], ctx["back"]
-    n = position.shape[1]
+    position, normal = attributes[layout["position"]], attributes[layout["normal"]]
+    n = attributes.shape[1]
     if ctx["rule"] == "cage":
+        cage = attributes[layout["cage"]]
         offset = position - cage
         depth = np.sqrt(offset[0] * offset[0] + offset[1] * offset[1] + offset[2] * offset[2])
         ok = depth > 0
         direction = np.where(ok, offset / np.where(ok, depth, F32(1.0)), -normal)
         tfar = depth + F32(back)
         face, t, b1, b2 = caster.intersect_raw(_rays((1.0, cage)), _rays((1.0, direction)), tfar)
-        return face >= 0, face, b1, b2, depth - t, -direction
-    if ctx["rule"] == "first":
-        origin = _rays((1.0, position), (front, normal))
-        face, t, b1, b2 = caster.intersect_raw(origin, _rays((-1.0, normal)), np.full(n, front + back, F32))
-        return face >= 0, face, b1, b2, F32(front) - t, normal
-    # nearest: one ray over the whole segment [P - back n, P + front n] from the side where the
-    # face's samples usually find their nearest hit; two more only where it met the other side
-    if side is None:  # the two-ray rule for every sample
-        return _nearest_two_rays(position, normal, caster, front, back) + (normal,)
-    # side (N,): +1 casts from inside outward (from P - back n), -1 from outside inward
-    start = np.where(side > 0, F32(-back), F32(front))  # origin = P + start * n
-    origin = np.empty((n, 3), F32)
-    for k in range(3):
-        np.multiply(normal[k], start, out=origin[:, k])
-        origin[:, k] += position[k]
-    direction = np.empty((n, 3), F32)
-    for k in range(3):
-        np.multiply(normal[k], side, out=direction[:, k])
+        return face, b1, b2, depth - t, -direction
     face, t, b1, b2 = caster.intersect_raw(origin, direction, np.full(n, front + back, F32))
-    signed = side * t
-    signed += start  # the hit's position on the normal line: d = start + side * t
-    hit = face >= 0
-    other = np.flatnonzero(hit & (side * signed < 0))  # the first hit lay on the unexpected side
+    if ctx["rule"] == "first":  # cast from P + front n inward: d = front - t
+        return face, b1, b2, F32(front) - t, normal
+    # nearest: one ray over the whole segment [P - back n, P + front n] from the side where the
+    # samples of its cell usually find their nearest hit; two more only where it met the other side
+    signed, other = _signed_on_side(face, t, side, F32(front), F32(back))
     if len(other):
-        picked = _nearest_two_rays(position[:, other], normal[:, other], caster, front, back)
-        hit[other], face[other], b1[other], b2[other], signed[other] = picked
-    return hit, face, b1, b2, signed, normal
+        _, face[other], b1[other], b2[other], signed[other] = _nearest_two_rays(
+            position[:, other], normal[:, other], caster, front, back)
+    return face, b1, b2, signed, normal
 
 
 def _nearest_two_rays(position, normal, caster, front, back):
@@ -898,13 +828,151 @@ def _nearest_side_map(low, caster, front, back, height, width, supersample, thre
     return dict(side=side, rows=rows, cols=cols)
 
 
-def _sample_sides(side_map, spans, col0, supersample, h, w, ctx):
-    """(N,) float32 +-1: each sample's cell side (sample (gy, gx) lies in cell
-    (gy * rows // (H S), gx * cols // (W S)), exact integers)."""
-    if "constant" in side_map:
-        return np.full(len(spans), side_map["constant"], F32)
-    raster = ctx["raster"]
-    rows, cols = side_map["rows"], side_map["cols"]
-    cell_row = spans.row * rows // (raster.height * supersample)  # (P,)
-    cell_col = (spans.column + col0 * supersample) * cols // (raster.width * supersample)  # (N,)
-    return np.take(side_map["side"], np.repeat(cell_row * cols, spans.length) + cell_col)
+# PER-SAMPLE KERNELS. Compiled loops (numba, nogil: the tile workers run them in parallel) over one
+# tile's spans: the per-sample arithmetic in numpy passes cost as much as the Embree calls
+# (docs/normal_bake.md §5). Each reproduces the float32 operations and their order of the numpy
+# form it replaced (no fused multiply-adds: numba does not contract without fastmath), and the
+# per-texel sums run in sample order in float64 as np.bincount did, so the maps are bit-identical.
+
+@numba.njit(nogil=True, cache=True)
+def _low_samples(k0, kx, ky, face, row, length, column, col0, s, normal_row, cells, cell_rows, cell_cols,
+                 sample_rows, sample_cols, front, back, rays):
+    """The low-poly at each covered sample of a tile, and its one-ray projection ray.
+
+    k0, kx, ky : (C, F) affine attribute tables (`_low_face_table`); face, row, length : (P,) the
+    spans, column (N,) each sample's tile-local sample column (baker.texels.SampleSpans);
+    normal_row : first row of the normal in the table; cells (Hc * Wc,) float32 +-1 the side map
+    of Hc = cell_rows x Wc = cell_cols cells over the sample grid of sample_rows x sample_cols
+    (one cell -1 for 'first'); front, back : float32; rays : whether to build the rays.
+    Returns attributes (C, N) float32, a = k0 + py ky (rounded to float32) + px kx with
+    px = (global column + 0.5) / S, py = (row + 0.5) / S, the normal rows normalised; and with
+    rays origin, direction (N, 3) float32 (P + start n, side n with start = -back on side +1,
+    front on side -1) and side (N,) float32; else those three empty.
+    """
+    channels, n = k0.shape[0], column.shape[0]
+    m = n if rays else 0
+    attributes = np.empty((channels, n), np.float32)
+    origin = np.empty((m, 3), np.float32)
+    direction = np.empty((m, 3), np.float32)
+    side = np.empty(m, np.float32)
+    base = np.empty(channels, np.float32)
+    x0, s32, tiny = np.float32(col0 * s + 0.5), np.float32(s), np.float32(1e-30)
+    i = 0
+    for p in range(face.shape[0]):
+        f = face[p]
+        py = (row[p] + 0.5) / s
+        for c in range(channels):
+            base[c] = np.float32(k0[c, f] + py * ky[c, f])
+        cell_row = row[p] * cell_rows // sample_rows * cell_cols
+        for _ in range(length[p]):
+            px = (np.float32(column[i]) + x0) / s32
+            for c in range(channels):
+                attributes[c, i] = base[c] + kx[c, f] * px
+            nx, ny, nz = attributes[normal_row, i], attributes[normal_row + 1, i], attributes[normal_row + 2, i]
+            inv = np.float32(1.0) / max(np.sqrt(nx * nx + ny * ny + nz * nz), tiny)
+            nx, ny, nz = nx * inv, ny * inv, nz * inv
+            attributes[normal_row, i], attributes[normal_row + 1, i], attributes[normal_row + 2, i] = nx, ny, nz
+            if rays:
+                sd = cells[cell_row + (column[i] + col0 * s) * cell_cols // sample_cols]
+                start = -back if sd > 0 else front
+                origin[i, 0] = nx * start + attributes[0, i]
+                origin[i, 1] = ny * start + attributes[1, i]
+                origin[i, 2] = nz * start + attributes[2, i]
+                direction[i, 0], direction[i, 1], direction[i, 2] = nx * sd, ny * sd, nz * sd
+                side[i] = sd
+            i += 1
+    return attributes, origin, direction, side
+
+
+@numba.njit(nogil=True, cache=True)
+def _signed_on_side(face, t, side, front, back):
+    """'nearest' after its one-ray cast: the signed distance d = start + side t of each hit, and
+    the indices of the hits that lay on the other side of P than the ray started (side d < 0:
+    those take the two-ray rule). Returns signed (N,) float32, other (M,) int64."""
+    n = face.shape[0]
+    signed = np.empty(n, np.float32)
+    other = np.empty(n, np.int64)
+    k = 0
+    for i in range(n):
+        start = -back if side[i] > 0 else front
+        d = side[i] * t[i] + start
+        signed[i] = d
+        if face[i] >= 0 and side[i] * d < 0:
+            other[k] = i
+            k += 1
+    return signed, other[:k]
+
+
+@numba.njit(nogil=True, cache=True)
+def _shade_and_sum(span_face, span_length, texel, face, b1, b2, signed, attributes, axis, tangent_row,
+                   sign, table, space, distance, hits, texels):
+    """Per hitting sample the values asked for, summed per texel (steps 4-6 of `project`).
+
+    span_face, span_length : (P,) the spans; texel (N,) each sample's texel in the tile; face,
+    b1, b2, signed (N,) the chosen hits (face -1: none); attributes (C, N) (`_low_samples`:
+    position rows 0:3, unit normal rows 3:6, tangent rows from tangent_row); axis (3, N) the ray
+    axis; sign (F,) float32 handedness per low-poly face; table : the high-poly's normal table
+    (`_high_normal_table`: (Fh, 9) corner rows or (Fh, 3) face normals); space : 0 no normal
+    map, 1 tangent, 2 object; distance, hits : whether to add those values.
+    The high-poly normal h = normalize(t0 + b1 t1 + b2 t2) (or the face's); in tangent space
+    t = normalize(T - (T.n) n), b = w (n x t) and h -> (h.t, h.b, h.n), h.t and h.b formed with
+    t unnormalised then scaled by 1/|t|.
+    Returns sums (texels, K) float64, the values in the order normal (3), distance (1),
+    hit position (3, P + d axis), hit normal (3, h), only those asked for; and count (texels,)
+    int64, the hitting samples of each texel.
+    """
+    k = (3 if space else 0) + (1 if distance else 0) + (6 if hits else 0)
+    sums = np.zeros((texels, k), np.float64)
+    count = np.zeros(texels, np.int64)
+    tiny, one = np.float32(1e-30), np.float32(1.0)
+    corners = table.shape[1] == 9
+    i = 0
+    for p in range(span_face.shape[0]):
+        w = sign[span_face[p]]
+        for _ in range(span_length[p]):
+            f = face[i]
+            if f < 0:
+                i += 1
+                continue
+            if corners:
+                h0 = b1[i] * table[f, 3] + b2[i] * table[f, 6] + table[f, 0]
+                h1 = b1[i] * table[f, 4] + b2[i] * table[f, 7] + table[f, 1]
+                h2 = b1[i] * table[f, 5] + b2[i] * table[f, 8] + table[f, 2]
+            else:
+                h0, h1, h2 = table[f, 0], table[f, 1], table[f, 2]
+            inv = one / max(np.sqrt(h0 * h0 + h1 * h1 + h2 * h2), tiny)
+            h0, h1, h2 = h0 * inv, h1 * inv, h2 * inv
+            x = texel[i]
+            count[x] += 1
+            c = 0
+            if space == 1:
+                n0, n1, n2 = attributes[3, i], attributes[4, i], attributes[5, i]
+                t0, t1, t2 = attributes[tangent_row, i], attributes[tangent_row + 1, i], attributes[tangent_row + 2, i]
+                along = t0 * n0 + t1 * n1 + t2 * n2
+                t0, t1, t2 = t0 - along * n0, t1 - along * n1, t2 - along * n2
+                inv = one / max(np.sqrt(t0 * t0 + t1 * t1 + t2 * t2), tiny)
+                det = h0 * (n1 * t2 - n2 * t1)
+                det += h1 * (n2 * t0 - n0 * t2)
+                det += h2 * (n0 * t1 - n1 * t0)
+                sums[x, 0] += (h0 * t0 + h1 * t1 + h2 * t2) * inv
+                sums[x, 1] += det * (inv * w)
+                sums[x, 2] += h0 * n0 + h1 * n1 + h2 * n2
+                c = 3
+            elif space == 2:
+                sums[x, 0] += h0
+                sums[x, 1] += h1
+                sums[x, 2] += h2
+                c = 3
+            if distance:
+                sums[x, c] += signed[i]
+                c += 1
+            if hits:
+                d = signed[i]
+                sums[x, c] += attributes[0, i] + d * axis[0, i]
+                sums[x, c + 1] += attributes[1, i] + d * axis[1, i]
+                sums[x, c + 2] += attributes[2, i] + d * axis[2, i]
+                sums[x, c + 3] += h0
+                sums[x, c + 4] += h1
+                sums[x, c + 5] += h2
+            i += 1
+    return sums, count
