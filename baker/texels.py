@@ -24,6 +24,7 @@ lowest face index (deterministic).
 
 from concurrent.futures import ThreadPoolExecutor
 
+import numba
 import numpy as np
 
 from baker.conventions import uv_to_pixel
@@ -251,124 +252,147 @@ def _face_table(pixels, faces, supersample):
     return dict(unit=unit, start=start, delta=delta, sign=sign, owns=owns, box=box, bary=bary)
 
 
-def _row_spans(table, gy0, gx0, nsy, nsx):
-    """Spans of samples each face covers in each sample row of a tile.
-
-    Returns row (P,) int64 tile-local sample row, lo, hi (P,) int64 tile-local inclusive columns,
-    face (P,) int64; only non-empty spans, in (face, row) order.
-    """
-    box, sign = table["box"], table["sign"]
-    unit = table["unit"]
-    # 1. faces whose bbox meets the tile, expanded into (face, sample row) pairs
-    y_lo = np.maximum(box[:, 2], gy0)
-    y_hi = np.minimum(box[:, 3], gy0 + nsy - 1)
-    live = ((y_hi >= y_lo) & (box[:, 1] >= gx0) & (box[:, 0] <= gx0 + nsx - 1) & (sign[:, 0] != 0))
-    fids = np.flatnonzero(live)
-    rows = (y_hi - y_lo + 1)[fids]
-    face = np.repeat(fids, rows)
-    gy = y_lo[face] + (np.arange(len(face)) - np.repeat(np.cumsum(rows) - rows, rows))
-
-    # 2. per edge, the row's edge function alpha*gx + rho (exact integers)
-    start, delta = table["start"][face], table["delta"][face]  # (P, 3, 2)
-    s = sign[face]
-    owns = table["owns"][face]
-    y = (gy * unit + unit // 2)[:, None]
-    alpha = -s * delta[..., 1] * unit
-    rho = s * (delta[..., 0] * (y - start[..., 1]) - delta[..., 1] * (unit // 2 - start[..., 0]))
-
-    # 3. the column bounds each edge imposes: gx >= lower (alpha > 0), gx <= upper (alpha < 0)
-    big = np.int64(1) << 40
-    safe = np.where(alpha == 0, 1, np.abs(alpha))
-    lower = np.where(owns, -(rho // safe), (-rho) // safe + 1)
-    upper = np.where(owns, rho // safe, -((-rho) // safe) - 1)
-    flat_ok = np.where(owns, rho >= 0, rho > 0)
-    lower = np.where(alpha > 0, lower, np.where((alpha == 0) & ~flat_ok, big, -big))
-    upper = np.where(alpha < 0, upper, np.where((alpha == 0) & ~flat_ok, -big, big))
-    lo = np.maximum(lower.max(axis=1), gx0) - gx0
-    hi = np.minimum(upper.min(axis=1), gx0 + nsx - 1) - gx0
-    keep = lo <= hi
-    return (gy - gy0)[keep], lo[keep], hi[keep], face[keep]
-
-
 def _rasterize_tile(row0, col0, h, w, s, table, skip=None):
-    """Rasterise the faces overlapping one tile. Returns a TexelTile (see rasterize_uv)."""
+    """Rasterise the faces overlapping one tile. Returns a TexelTile (see rasterize_uv).
+
+    The spans and their samples come from compiled loops (`_row_spans`, `_expand_spans`: the
+    tile's many small numpy passes cost as much as the bakes' arithmetic); a tile where UVs
+    overlap, which `_expand_spans` detects, is redone by `_rasterize_overlapping`."""
     nsx, nsy = w * s, h * s
-    row, lo, hi, face = _row_spans(table, row0 * s, col0 * s, nsy, nsx)
-    length = hi - lo + 1
-    if skip is not None and not _spans_overlap(row, lo, hi):
-        return _rasterize_tile_skipping(row0, col0, h, w, s, table, skip, row, lo, hi, face)
-
-    # 1. expand the spans into samples (in face order: spatially coherent); per sample only its
-    #    column and its texel, per span the rest
-    start = np.cumsum(length) - length
-    column = np.arange(int(length.sum())) + np.repeat(lo - start, length)
-
-    # 2. overlapping UVs: only possible where two spans of one sample row intersect (checked on
-    #    the spans, sorted by row and start). Then claims per sample; a sample claimed by several
-    #    faces takes the lowest face index, and the tile's samples become single-sample spans in
-    #    sample-grid order
-    overlap = _spans_overlap(row, lo, hi)
+    row, lo, hi, face = _row_spans(table["box"], table["sign"], table["start"], table["delta"],
+                                   table["owns"], table["unit"], row0 * s, col0 * s, nsy, nsx)
+    keep_all = np.zeros(h * w, bool) if skip is None else skip
+    overlap, span_face, span_row, length, column, texel, count = _expand_spans(
+        row, lo, hi, face, row0 * s, s, h, w, keep_all)
     if overlap:
-        slot = np.repeat(row * nsx, length) + column
-        claims = np.bincount(slot, minlength=nsx * nsy)
-        best = np.full(nsx * nsy, np.iinfo(np.int32).max, dtype=np.int32)
-        np.minimum.at(best, slot, np.repeat(face, length).astype(np.int32))
-        slot = np.flatnonzero(claims > 0)
-        face = best[slot].astype(np.int64)
-        row, column = np.divmod(slot, nsx)
-        length = np.ones(len(slot), np.int64)
-    texel_col = column // s if s > 1 else column
-    texel = np.repeat(row // s * w, length) + texel_col
-
-    # 3. per texel: coverage and overlap
-    count = np.bincount(texel, minlength=h * w).reshape(h, w)
-    coverage = count.astype(np.float32) / (s * s)
-    if overlap:
-        tile_claims = claims.reshape(h, s, w, s).max(axis=(1, 3)).astype(np.int16)
-    else:
-        tile_claims = (count > 0).astype(np.int16)
-    spans = SampleSpans(face=face, row=row + row0 * s, length=length, column=column, texel=texel)
-    if skip is not None:  # overlapping UVs: single-sample spans, dropped sample by sample
-        keep = ~skip[texel]
-        spans = SampleSpans(face=face[keep], row=spans.row[keep], length=length[keep], column=column[keep],
-                            texel=texel[keep])
-    return TexelTile(row0=row0, col0=col0, supersample=s, shape=(h, w), coverage=coverage,
-                     claims=tile_claims, bary_maps=table["bary"], spans=spans,
-                     samples=int(count.sum()))
-
-
-def _spans_overlap(row, lo, hi):
-    """Whether two spans of one sample row intersect (overlapping UVs), from the spans sorted by
-    row and start."""
-    order = np.lexsort((lo, row))
-    return bool(np.any((row[order][1:] == row[order][:-1]) & (lo[order][1:] <= hi[order][:-1])))
-
-
-def _rasterize_tile_skipping(row0, col0, h, w, s, table, skip, row, lo, hi, face):
-    """_rasterize_tile without overlapping UVs, expanding only the samples of texels not in
-    ``skip``: each span is cut at the texel columns into segments (one texel's samples in it),
-    which give every texel's coverage; the kept segments are expanded in the full tile's order,
-    and each span keeps its face and row (its samples may then have gaps)."""
-    count_segments = hi // s - lo // s + 1
-    span = np.repeat(np.arange(len(row)), count_segments)
-    first = np.repeat(np.cumsum(count_segments) - count_segments, count_segments)
-    texel_col = lo[span] // s + (np.arange(len(span)) - first)
-    seg_lo = np.maximum(lo[span], texel_col * s)
-    seg_length = np.minimum(hi[span], texel_col * s + s - 1) - seg_lo + 1
-    seg_texel = row[span] // s * w + texel_col
-    count = np.bincount(seg_texel, weights=seg_length, minlength=h * w).astype(np.int64)
-    keep = ~skip[seg_texel]
-    seg_lo, seg_length, seg_texel, span = seg_lo[keep], seg_length[keep], seg_texel[keep], span[keep]
-    start = np.cumsum(seg_length) - seg_length
-    column = np.arange(int(seg_length.sum())) + np.repeat(seg_lo - start, seg_length)
-    length = np.bincount(span, weights=seg_length, minlength=len(row)).astype(np.int64)
-    some = length > 0
-    spans = SampleSpans(face=face[some], row=row[some] + row0 * s, length=length[some], column=column,
-                        texel=np.repeat(seg_texel, seg_length))
+        return _rasterize_overlapping(row0, col0, h, w, s, table, skip, row, lo, hi, face)
     count = count.reshape(h, w)
     return TexelTile(row0=row0, col0=col0, supersample=s, shape=(h, w),
                      coverage=count.astype(np.float32) / (s * s), claims=(count > 0).astype(np.int16),
+                     bary_maps=table["bary"], spans=SampleSpans(span_face, span_row, length, column, texel),
+                     samples=int(count.sum()))
+
+
+def _rasterize_overlapping(row0, col0, h, w, s, table, skip, row, lo, hi, face):
+    """A tile where UVs overlap: claims per sample; a sample claimed by several faces takes the
+    lowest face index, and the tile's samples become single-sample spans in sample-grid order
+    (then ``skip`` drops them sample by sample)."""
+    nsx, nsy = w * s, h * s
+    length = hi - lo + 1
+    start = np.cumsum(length) - length
+    column = np.arange(int(length.sum())) + np.repeat(lo - start, length)
+    slot = np.repeat(row * nsx, length) + column
+    claims = np.bincount(slot, minlength=nsx * nsy)
+    best = np.full(nsx * nsy, np.iinfo(np.int32).max, dtype=np.int32)
+    np.minimum.at(best, slot, np.repeat(face, length).astype(np.int32))
+    slot = np.flatnonzero(claims > 0)
+    face = best[slot].astype(np.int64)
+    row, column = np.divmod(slot, nsx)
+    length = np.ones(len(slot), np.int64)
+    texel = row // s * w + column // s
+    count = np.bincount(texel, minlength=h * w).reshape(h, w)
+    keep = slice(None) if skip is None else ~skip[texel]
+    spans = SampleSpans(face=face[keep], row=(row + row0 * s)[keep], length=length[keep], column=column[keep],
+                        texel=texel[keep])
+    return TexelTile(row0=row0, col0=col0, supersample=s, shape=(h, w),
+                     coverage=count.astype(np.float32) / (s * s),
+                     claims=claims.reshape(h, s, w, s).max(axis=(1, 3)).astype(np.int16),
                      bary_maps=table["bary"], spans=spans, samples=int(count.sum()))
+
+
+@numba.njit(nogil=True, cache=True)
+def _row_spans(box, sign, start, delta, owns, unit, gy0, gx0, nsy, nsx):
+    """Spans of samples each face covers in each sample row of a tile (the fill rule of the module
+    doc in exact integers; see _face_table for the arrays).
+
+    Per (face, sample row) whose bbox meets the tile, edge k's function along the row is
+    alpha gx + rho; alpha > 0 bounds gx from below, alpha < 0 from above, alpha = 0 keeps the row
+    whole or empties it. Returns row (P,) int64 tile-local sample row, lo, hi (P,) int64
+    tile-local inclusive columns, face (P,) int64; only non-empty spans, in (face, row) order.
+    """
+    big = np.int64(1) << 40
+    half = unit // 2
+    faces = box.shape[0]
+    pairs = 0
+    for f in range(faces):
+        y_lo, y_hi = max(box[f, 2], gy0), min(box[f, 3], gy0 + nsy - 1)
+        if y_hi >= y_lo and box[f, 1] >= gx0 and box[f, 0] <= gx0 + nsx - 1 and sign[f, 0] != 0:
+            pairs += y_hi - y_lo + 1
+    row = np.empty(pairs, np.int64)
+    lo = np.empty(pairs, np.int64)
+    hi = np.empty(pairs, np.int64)
+    face = np.empty(pairs, np.int64)
+    p = 0
+    for f in range(faces):
+        y_lo, y_hi = max(box[f, 2], gy0), min(box[f, 3], gy0 + nsy - 1)
+        if not (y_hi >= y_lo and box[f, 1] >= gx0 and box[f, 0] <= gx0 + nsx - 1 and sign[f, 0] != 0):
+            continue
+        for gy in range(y_lo, y_hi + 1):
+            y = gy * unit + half
+            lower, upper = -big, big
+            for k in range(3):
+                alpha = -sign[f, k] * delta[f, k, 1] * unit
+                rho = sign[f, k] * (delta[f, k, 0] * (y - start[f, k, 1]) - delta[f, k, 1] * (half - start[f, k, 0]))
+                if alpha > 0:  # gx >= ceil(-rho / alpha) (owns the edge) or floor(-rho / alpha) + 1
+                    lower = max(lower, -(rho // alpha) if owns[f, k] else (-rho) // alpha + 1)
+                elif alpha < 0:
+                    upper = min(upper, rho // -alpha if owns[f, k] else -((-rho) // -alpha) - 1)
+                elif not (rho >= 0 if owns[f, k] else rho > 0):
+                    lower, upper = big, -big
+            first, last = max(lower, gx0) - gx0, min(upper, gx0 + nsx - 1) - gx0
+            if first <= last:
+                row[p], lo[p], hi[p], face[p] = gy - gy0, first, last, f
+                p += 1
+    return row[:p], lo[:p], hi[:p], face[:p]
+
+
+@numba.njit(nogil=True, cache=True)
+def _expand_spans(row, lo, hi, face, gy0, s, h, w, skip):
+    """The samples of a tile's spans (`_row_spans`), leaving out those of the texels in ``skip``
+    (h*w,) bool, and each texel's count of covered samples (skipped texels included).
+
+    Spans are cut at texel columns into segments (one texel's samples in the span); a span keeps
+    its face and row and the samples of its kept segments (it may then have gaps), and spans
+    left empty are dropped, so the kept samples are those of the full tile in its order.
+    Returns overlap (True when two spans claim one sample: overlapping UVs, and the rest is
+    empty), then SampleSpans' face, row (global sample row), length, column, texel, and count
+    (h*w,) int64.
+    """
+    nsx = w * s
+    total = 0
+    for p in range(row.shape[0]):
+        total += hi[p] - lo[p] + 1
+    claimed = np.zeros(h * s * nsx, np.bool_)
+    count = np.zeros(h * w, np.int64)
+    column = np.empty(total, np.int64)
+    texel = np.empty(total, np.int64)
+    span_face = np.empty(row.shape[0], np.int64)
+    span_row = np.empty(row.shape[0], np.int64)
+    length = np.empty(row.shape[0], np.int64)
+    n = q = 0
+    for p in range(row.shape[0]):
+        r = row[p]
+        texel_row = r // s * w
+        kept = 0
+        col = lo[p]
+        while col <= hi[p]:
+            t = texel_row + col // s
+            end = min(hi[p], col // s * s + s - 1)
+            count[t] += end - col + 1
+            for c in range(col, end + 1):
+                if claimed[r * nsx + c]:
+                    return True, span_face[:0], span_row[:0], length[:0], column[:0], texel[:0], count
+                claimed[r * nsx + c] = True
+            if not skip[t]:
+                for c in range(col, end + 1):
+                    column[n], texel[n] = c, t
+                    n += 1
+                kept += end - col + 1
+            col = end + 1
+        if kept:
+            span_face[q], span_row[q], length[q] = face[p], r + gy0, kept
+            q += 1
+    return False, span_face[:q], span_row[:q], length[:q], column[:n], texel[:n], count
 
 
 def tile_grid(height, width, tile):
