@@ -27,7 +27,7 @@ A bake, step by step (per tile of texels, tiles in parallel):
    8 neighbours all hit and bend by at most ``adaptive`` degrees along the row, the column and
    both diagonals; the S x S pass then leaves those texels' samples out of its spans (the
    rasteriser's ``skip``: the others keep their spans, so they are computed exactly as in the
-   full bake) and they take the centre values (`_take_centre`). docs/normal_bake.md has the bound and the measurements.
+   full bake) and they keep the centre values (`_store_texels` leaves them). docs/normal_bake.md has the bound and the measurements.
 7. Texels none of whose rays hit are filled from neighbouring texels inside the UV islands; then
    `padding` rings of dilation outside them (one baker.texels.Dilation for the normal and the
    distance maps). The hit maps are not filled: they come with their valid mask.
@@ -295,8 +295,8 @@ def _bake_pass(low, cage_positions, s, shared, *, distance, hits, pad, progress,
     low_table["side"] = ((np.array([side["constant"]], F32), 1, 1) if "constant" in side
                          else (side["side"], side["rows"], side["cols"]))
     def image(key, channels):
-        # adaptive: the S x S pass writes into the centre pass's own images (each tile reads its
-        # window's centre values for the smooth texels, `_take_centre`, before it writes the window)
+        # adaptive: the S x S pass writes into the centre pass's own images, leaving the smooth
+        # texels' values (and hit counts) as the centre pass wrote them
         if centre is not None and centre["out"][key] is not None:
             return centre["out"][key]
         return np.empty((height, width, channels) if channels > 1 else (height, width), np.float32)
@@ -313,7 +313,9 @@ def _bake_pass(low, cage_positions, s, shared, *, distance, hits, pad, progress,
     tiles = tile_grid(height, width, tile)
     # the workers write their own windows of these (tiles never overlap)
     maps = dict(out, count=count, coverage=coverage, claims=claims)
-    context = dict(shared, raster=raster, low=low_table, distance=bool(distance), hits=bool(hits),
+    encoding = (_encoding(shared["convention"], shared["space"]) if shared["space"]
+                else (np.zeros(3), np.zeros(3), np.zeros(3, F32)))
+    context = dict(shared, raster=raster, low=low_table, distance=bool(distance), hits=bool(hits), encoding=encoding,
                    supersample=s, centre=centre, smooth=smooth, maps=maps)
 
     # padding depends on the coverage only: each band of rows (whole tile rows, >= 256 texel rows
@@ -534,167 +536,64 @@ def _normalize(v):
 
 
 def _project_tile(window, ctx):
-    """One tile (`_bake_tile`), its results written into its window of the full-size maps here in
-    the worker. Returns the tile's counts and times."""
-    result = _bake_tile(window, ctx)
-    row0, col0, h, w = window
-    index = (slice(row0, row0 + h), slice(col0, col0 + w))
-    maps = ctx["maps"]
-    for key in ("count", "coverage", "claims"):
-        maps[key][index] = result.pop(key)
-    for key in ("normal", "distance", "hit_position", "hit_normal"):
-        image = maps[key]
-        if image is not None:  # planar (C, h*w) tile results into interleaved images
-            planes = result.pop(key).reshape(-1, h, w)
-            if image.ndim == 2:
-                image[index] = planes[0]
-            else:
-                for c in range(len(planes)):
-                    image[index + (c,)] = planes[c]
-    return result
+    """One tile: rasterise, cast, shade, sum per texel, and write the tile's window of the
+    full-size maps here in the worker (tiles never overlap). Returns the tile's counts and time.
 
-
-def _bake_tile(window, ctx):
-    """One tile: rasterise, cast, shade, sum per texel. Returns a dict of the tile's results.
-
-    The per-sample work runs in compiled loops (`_low_samples` before Embree, `_shade_and_sum`
-    after it; see PER-SAMPLE KERNELS); per-sample arrays are component-major float32 (C, N),
-    the rays (N, 3) as Embree takes them.
+    The per-sample and per-texel work runs in compiled loops (`_low_samples` before Embree,
+    `_shade_and_sum` after it, `_store_texels`; see PER-SAMPLE KERNELS); per-sample arrays are
+    component-major float32 (C, N), the rays (N, 3) as Embree takes them.
     """
     began = time.perf_counter()
     row0, col0, h, w = window
-    smooth = None
-    if ctx["smooth"] is not None:  # adaptive: smooth texels cast nothing, they keep the centre's
-        smooth = ctx["smooth"][row0:row0 + h, col0:col0 + w].reshape(-1)
-    texels = ctx["raster"].tile(row0, col0, h, w, skip=smooth)
+    maps = ctx["maps"]
+    # adaptive: smooth texels cast nothing, they keep the centre pass's values
+    smooth = (np.zeros(h * w, bool) if ctx["smooth"] is None
+              else ctx["smooth"][row0:row0 + h, col0:col0 + w].reshape(-1))
+    texels = ctx["raster"].tile(row0, col0, h, w, skip=smooth if ctx["smooth"] is not None else None)
     spans = texels.spans()
-    result = _empty_tile(window, texels, ctx)
-    if len(spans) == 0:
-        _take_centre(result, smooth, ctx)
-        result["tile_time_s"] = time.perf_counter() - began
-        return result
-
-    # 1. the low-poly at each covered sample, and (not with a cage) its ray
-    s, low = ctx["supersample"], ctx["low"]
-    layout = low["layout"]
-    cells, cell_rows, cell_cols = low["side"]
-    attributes, origin, direction, side = _low_samples(
-        low["k0"], low["kx"], low["ky"], spans.face, spans.row, spans.length, spans.column, col0, s,
-        layout["normal"].start, cells, cell_rows, cell_cols, ctx["height"] * s, ctx["width"] * s,
-        F32(ctx["front"]), F32(ctx["back"]), ctx["rule"] != "cage")
-
-    # 2. Embree, and the chosen hit: face (-1: none), barycentrics, signed distance, ray axis
-    face, b1, b2, signed, axis = _cast(attributes, layout, origin, direction, side, ctx)
-
-    # 3. per sample the high-poly's shading normal and the values asked for, summed per texel
     space = {"tangent": 1, "object": 2}.get(ctx["space"], 0)
-    sums, hits_per_texel = _shade_and_sum(
-        spans.face, spans.length, spans.texel, face, b1, b2, signed, attributes, axis,
-        layout["tangent"].start if space == 1 else -1, low["sign"], ctx["high_normals"], space,
-        ctx["distance"], ctx["hits"], h * w)
-    hit_texels = np.flatnonzero(hits_per_texel)
-    columns = iter(np.ascontiguousarray(sums[hit_texels].T))  # (K, texels hit), in value order
-    wanted = (("normal", 3 if space else 0), ("distance", 1 if ctx["distance"] else 0),
-              ("hit_position", 3 if ctx["hits"] else 0), ("hit_normal", 3 if ctx["hits"] else 0))
-    named = {key: np.stack([next(columns) for _ in range(k)]) for key, k in wanted if k}
-    result.update(_texel_means(named, hits_per_texel[hit_texels], hit_texels, h, w, ctx))
-    result["count"] = hits_per_texel.reshape(h, w).astype(np.int32)
-    result["missed_rays"] = len(spans) - int(hits_per_texel.sum())
-    samples_per_texel = np.rint(texels.coverage * (s * s)).astype(np.int64).reshape(-1)
-    with_misses = hits_per_texel < samples_per_texel
-    if smooth is not None:
-        with_misses &= ~smooth
-    result["texels_with_misses"] = int(np.count_nonzero(with_misses))
-    _take_centre(result, smooth, ctx)
-    result["tile_time_s"] = time.perf_counter() - began
-    return result
+    if len(spans):
+        # 1. the low-poly at each covered sample, and (not with a cage) its ray
+        s, low = ctx["supersample"], ctx["low"]
+        layout = low["layout"]
+        cells, cell_rows, cell_cols = low["side"]
+        attributes, origin, direction, side = _low_samples(
+            low["k0"], low["kx"], low["ky"], spans.face, spans.row, spans.length, spans.column, col0, s,
+            layout["normal"].start, cells, cell_rows, cell_cols, ctx["height"] * s, ctx["width"] * s,
+            F32(ctx["front"]), F32(ctx["back"]), ctx["rule"] != "cage")
+        # 2. Embree, and the chosen hit: face (-1: none), barycentrics, signed distance, ray axis
+        face, b1, b2, signed, axis = _cast(attributes, layout, origin, direction, side, ctx)
+        # 3. per sample the high-poly's shading normal and the values asked for, summed per texel
+        sums, hits_per_texel = _shade_and_sum(
+            spans.face, spans.length, spans.texel, face, b1, b2, signed, attributes, axis,
+            layout["tangent"].start if space == 1 else -1, low["sign"], ctx["high_normals"], space,
+            ctx["distance"], ctx["hits"], h * w)
+    else:
+        sums, hits_per_texel = np.zeros((h * w, 0)), np.zeros(h * w, np.int64)
+    # 4. per texel the means (background where nothing hit) into the maps
+    scale, offset, background = ctx["encoding"]
+    none3, none2 = np.empty((0, 0, 0), F32), np.empty((0, 0), F32)
+    with_misses = _store_texels(
+        row0, col0, sums, hits_per_texel, texels.coverage, ctx["supersample"], smooth, space,
+        ctx["distance"], ctx["hits"], scale, offset, background,
+        none3 if maps["normal"] is None else maps["normal"], none2 if maps["distance"] is None else maps["distance"],
+        none3 if maps["hit_position"] is None else maps["hit_position"],
+        none3 if maps["hit_normal"] is None else maps["hit_normal"], maps["count"])
+    index = (slice(row0, row0 + h), slice(col0, col0 + w))
+    maps["coverage"][index], maps["claims"][index] = texels.coverage, texels.claims
+    return dict(sample_rays=texels.samples, missed_rays=len(spans) - int(hits_per_texel.sum()),
+                texels_with_misses=with_misses, tile_time_s=time.perf_counter() - began)
 
 
-def _take_centre(result, smooth, ctx):
-    """Adaptive: the smooth texels of a tile take the centre pass's values (and its hit count),
-    read from the centre's images before this tile's window of them is overwritten."""
-    if smooth is None or not smooth.any():
-        return
-    row0, col0, h, w = result["window"]
-    window = (slice(row0, row0 + h), slice(col0, col0 + w))
-    index = np.flatnonzero(smooth)
-    centre = ctx["centre"]
-    for key in ("normal", "distance", "hit_position", "hit_normal"):
-        if result.get(key) is not None:
-            planes = np.array(result[key], dtype=F32)  # writable (an empty tile's is a broadcast)
-            values = centre["out"][key][window].reshape(h * w, -1)
-            planes[:, index] = values[index].T
-            result[key] = planes
-    count = result["count"].reshape(-1).copy()
-    count[index] = centre["count"][window].reshape(-1)[index]
-    result["count"] = count.reshape(h, w)
-
-
-def _empty_tile(window, texels, ctx):
-    """A tile's result dict with the background values (no hits anywhere); images are planar,
-    (C, h*w) float32 (see _texel_means)."""
-    _, _, h, w = window
-    result = dict(window=window, coverage=texels.coverage, claims=texels.claims,
-                  count=np.zeros((h, w), np.int32), sample_rays=texels.samples, missed_rays=0,
-                  texels_with_misses=0, tile_time_s=0.0)
-    if ctx["space"]:
-        result["normal"] = np.broadcast_to(_encoding(ctx)[2][:, None], (3, h * w))
-    if ctx["distance"]:
-        result["distance"] = np.zeros((1, h * w), F32)
-    if ctx["hits"]:
-        result["hit_position"] = np.zeros((3, h * w), F32)
-        result["hit_normal"] = np.zeros((3, h * w), F32)
-    return result
-
-
-def _encoding(ctx):
+def _encoding(convention, space):
     """The normal map's encoding as per-channel affine maps, read off baker.conventions (the one
     place it is written): colour_c = offset_c + scale_c n_c. Returns scale, offset (3,) float64 and
     the background colour (3,) float32 of texels without a value (flat (0, 0, 1) in tangent
     space, 0 in object space)."""
-    convention = ctx["convention"]
     offset = encode_normals(np.zeros(3), convention=convention)
     scale = np.diagonal(encode_normals(np.eye(3), convention=convention)) - offset
-    flat = [0.0, 0.0, 1.0] if ctx["space"] == "tangent" else [0.0, 0.0, 0.0]
+    flat = [0.0, 0.0, 1.0] if space == "tangent" else [0.0, 0.0, 0.0]
     return scale, offset, encode_normals(np.array(flat), convention=convention).astype(F32)
-
-
-def _texel_means(sums, k, hit, h, w, ctx):
-    """Per-texel results from the sums over hitting sub-samples, planar (C, h*w) float32 images
-    (contiguous channels: fast to fill and to scatter into), the background value where nothing hit.
-    sums : {name: (C, n) float64} over the n texels ``hit`` (indices into h*w); k : (n,) int or 1,
-    their hitting sub-samples."""
-    out = {}
-    if "normal" in sums:  # mean of unit vectors, renormalised, encoded
-        n = sums["normal"]
-        length = np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
-        inv = np.divide(1.0, length, out=np.zeros_like(length), where=length > 0)
-        flat = np.flatnonzero(length == 0)  # sums of unit vectors that cancel exactly: background
-        scale, offset, background = _encoding(ctx)
-        encoded = np.empty((3, h * w), F32)
-        for c in range(3):
-            value = n[c] * inv
-            value *= scale[c]
-            value += offset[c]
-            value[flat] = background[c]
-            encoded[c] = background[c]
-            encoded[c][hit] = value
-        out["normal"] = encoded
-    if "distance" in sums:
-        distance = np.zeros((1, h * w), F32)
-        distance[0][hit] = sums["distance"][0] / k
-        out["distance"] = distance
-    if "hit_position" in sums:
-        position = np.zeros((3, h * w), F32)
-        for c in range(3):
-            position[c][hit] = sums["hit_position"][c] / k
-        n = sums["hit_normal"]
-        inv = 1.0 / np.maximum(np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2]), 1e-300)
-        normal = np.zeros((3, h * w), F32)
-        for c in range(3):
-            normal[c][hit] = n[c] * inv
-        out["hit_position"], out["hit_normal"] = position, normal
-    return out
 
 
 def _rays(*rows):
@@ -976,3 +875,56 @@ def _shade_and_sum(span_face, span_length, texel, face, b1, b2, signed, attribut
                 sums[x, c + 5] += h2
             i += 1
     return sums, count
+
+
+@numba.njit(nogil=True, cache=True)
+def _store_texels(row0, col0, sums, count, coverage, s, smooth, space, distance, hits, scale, offset,
+                  background, normal, distance_map, hit_position, hit_normal, count_map):
+    """Per texel of the tile at (row0, col0) (step 6 of `project`), into the full-size maps:
+    the mean of the unit vectors, renormalised and encoded colour_c = offset_c + scale_c n_c
+    (`_encoding`; ``background`` where nothing hit or the vectors cancel exactly); the mean
+    distance; the mean hit point and the renormalised mean hit normal (0 where nothing hit);
+    the hit count. sums, count : `_shade_and_sum`'s; coverage (h, w) the rasteriser's; smooth
+    (h*w,) bool texels left as they are (adaptive: the centre pass's values). Maps not asked for
+    are passed empty. Returns the number of texels, smooth ones not counted, where some covered
+    sub-sample missed.
+    """
+    h, w = coverage.shape
+    with_misses = 0
+    for i in range(h):
+        for j in range(w):
+            t = i * w + j
+            if smooth[t]:
+                continue
+            y, x, k = row0 + i, col0 + j, count[t]
+            count_map[y, x] = k
+            if k < int(coverage[i, j] * (s * s) + 0.5):
+                with_misses += 1
+            c = 0
+            if space:
+                length = 0.0
+                if k:
+                    length = np.sqrt(sums[t, 0] * sums[t, 0] + sums[t, 1] * sums[t, 1] + sums[t, 2] * sums[t, 2])
+                if length > 0:
+                    inv = 1.0 / length
+                    for e in range(3):
+                        normal[y, x, e] = sums[t, e] * inv * scale[e] + offset[e]
+                else:
+                    for e in range(3):
+                        normal[y, x, e] = background[e]
+                c = 3
+            if distance:
+                distance_map[y, x] = sums[t, c] / k if k else 0.0
+                c += 1
+            if hits:
+                if k:
+                    n0, n1, n2 = sums[t, c + 3], sums[t, c + 4], sums[t, c + 5]
+                    inv = 1.0 / max(np.sqrt(n0 * n0 + n1 * n1 + n2 * n2), 1e-300)
+                    for e in range(3):
+                        hit_position[y, x, e] = sums[t, c + e] / k
+                        hit_normal[y, x, e] = sums[t, c + 3 + e] * inv
+                else:
+                    for e in range(3):
+                        hit_position[y, x, e] = 0.0
+                        hit_normal[y, x, e] = 0.0
+    return with_misses
