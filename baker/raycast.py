@@ -66,7 +66,8 @@ class EmbreeCaster:
     After each call, ``embree_seconds`` (summed over workers: wall time inside Embree calls) and
     ``rays_cast`` accumulate, and ``intersect_raw`` also adds the CPU time of its calls to
     ``embree_cpu_seconds`` (thread CPU time: what the calls cost on a machine shared with other
-    jobs); reset them with ``reset_counters()``.
+    jobs); reset them with ``reset_counters()``. ``build_seconds`` is the wall time of the BVH
+    build (geometry upload and commit, in the constructor).
     """
 
     def __init__(self, vertices, faces, *, threads=None, chunk=DEFAULT_CHUNK):
@@ -76,6 +77,7 @@ class EmbreeCaster:
         self.faces = np.ascontiguousarray(faces, dtype=np.int64).reshape(-1, 3)
         self.threads = max(1, int(threads or os.cpu_count() or 1))
         self.chunk = max(1, int(chunk))
+        began = time.perf_counter()
         self._scene = rtcore_scene.EmbreeScene()
         # float32 only here, at the Embree boundary
         self._mesh = mesh_construction.TriangleMesh(
@@ -85,6 +87,7 @@ class EmbreeCaster:
         # commit the BVH now (the first run() builds it), so timings of later calls are pure tracing
         self._scene.run(np.zeros((1, 3), np.float32), np.array([[0, 0, 1]], np.float32),
                         dists=np.zeros(1, np.float32))
+        self.build_seconds = time.perf_counter() - began
         self._pool = None
         self._lock = threading.Lock()
         self.reset_counters()

@@ -358,31 +358,32 @@ def _expand_spans(row, lo, hi, face, gy0, s, h, w, skip):
     empty), then SampleSpans' face, row (global sample row), length, column, texel, and count
     (h*w,) int64.
     """
-    nsx = w * s
+    spans = row.shape[0]
+    # overlapping UVs: two spans of one sample row that intersect (then two sorted by row and
+    # start that follow each other do)
+    order = np.argsort(row * (w * s) + lo)
+    for a in range(spans - 1):
+        first, second = order[a], order[a + 1]
+        if row[first] == row[second] and lo[second] <= hi[first]:
+            return True, row[:0], row[:0], row[:0], row[:0], row[:0], np.zeros(h * w, np.int64)
     total = 0
-    for p in range(row.shape[0]):
+    for p in range(spans):
         total += hi[p] - lo[p] + 1
-    claimed = np.zeros(h * s * nsx, np.bool_)
     count = np.zeros(h * w, np.int64)
     column = np.empty(total, np.int64)
     texel = np.empty(total, np.int64)
-    span_face = np.empty(row.shape[0], np.int64)
-    span_row = np.empty(row.shape[0], np.int64)
-    length = np.empty(row.shape[0], np.int64)
+    span_face = np.empty(spans, np.int64)
+    span_row = np.empty(spans, np.int64)
+    length = np.empty(spans, np.int64)
     n = q = 0
-    for p in range(row.shape[0]):
-        r = row[p]
-        texel_row = r // s * w
+    for p in range(spans):
+        texel_row = row[p] // s * w
         kept = 0
         col = lo[p]
         while col <= hi[p]:
             t = texel_row + col // s
             end = min(hi[p], col // s * s + s - 1)
             count[t] += end - col + 1
-            for c in range(col, end + 1):
-                if claimed[r * nsx + c]:
-                    return True, span_face[:0], span_row[:0], length[:0], column[:0], texel[:0], count
-                claimed[r * nsx + c] = True
             if not skip[t]:
                 for c in range(col, end + 1):
                     column[n], texel[n] = c, t
@@ -390,7 +391,7 @@ def _expand_spans(row, lo, hi, face, gy0, s, h, w, skip):
                 kept += end - col + 1
             col = end + 1
         if kept:
-            span_face[q], span_row[q], length[q] = face[p], r + gy0, kept
+            span_face[q], span_row[q], length[q] = face[p], row[p] + gy0, kept
             q += 1
     return False, span_face[:q], span_row[:q], length[:q], column[:n], texel[:n], count
 

@@ -152,7 +152,7 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
                      texels_with_misses (covered texels where at least one sub-sample missed),
                      unfilled_texels (covered texels no fill reached: only when nothing hit in an
                      island), rays_per_s (rays / wall_s), embree_time_s (time inside Embree calls
-                     summed over workers), embree_cpu_s (their CPU time), tile_time_s (time in tile workers, summed),
+                     summed over workers, and the BVH build when no caster is given), embree_cpu_s (their CPU time), tile_time_s (time in tile workers, summed),
                      finish_time_s (fill, padding and outputs after the tiles), wall_s (including
                      the BVH build when no caster is given), threads, supersample, adaptive (the
                      tolerance used; 0 at S = 1), refined_texels (covered texels cast S x S: all of
@@ -178,7 +178,8 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
         high_table = _high_normal_table(None, face_normals(high_positions, high_faces))
     else:
         high_table = _high_normal_table(_high_corner_normals(high, high_positions, high_faces, sharp_angle), None)
-    if caster is None:
+    built = caster is None
+    if built:
         caster = EmbreeCaster(high_positions, high_faces, threads=threads)
     embree_before, rays_before = caster.embree_seconds, caster.rays_cast
     embree_cpu_before = getattr(caster, "embree_cpu_seconds", 0.0)
@@ -244,7 +245,7 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
         unfilled_texels=unfilled,
         refined_texels=refined,
         refined_fraction=refined / covered_texels if covered_texels else 0.0,
-        embree_time_s=float(caster.embree_seconds - embree_before),
+        embree_time_s=float(caster.embree_seconds - embree_before + (caster.build_seconds if built else 0.0)),
         embree_cpu_s=float(getattr(caster, "embree_cpu_seconds", 0.0) - embree_cpu_before),
         tile_time_s=totals["tile_time_s"],
         threads=threads,
@@ -360,7 +361,7 @@ def _smooth_texels(centre, tolerance, distance, threads, band=128):
     field's |d_a + d_b - 2 d| <= tan(tolerance) |p_a - p_b| / 2 over the hit points' spacing.
     The S x S mean of a field that bends by a across a texel lies within a / 4 of its centre
     value (a kink through the centre; a / 12.8 for a smooth quadratic at S = 4), so smooth texels
-    keep their centre value. Computed in bands of rows, in parallel (bounded memory)."""
+    keep their centre value. Computed in bands of rows (`_smooth_rows`), in parallel."""
     count = centre["count"]
     height, width = count.shape
     encoded = centre["out"]["normal"] is not None
@@ -368,41 +369,14 @@ def _smooth_texels(centre, tolerance, distance, threads, band=128):
     # encoded colours c = (n + 1) / 2 per channel (a flipped channel keeps the norms), so
     # |n_a + n_b - 2 n| / 2 = |c_a + c_b - 2 c|
     limit = np.radians(tolerance) * (1.0 if encoded else 2.0)
-    limit2 = F32(limit * limit)
-    tan_half = F32(np.tan(np.radians(tolerance)) / 2)
     smooth = np.zeros((height, width), bool)  # the map's border texels lack neighbours: never smooth
-    lines = ((0, 1), (1, 0), (1, 1), (1, -1))
+    empty = np.empty((0, 0), F32)
+    d = centre["out"]["distance"] if distance else empty
+    p = centre["out"]["hit_position"] if distance else empty[..., None]
 
-    def rows(r0):  # texel rows r0:r1 of the interior, read with one row and column round them
-        r1 = min(height - 1, r0 + band)
-        valid = count[r0 - 1:r1 + 1] > 0
-        if not valid[1:-1].any():
-            return
-
-        def at(a, dy, dx):  # the band's interior texels shifted by (dy, dx), a view
-            return a[1 + dy:1 + dy + r1 - r0, 1 + dx:width - 1 + dx]
-
-        v = [vectors[r0 - 1:r1 + 1, :, k] for k in range(3)]
-        twice = [F32(2) * at(p, 0, 0) for p in v]
-        ok = at(valid, 0, 0).copy()
-        for dy, dx in lines:
-            ok &= at(valid, dy, dx) & at(valid, -dy, -dx)
-            bend2 = None
-            for p, c2 in zip(v, twice):
-                d = at(p, dy, dx) + at(p, -dy, -dx)
-                d -= c2
-                d *= d
-                bend2 = d if bend2 is None else bend2 + d
-            ok &= bend2 <= limit2
-        if distance:
-            d = centre["out"]["distance"][r0 - 1:r1 + 1]
-            p = [centre["out"]["hit_position"][r0 - 1:r1 + 1, :, k] for k in range(3)]
-            for dy, dx in lines:
-                gap = [at(q, dy, dx) - at(q, -dy, -dx) for q in p]
-                spacing = np.sqrt(gap[0] * gap[0] + gap[1] * gap[1] + gap[2] * gap[2])
-                bend = np.abs(at(d, dy, dx) + at(d, -dy, -dx) - F32(2) * at(d, 0, 0))
-                ok &= bend <= tan_half * spacing
-        smooth[r0:r1, 1:width - 1] = ok
+    def rows(r0):
+        _smooth_rows(r0, min(height - 1, r0 + band), count, vectors, F32(limit * limit), bool(distance), d, p,
+                     F32(np.tan(np.radians(tolerance)) / 2), smooth)
 
     starts = range(1, height - 1, band)
     if threads > 1 and len(starts) > 1:
@@ -928,3 +902,38 @@ def _store_texels(row0, col0, sums, count, coverage, s, smooth, space, distance,
                         hit_position[y, x, e] = 0.0
                         hit_normal[y, x, e] = 0.0
     return with_misses
+
+
+@numba.njit(nogil=True, cache=True)
+def _smooth_rows(r0, r1, count, vectors, limit2, distance, d, p, tan_half, smooth):
+    """`_smooth_texels` for texel rows r0:r1 (the map's border rows and columns excluded):
+    count (H, W) hits of the centre pass, vectors (H, W, 3) float32, limit2 = limit^2 on the
+    squared bend |v_a + v_b - 2 v|^2 of the 4 lines; with distance, d (H, W) and p (H, W, 3) the
+    centre's distances and hit points, tan_half = tan(tolerance) / 2. Writes smooth[r0:r1]."""
+    width = count.shape[1]
+    two = np.float32(2.0)
+    for i in range(r0, r1):
+        for j in range(1, width - 1):
+            ok = True
+            for dy in range(-1, 2):
+                for dx in range(-1, 2):
+                    if count[i + dy, j + dx] <= 0:
+                        ok = False
+            for dy, dx in ((0, 1), (1, 0), (1, 1), (1, -1)):
+                if not ok:
+                    break
+                bend2 = np.float32(0.0)
+                for c in range(3):
+                    e = vectors[i + dy, j + dx, c] + vectors[i - dy, j - dx, c] - two * vectors[i, j, c]
+                    bend2 = e * e if c == 0 else bend2 + e * e
+                if bend2 > limit2:
+                    ok = False
+                elif distance:
+                    spacing2 = np.float32(0.0)
+                    for c in range(3):
+                        g = p[i + dy, j + dx, c] - p[i - dy, j - dx, c]
+                        spacing2 = g * g if c == 0 else spacing2 + g * g
+                    bend = abs(d[i + dy, j + dx] + d[i - dy, j - dx] - two * d[i, j])
+                    if bend > tan_half * np.sqrt(spacing2):
+                        ok = False
+            smooth[i, j] = ok
