@@ -513,19 +513,17 @@ class Dilation:
     earlier grow filled are sources for later ones); every grown texel records the originally
     covered texel its value comes from, so `apply` copies each value once.
 
-    Two equivalent ways to grow a ring (tests check they agree texel for texel): a sparse front
-    (cost ~ the ring's texels, right for deep fills with small fronts, pixels None) and bit rows
-    (64 texels a word: whole-image word operations per ring, then only the ring's texels are
-    touched; right for `padding` rings, whose fronts are the islands' whole perimeter).
+    Rings grow in a compiled loop over the front (`_grow_rings`: one scan of the image, then a
+    cost ~ the grown texels).
     """
 
     def __init__(self, covered):
         covered = np.asarray(covered, dtype=bool)
         h, w = covered.shape
         self.shape = (h, w)
-        # padded state, one row/column of border (frozen) round the image, rows padded to whole
-        # 64-bit words: 1 filled, 0 fillable, 2 frozen
-        self._stride = ((w + 2 + 63) // 64) * 64
+        # padded state, one row/column of border (frozen) round the image: 1 filled, 0 fillable,
+        # 2 frozen
+        self._stride = w + 2
         self._state = np.full((h + 2, self._stride), 2, dtype=np.int8)
         self._state[1:h + 1, 1:w + 1] = covered
         self._source = None  # (padded size,) texel (unpadded flat index) each filled texel copies
@@ -555,82 +553,15 @@ class Dilation:
             self._index[1:h + 1, 1:w + 1] = np.arange(h * w, dtype=index_type).reshape(h, w)
             self._index = self._index.reshape(-1)
             self._source = self._index.copy()
-        if pixels is None:
-            self._grow_sparse()
-        else:
-            self._grow_bits(int(pixels))
+        grown = _grow_rings(self._state.reshape(-1), self._source, self._offsets(), -1 if pixels is None else int(pixels))
+        if len(grown):
+            self._grown.append(grown)
         if closed is not None:
             inner[closed] = 0
         return self
 
     def _offsets(self):
         return np.array([dr * self._stride + dc for dr, dc in _NEIGHBOURS], dtype=np.int64)
-
-    def _grow_sparse(self):
-        """Rings until nothing is reachable, visiting only the front (sorted flat indices)."""
-        h, w = self.shape
-        grid, state, source = self._state, self._state.reshape(-1), self._source
-        offsets = self._offsets()
-        # first front: fillable texels next to a filled one (boolean shifts, one pass over the image)
-        touching = np.zeros((h, w), dtype=bool)
-        for dr, dc in _NEIGHBOURS:
-            touching |= grid[1 + dr:h + 1 + dr, 1 + dc:w + 1 + dc] == 1
-        rows, cols = np.nonzero((grid[1:h + 1, 1:w + 1] == 0) & touching)
-        front = (rows + 1) * self._stride + (cols + 1)
-        while len(front):
-            neighbour = offsets[:, None] + front[None, :]  # (8, N): 8 sorted runs
-            status = state[neighbour]
-            first = np.argmax(status == 1, axis=0)  # every front texel touches a filled one
-            source[front] = source[np.take(neighbour, first * len(front) + np.arange(len(front)))]
-            state[front] = 1
-            self._grown.append(front)
-            front = _next_front(np.compress((status == 0).ravel(), neighbour.ravel()), state)
-
-    def _grow_bits(self, pixels):
-        """`pixels` rings with the filled / fillable masks as bit rows (uint64 words), flat: the
-        border columns are never set, so shifting bits across the end of a row moves zeros."""
-        state, source = self._state, self._source
-        offsets = self._offsets()
-        words = self._stride // 64
-        filled = _pack_rows(state == 1).reshape(-1)  # ((H + 2) * words,)
-        fillable = _pack_rows(state == 0).reshape(-1)
-        inner = slice(words, len(filled) - words)
-        grown = []
-        for _ in range(pixels):
-            up, middle, down = filled[:-2 * words], filled[inner], filled[2 * words:]
-            # bit masks of "neighbour d is filled", in the order of preference
-            masks = [up, _shift_left(middle), _shift_right(middle), down, _shift_left(up),
-                     _shift_right(up), _shift_left(down), _shift_right(down)]
-            reached = masks[0] | masks[1]
-            for m in masks[2:]:
-                reached |= m
-            remaining = fillable[inner] & reached
-            hot = np.flatnonzero(remaining)  # the words holding this ring
-            if len(hot) == 0:
-                break
-            ring = remaining[hot]
-            # each ring texel's first filled neighbour d, as 3 bit planes of d
-            left = ring.copy()
-            planes = [np.zeros_like(ring) for _ in range(3)]
-            for d, m in enumerate(masks):
-                choice = left & m[hot]
-                left ^= choice
-                for j in range(3):
-                    if d >> j & 1:
-                        planes[j] |= choice
-            word, bit = _set_bits(ring)  # each texel's index into hot, and its bit there
-            positions = (hot[word] * 64 + bit.astype(np.int64)) + self._stride  # flat padded
-            code = (planes[0][word] >> bit) & np.uint64(1)
-            code |= ((planes[1][word] >> bit) & np.uint64(1)) << np.uint64(1)
-            code |= ((planes[2][word] >> bit) & np.uint64(1)) << np.uint64(2)
-            source[positions] = source[positions + offsets[code.astype(np.intp)]]
-            grown.append(positions)
-            filled[inner][hot] |= ring
-            fillable[inner][hot] &= ~ring
-        if grown:
-            grown = np.concatenate(grown)
-            state.reshape(-1)[grown] = 1
-            self._grown.append(grown)
 
     def sources(self):
         """dst, src : (G,) int64 flat (row-major H*W) indices: grown texel dst copies texel src."""
@@ -693,39 +624,49 @@ def dilate(image, covered, *, pixels=16, within=None):
     return dilation.apply(image), dilation.filled
 
 
-def _next_front(candidates, state):
-    """The still-fillable (state 0) texels among candidates (flat indices, a few sorted runs), each
-    once, sorted (a stable sort merges the runs in near-linear time)."""
-    candidates = np.sort(np.compress(state[candidates] == 0, candidates), kind="stable")
-    keep = np.ones(len(candidates), dtype=bool)
-    np.not_equal(candidates[1:], candidates[:-1], out=keep[1:])
-    return candidates[keep]
-
-
-def _pack_rows(mask):
-    """(R, 64 k) bool -> (R, k) uint64; bit j of word q is column 64 q + j."""
-    return np.packbits(mask, axis=1, bitorder="little").view(np.uint64)
-
-
-def _shift_left(words):
-    """Flat bit rows (K,) uint64 whose bit c is bit c - 1 of `words` ("the texel to the left is set")."""
-    out = words << np.uint64(1)
-    out[1:] |= words[:-1] >> np.uint64(63)
-    return out
-
-
-def _shift_right(words):
-    """Flat bit rows (K,) uint64 whose bit c is bit c + 1 of `words` ("the texel to the right is set")."""
-    out = words >> np.uint64(1)
-    out[:-1] |= words[1:] << np.uint64(63)
-    return out
-
-
-_BYTE_BITS = np.unpackbits(np.arange(256, dtype=np.uint8)[:, None], axis=1, bitorder="little").astype(bool)
-
-
-def _set_bits(words):
-    """The set bits of words (K,) uint64: word index (n,) int64 and bit (n,) uint64 of each,
-    ascending."""
-    index = np.flatnonzero(np.unpackbits(words.view(np.uint8), bitorder="little").view(bool))
-    return index >> 6, (index & 63).astype(np.uint64)
+@numba.njit(nogil=True, cache=True)
+def _grow_rings(state, source, offsets, pixels):
+    """`pixels` rings (-1: until nothing is reachable) of `Dilation`, on its flat padded state
+    (1 filled, 0 fillable, 2 frozen; the frozen border means no bounds checks) and source arrays,
+    both updated. A ring is the fillable texels next to a filled one; every ring texel copies the
+    source of its first filled neighbour in the order of ``offsets``, all chosen before any is
+    marked, so the ring is decided together. A queue of the rings (one scan of the image finds
+    the first; then only the front is visited). Returns the grown flat padded positions (G,)
+    int64, ring by ring."""
+    queued = np.int8(3)  # fillable texels already in the queue
+    fillable = 0
+    for p in range(state.shape[0]):
+        if state[p] == 0:
+            fillable += 1
+    queue = np.empty(fillable, np.int64)
+    end = 0
+    for p in range(state.shape[0]):
+        if state[p] == 0:
+            for d in offsets:
+                if state[p + d] == 1:
+                    queue[end] = p
+                    end += 1
+                    state[p] = queued
+                    break
+    start = ring = 0
+    while start < end and ring != pixels:
+        for k in range(start, end):  # sources from texels filled before this ring
+            p = queue[k]
+            for d in offsets:
+                if state[p + d] == 1:
+                    source[p] = source[p + d]
+                    break
+        for k in range(start, end):
+            state[queue[k]] = 1
+        ring_start, start = start, end
+        for k in range(ring_start, start):  # the next ring: fillable neighbours of this one
+            for d in offsets:
+                q = queue[k] + d
+                if state[q] == 0:
+                    state[q] = queued
+                    queue[end] = q
+                    end += 1
+        ring += 1
+    for k in range(start, end):  # a ring left over when `pixels` rings are done stays fillable
+        state[queue[k]] = 0
+    return queue[:start]

@@ -233,9 +233,9 @@ def dilation_source_map(dilation, shape):
     return source
 
 
-def test_dilation_bit_rows_and_sparse_front_match_brute_force():
-    """Both ways of growing rings (bit rows for `pixels`, a sparse front for None) give the
-    brute-force rule's source for every texel, on random masks and shapes round word sizes."""
+def test_dilation_matches_brute_force():
+    """Rings grown `pixels` at a time, until nothing is reachable, within a mask and chained
+    give the brute-force rule's source for every texel, on random masks and shapes."""
     from baker.texels import Dilation
 
     rng = np.random.default_rng(11)
