@@ -245,6 +245,14 @@ def test_metrics_and_options(flat_low):
     assert first["rays"] == first["sample_rays"]
     assert metrics["covered_texels"] == 256 and metrics["overlap_fraction"] == 0.0
     assert metrics["embree_time_s"] > 0 and metrics["rays_per_s"] > 0
+    # embree_time_s: the calls of this bake, plus the BVH build only when the bake built it
+    from baker.raycast import EmbreeCaster
+    caster = EmbreeCaster(high["positions"], high["faces"])
+    assert caster.build_seconds > 0
+    before = caster.embree_seconds
+    _, _, shared = bake_normal_map(flat_low, high, height=16, width=16, supersample=2, front=0.1,
+                                   back=0.1, caster=caster)
+    assert shared["embree_time_s"] == caster.embree_seconds - before
     for bad in (dict(space="world"), dict(convention="metal"), dict(high_normals="flat"),
                 dict(space="object", convention="directx"), dict(rule="closest"),
                 dict(rule="first", cage_positions=flat_low["positions"])):

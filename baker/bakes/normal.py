@@ -312,12 +312,16 @@ def _bake_pass(low, cage_positions, s, shared, *, distance, hits, pad, progress,
     claims = np.zeros((height, width), np.int16)
     totals = dict(sample_rays=0, missed_rays=0, texels_with_misses=0, tile_time_s=0.0)
     tiles = tile_grid(height, width, tile)
-    # the workers write their own windows of these (tiles never overlap)
-    maps = dict(out, count=count, coverage=coverage, claims=claims)
     encoding = (_encoding(shared["convention"], shared["space"]) if shared["space"]
                 else (np.zeros(3), np.zeros(3), np.zeros(3, F32)))
+    # the workers write their own windows of these (tiles never overlap); the images as
+    # `_store_texels` takes them, those not asked for as empty arrays
+    store_maps = tuple(np.empty((0,) * (2 if key == "distance" else 3), F32) if out[key] is None else out[key]
+                       for key in ("normal", "distance", "hit_position", "hit_normal")) + (count,)
     context = dict(shared, raster=raster, low=low_table, distance=bool(distance), hits=bool(hits), encoding=encoding,
-                   supersample=s, centre=centre, smooth=smooth, maps=maps)
+                   space_code={"tangent": 1, "object": 2}.get(shared["space"], 0), store_maps=store_maps,
+                   coverage=coverage, claims=claims,
+                   supersample=s, centre=centre, smooth=smooth)
 
     # padding depends on the coverage only: each band of rows (whole tile rows, >= 256 texel rows
     # so the rows read round it add little) is padded as soon as the rows within `padding` of it
@@ -519,13 +523,12 @@ def _project_tile(window, ctx):
     """
     began = time.perf_counter()
     row0, col0, h, w = window
-    maps = ctx["maps"]
     # adaptive: smooth texels cast nothing, they keep the centre pass's values
     smooth = (np.zeros(h * w, bool) if ctx["smooth"] is None
               else ctx["smooth"][row0:row0 + h, col0:col0 + w].reshape(-1))
-    texels = ctx["raster"].tile(row0, col0, h, w, skip=smooth if ctx["smooth"] is not None else None)
+    texels = ctx["raster"].tile(row0, col0, h, w, skip=smooth)
     spans = texels.spans()
-    space = {"tangent": 1, "object": 2}.get(ctx["space"], 0)
+    space = ctx["space_code"]
     if len(spans):
         # 1. the low-poly at each covered sample, and (not with a cage) its ray
         s, low = ctx["supersample"], ctx["low"]
@@ -533,7 +536,7 @@ def _project_tile(window, ctx):
         cells, cell_rows, cell_cols = low["side"]
         attributes, origin, direction, side = _low_samples(
             low["k0"], low["kx"], low["ky"], spans.face, spans.row, spans.length, spans.column, col0, s,
-            layout["normal"].start, cells, cell_rows, cell_cols, ctx["height"] * s, ctx["width"] * s,
+            cells, cell_rows, cell_cols, ctx["height"] * s, ctx["width"] * s,
             F32(ctx["front"]), F32(ctx["back"]), ctx["rule"] != "cage")
         # 2. Embree, and the chosen hit: face (-1: none), barycentrics, signed distance, ray axis
         face, b1, b2, signed, axis = _cast(attributes, layout, origin, direction, side, ctx)
@@ -545,16 +548,10 @@ def _project_tile(window, ctx):
     else:
         sums, hits_per_texel = np.zeros((h * w, 0)), np.zeros(h * w, np.int64)
     # 4. per texel the means (background where nothing hit) into the maps
-    scale, offset, background = ctx["encoding"]
-    none3, none2 = np.empty((0, 0, 0), F32), np.empty((0, 0), F32)
-    with_misses = _store_texels(
-        row0, col0, sums, hits_per_texel, texels.coverage, ctx["supersample"], smooth, space,
-        ctx["distance"], ctx["hits"], scale, offset, background,
-        none3 if maps["normal"] is None else maps["normal"], none2 if maps["distance"] is None else maps["distance"],
-        none3 if maps["hit_position"] is None else maps["hit_position"],
-        none3 if maps["hit_normal"] is None else maps["hit_normal"], maps["count"])
+    with_misses = _store_texels(row0, col0, sums, hits_per_texel, texels.coverage, ctx["supersample"], smooth,
+                                space, ctx["distance"], ctx["hits"], *ctx["encoding"], *ctx["store_maps"])
     index = (slice(row0, row0 + h), slice(col0, col0 + w))
-    maps["coverage"][index], maps["claims"][index] = texels.coverage, texels.claims
+    ctx["coverage"][index], ctx["claims"][index] = texels.coverage, texels.claims
     return dict(sample_rays=texels.samples, missed_rays=len(spans) - int(hits_per_texel.sum()),
                 texels_with_misses=with_misses, tile_time_s=time.perf_counter() - began)
 
@@ -708,13 +705,13 @@ def _nearest_side_map(low, caster, front, back, height, width, supersample, thre
 # per-texel sums run in sample order in float64 as np.bincount did, so the maps are bit-identical.
 
 @numba.njit(nogil=True, cache=True)
-def _low_samples(k0, kx, ky, face, row, length, column, col0, s, normal_row, cells, cell_rows, cell_cols,
+def _low_samples(k0, kx, ky, face, row, length, column, col0, s, cells, cell_rows, cell_cols,
                  sample_rows, sample_cols, front, back, rays):
     """The low-poly at each covered sample of a tile, and its one-ray projection ray.
 
-    k0, kx, ky : (C, F) affine attribute tables (`_low_face_table`); face, row, length : (P,) the
-    spans, column (N,) each sample's tile-local sample column (baker.texels.SampleSpans);
-    normal_row : first row of the normal in the table; cells (Hc * Wc,) float32 +-1 the side map
+    k0, kx, ky : (C, F) affine attribute tables (`_low_face_table`: position rows 0:3, normal
+    3:6); face, row, length : (P,) the spans, column (N,) each sample's tile-local sample column
+    (baker.texels.SampleSpans); cells (Hc * Wc,) float32 +-1 the side map
     of Hc = cell_rows x Wc = cell_cols cells over the sample grid of sample_rows x sample_cols
     (one cell -1 for 'first'); front, back : float32; rays : whether to build the rays.
     Returns attributes (C, N) float32, a = k0 + py ky (rounded to float32) + px kx with
@@ -741,10 +738,10 @@ def _low_samples(k0, kx, ky, face, row, length, column, col0, s, normal_row, cel
             px = (np.float32(column[i]) + x0) / s32
             for c in range(channels):
                 attributes[c, i] = base[c] + kx[c, f] * px
-            nx, ny, nz = attributes[normal_row, i], attributes[normal_row + 1, i], attributes[normal_row + 2, i]
+            nx, ny, nz = attributes[3, i], attributes[4, i], attributes[5, i]
             inv = np.float32(1.0) / max(np.sqrt(nx * nx + ny * ny + nz * nz), tiny)
             nx, ny, nz = nx * inv, ny * inv, nz * inv
-            attributes[normal_row, i], attributes[normal_row + 1, i], attributes[normal_row + 2, i] = nx, ny, nz
+            attributes[3, i], attributes[4, i], attributes[5, i] = nx, ny, nz
             if rays:
                 sd = cells[cell_row + (column[i] + col0 * s) * cell_cols // sample_cols]
                 start = -back if sd > 0 else front
