@@ -514,27 +514,26 @@ class Dilation:
     covered texel its value comes from, so `apply` copies each value once.
 
     Rings grow in a compiled loop over the front (`_grow_rings`: one scan of the image, then a
-    cost ~ the grown texels).
+    cost ~ the grown texels: 2048², 1.1 M texels in 16 rings, 34 ms).
     """
 
     def __init__(self, covered):
         covered = np.asarray(covered, dtype=bool)
         h, w = covered.shape
         self.shape = (h, w)
-        # padded state, one row/column of border (frozen) round the image: 1 filled, 0 fillable,
-        # 2 frozen
+        # padded state, one row/column of border (frozen) round the image (see _grow_rings)
         self._stride = w + 2
-        self._state = np.full((h + 2, self._stride), 2, dtype=np.int8)
-        self._state[1:h + 1, 1:w + 1] = covered
-        self._source = None  # (padded size,) texel (unpadded flat index) each filled texel copies
-        self._index = None
-        self._grown = []
+        self._state = np.full((h + 2, self._stride), FROZEN, dtype=np.int8)
+        self._state[1:h + 1, 1:w + 1] = covered  # COVERED = 1, FILLABLE = 0
+        # (padded size,) the source (unpadded flat index) of each grown texel; written only there
+        self._source = np.empty(self._state.size, np.int64)
+        self._grown = []  # (padded, unpadded) positions of the texels of each grow
 
     @property
     def filled(self):
         """(H, W) bool: covered plus every ring grown so far."""
         h, w = self.shape
-        return self._state[1:h + 1, 1:w + 1] == 1
+        return (self._state[1:h + 1, 1:w + 1] & 1).astype(bool)
 
     def grow(self, pixels=16, within=None):
         """Grow `pixels` rings (None: until nothing more is reachable) into `within` (default: any
@@ -542,34 +541,24 @@ class Dilation:
         if pixels is not None and int(pixels) <= 0:
             return self
         h, w = self.shape
-        inner = self._state[1:h + 1, 1:w + 1]
-        closed = None
-        if within is not None:  # freeze the texels outside `within` for this grow only
-            closed = (inner == 0) & ~np.asarray(within, dtype=bool)
-            inner[closed] = 2
-        if self._source is None:  # each padded texel's unpadded flat index (-1 on the border)
-            index_type = np.int32 if h * w < 2**31 else np.int64
-            self._index = np.full(self._state.shape, -1, dtype=index_type)
-            self._index[1:h + 1, 1:w + 1] = np.arange(h * w, dtype=index_type).reshape(h, w)
-            self._index = self._index.reshape(-1)
-            self._source = self._index.copy()
-        grown = _grow_rings(self._state.reshape(-1), self._source, self._offsets(), -1 if pixels is None else int(pixels))
-        if len(grown):
+        within = (np.zeros(0, bool) if within is None
+                  else np.ascontiguousarray(within, dtype=bool).reshape(-1))
+        if len(within) not in (0, h * w):
+            raise ValueError(f"Dilation.grow: within has {len(within)} texels, the masks {h * w}")
+        offsets = np.array([[dr * self._stride + dc, dr * w + dc] for dr, dc in _NEIGHBOURS], dtype=np.int64)
+        grown = _grow_rings(self._state.reshape(-1), self._source, offsets, w, within,
+                            -1 if pixels is None else int(pixels))
+        if len(grown[0]):
             self._grown.append(grown)
-        if closed is not None:
-            inner[closed] = 0
         return self
-
-    def _offsets(self):
-        return np.array([dr * self._stride + dc for dr, dc in _NEIGHBOURS], dtype=np.int64)
 
     def sources(self):
         """dst, src : (G,) int64 flat (row-major H*W) indices: grown texel dst copies texel src."""
         if not self._grown:
             empty = np.zeros(0, dtype=np.int64)
             return empty, empty
-        grown = np.concatenate(self._grown)
-        return self._index[grown].astype(np.int64), self._source[grown].astype(np.int64)
+        padded = np.concatenate([p for p, _ in self._grown])
+        return np.concatenate([u for _, u in self._grown]), self._source[padded]
 
     def apply(self, image, *, out=None):
         """Copy each grown texel's value from its source. image : (H, W) or (H, W, C).
@@ -589,10 +578,15 @@ def copy_texels(image, dst, src):
     value (flat row-major texel indices; no dst may be a src)."""
     if len(dst):
         h, w = image.shape[:2]
-        c = int(np.prod(image.shape[2:], dtype=np.int64))
-        # each texel's C values as one item: one gather and one scatter per texel
-        texels = image.reshape(h * w, c).view(np.dtype((np.void, c * image.itemsize))).reshape(-1)
-        texels[dst] = texels[src]
+        _copy_rows(image.reshape(h * w, -1), dst, src)
+
+
+@numba.njit(nogil=True, cache=True)
+def _copy_rows(values, dst, src):
+    """values[dst[k]] = values[src[k]] for the rows of a (N, C) array (copy_texels)."""
+    for k in range(dst.shape[0]):
+        for c in range(values.shape[1]):
+            values[dst[k], c] = values[src[k], c]
 
 
 def padding_sources(covered, rows, pixels):
@@ -624,49 +618,66 @@ def dilate(image, covered, *, pixels=16, within=None):
     return dilation.apply(image), dilation.filled
 
 
+FILLABLE, COVERED, FROZEN, GROWN, QUEUED = 0, 1, 2, 3, 4  # Dilation's texel states (odd: filled)
+
+
 @numba.njit(nogil=True, cache=True)
-def _grow_rings(state, source, offsets, pixels):
-    """`pixels` rings (-1: until nothing is reachable) of `Dilation`, on its flat padded state
-    (1 filled, 0 fillable, 2 frozen; the frozen border means no bounds checks) and source arrays,
-    both updated. A ring is the fillable texels next to a filled one; every ring texel copies the
-    source of its first filled neighbour in the order of ``offsets``, all chosen before any is
-    marked, so the ring is decided together. A queue of the rings (one scan of the image finds
-    the first; then only the front is visited). Returns the grown flat padded positions (G,)
-    int64, ring by ring."""
-    queued = np.int8(3)  # fillable texels already in the queue
-    fillable = 0
-    for p in range(state.shape[0]):
-        if state[p] == 0:
-            fillable += 1
-    queue = np.empty(fillable, np.int64)
+def _grow_rings(state, source, offsets, width, within, pixels):
+    """`pixels` rings (-1: until nothing is reachable) of `Dilation` on its flat padded state
+    (rows of width + 2; COVERED and GROWN texels are filled, FILLABLE ones may be grown, FROZEN
+    never: the frozen border means no bounds checks). ``within`` (H*W,) bool, or empty for all:
+    the fillable texels this grow may fill. offsets (8, 2): each neighbour's step in the padded
+    and in the unpadded image, in the order of preference.
+
+    A ring is the fillable texels next to a filled one; every ring texel copies the source of
+    its first filled neighbour (a covered texel is its own source), all chosen before any is
+    marked, so the ring is decided together. A queue of the rings holds each texel's padded and
+    unpadded position (steps keep both, so no index map and no division): the first ring is found
+    by one scan of the image (row by row: a fillable texel with a filled texel in the 3-row
+    columns either side of it), then only the front is visited, each texel's neighbours read
+    once (its source, and the next ring's texels in offsets order). Writes ``source`` at the
+    grown texels. Returns their padded and unpadded positions (G,) int64, ring by ring."""
+    stride = width + 2
+    bounded = within.shape[0] > 0
+    queue = np.empty(state.shape[0], np.int64)  # pages are touched only as the queue fills
+    texel = np.empty(state.shape[0], np.int64)
     end = 0
-    for p in range(state.shape[0]):
-        if state[p] == 0:
-            for d in offsets:
-                if state[p + d] == 1:
-                    queue[end] = p
+    near = np.zeros(stride, np.uint8)  # a filled texel in this column, in the row or either side
+    for r in range(1, state.shape[0] // stride - 1):
+        # row views: indices from a range need no negative-index wraparound, so these loops vectorise
+        up, mid = state[(r - 1) * stride:r * stride], state[r * stride:(r + 1) * stride]
+        down = state[(r + 1) * stride:(r + 2) * stride]
+        for j in range(stride):
+            near[j] = (up[j] | mid[j] | down[j]) & 1
+        for j in range(1, stride - 1):
+            if mid[j] == FILLABLE and (near[j - 1] | near[j] | near[j + 1]):
+                u = (r - 1) * width + j - 1
+                if not bounded or within[u]:
+                    queue[end], texel[end] = r * stride + j, u
                     end += 1
-                    state[p] = queued
-                    break
+    for k in range(end):
+        state[queue[k]] = QUEUED
     start = ring = 0
     while start < end and ring != pixels:
-        for k in range(start, end):  # sources from texels filled before this ring
-            p = queue[k]
-            for d in offsets:
-                if state[p + d] == 1:
-                    source[p] = source[p + d]
-                    break
-        for k in range(start, end):
-            state[queue[k]] = 1
-        ring_start, start = start, end
-        for k in range(ring_start, start):  # the next ring: fillable neighbours of this one
-            for d in offsets:
-                q = queue[k] + d
-                if state[q] == 0:
-                    state[q] = queued
-                    queue[end] = q
+        ring_end = end
+        for k in range(start, ring_end):
+            p, u = queue[k], texel[k]
+            found = False
+            for d in range(8):
+                q = np.uint64(p + offsets[d, 0])  # unsigned: no wraparound test
+                v = state[q]
+                if v == COVERED or v == GROWN:  # filled before this ring
+                    if not found:
+                        source[p] = u + offsets[d, 1] if v == COVERED else source[q]
+                        found = True
+                elif v == FILLABLE and (not bounded or within[u + offsets[d, 1]]):  # the next ring
+                    state[q] = QUEUED
+                    queue[end], texel[end] = q, u + offsets[d, 1]
                     end += 1
+        for k in range(start, ring_end):
+            state[queue[k]] = GROWN
+        start = ring_end
         ring += 1
     for k in range(start, end):  # a ring left over when `pixels` rings are done stays fillable
-        state[queue[k]] = 0
-    return queue[:start]
+        state[queue[k]] = FILLABLE
+    return queue[:start], texel[:start]

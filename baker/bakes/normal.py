@@ -546,7 +546,7 @@ def _project_tile(window, ctx):
             layout["tangent"].start if space == 1 else -1, low["sign"], ctx["high_normals"], space,
             ctx["distance"], ctx["hits"], h * w)
     else:
-        sums, hits_per_texel = np.zeros((h * w, 0)), np.zeros(h * w, np.int64)
+        sums, hits_per_texel = np.zeros((0, h * w)), np.zeros(h * w, np.int64)
     # 4. per texel the means (background where nothing hit) into the maps
     with_misses = _store_texels(row0, col0, sums, hits_per_texel, texels.coverage, ctx["supersample"], smooth,
                                 space, ctx["distance"], ctx["hits"], *ctx["encoding"], *ctx["store_maps"])
@@ -725,32 +725,46 @@ def _low_samples(k0, kx, ky, face, row, length, column, col0, s, cells, cell_row
     origin = np.empty((m, 3), np.float32)
     direction = np.empty((m, 3), np.float32)
     side = np.empty(m, np.float32)
-    base = np.empty(channels, np.float32)
-    x0, s32, tiny = np.float32(col0 * s + 0.5), np.float32(s), np.float32(1e-30)
-    i = 0
+    # loops over runs of samples through slices (indices from a range: no negative-index
+    # wraparound test), one attribute at a time, so they vectorise
+    px = np.empty(n, np.float32)
+    x0, s32, tiny, one = np.float32(col0 * s + 0.5), np.float32(s), np.float32(1e-30), np.float32(1.0)
+    for i in range(n):
+        px[i] = (np.float32(column[i]) + x0) / s32
+    start = 0
     for p in range(face.shape[0]):
-        f = face[p]
+        f, end = face[p], start + length[p]
         py = (row[p] + 0.5) / s
+        x = px[start:end]
         for c in range(channels):
-            base[c] = np.float32(k0[c, f] + py * ky[c, f])
-        cell_row = row[p] * cell_rows // sample_rows * cell_cols
-        for _ in range(length[p]):
-            px = (np.float32(column[i]) + x0) / s32
-            for c in range(channels):
-                attributes[c, i] = base[c] + kx[c, f] * px
-            nx, ny, nz = attributes[3, i], attributes[4, i], attributes[5, i]
-            inv = np.float32(1.0) / max(np.sqrt(nx * nx + ny * ny + nz * nz), tiny)
-            nx, ny, nz = nx * inv, ny * inv, nz * inv
-            attributes[3, i], attributes[4, i], attributes[5, i] = nx, ny, nz
-            if rays:
-                sd = cells[cell_row + (column[i] + col0 * s) * cell_cols // sample_cols]
-                start = -back if sd > 0 else front
-                origin[i, 0] = nx * start + attributes[0, i]
-                origin[i, 1] = ny * start + attributes[1, i]
-                origin[i, 2] = nz * start + attributes[2, i]
-                direction[i, 0], direction[i, 1], direction[i, 2] = nx * sd, ny * sd, nz * sd
-                side[i] = sd
-            i += 1
+            base, slope, a = np.float32(k0[c, f] + py * ky[c, f]), kx[c, f], attributes[c, start:end]
+            for i in range(end - start):
+                a[i] = base + slope * x[i]
+        start = end
+    nx, ny, nz = attributes[3], attributes[4], attributes[5]
+    for i in range(n):
+        inv = one / max(np.sqrt(nx[i] * nx[i] + ny[i] * ny[i] + nz[i] * nz[i]), tiny)
+        nx[i], ny[i], nz[i] = nx[i] * inv, ny[i] * inv, nz[i] * inv
+    if rays:
+        top = 0
+        for i in range(n):
+            top = max(top, column[i])
+        cell_of = np.empty(top + 1, np.int64)  # the side map's cell column of each sample column
+        for c in range(top + 1):
+            cell_of[c] = (c + col0 * s) * cell_cols // sample_cols
+        start = 0
+        for p in range(face.shape[0]):
+            end = start + length[p]
+            line, columns, sides = cells[row[p] * cell_rows // sample_rows * cell_cols:], column[start:end], side[start:end]
+            for i in range(end - start):
+                sides[i] = line[cell_of[columns[i]]]
+            start = end
+        x, y, z = attributes[0], attributes[1], attributes[2]
+        for i in range(n):
+            sd = side[i]
+            begin = -back if sd > 0 else front
+            origin[i, 0], origin[i, 1], origin[i, 2] = nx[i] * begin + x[i], ny[i] * begin + y[i], nz[i] * begin + z[i]
+            direction[i, 0], direction[i, 1], direction[i, 2] = nx[i] * sd, ny[i] * sd, nz[i] * sd
     return attributes, origin, direction, side
 
 
@@ -787,64 +801,74 @@ def _shade_and_sum(span_face, span_length, texel, face, b1, b2, signed, attribut
     The high-poly normal h = normalize(t0 + b1 t1 + b2 t2) (or the face's); in tangent space
     t = normalize(T - (T.n) n), b = w (n x t) and h -> (h.t, h.b, h.n), h.t and h.b formed with
     t unnormalised then scaled by 1/|t|.
-    Returns sums (texels, K) float64, the values in the order normal (3), distance (1),
+    Returns sums (K, texels) float64, the values in the order normal (3), distance (1),
     hit position (3, P + d axis), hit normal (3, h), only those asked for; and count (texels,)
     int64, the hitting samples of each texel.
     """
     k = (3 if space else 0) + (1 if distance else 0) + (6 if hits else 0)
-    sums = np.zeros((texels, k), np.float64)
-    count = np.zeros(texels, np.int64)
+    n = face.shape[0]
     tiny, one = np.float32(1e-30), np.float32(1.0)
+    # one value at a time over all samples, so the loops vectorise (misses are computed from
+    # row 0 of the table and never summed)
+    hx, hy, hz = np.empty(n, np.float32), np.empty(n, np.float32), np.empty(n, np.float32)
     corners = table.shape[1] == 9
-    i = 0
-    for p in range(span_face.shape[0]):
-        w = sign[span_face[p]]
-        for _ in range(span_length[p]):
-            f = face[i]
-            if f < 0:
-                i += 1
-                continue
-            if corners:
-                h0 = b1[i] * table[f, 3] + b2[i] * table[f, 6] + table[f, 0]
-                h1 = b1[i] * table[f, 4] + b2[i] * table[f, 7] + table[f, 1]
-                h2 = b1[i] * table[f, 5] + b2[i] * table[f, 8] + table[f, 2]
-            else:
-                h0, h1, h2 = table[f, 0], table[f, 1], table[f, 2]
-            inv = one / max(np.sqrt(h0 * h0 + h1 * h1 + h2 * h2), tiny)
-            h0, h1, h2 = h0 * inv, h1 * inv, h2 * inv
-            x = texel[i]
-            count[x] += 1
-            c = 0
-            if space == 1:
-                n0, n1, n2 = attributes[3, i], attributes[4, i], attributes[5, i]
-                t0, t1, t2 = attributes[tangent_row, i], attributes[tangent_row + 1, i], attributes[tangent_row + 2, i]
-                along = t0 * n0 + t1 * n1 + t2 * n2
-                t0, t1, t2 = t0 - along * n0, t1 - along * n1, t2 - along * n2
-                inv = one / max(np.sqrt(t0 * t0 + t1 * t1 + t2 * t2), tiny)
-                det = h0 * (n1 * t2 - n2 * t1)
-                det += h1 * (n2 * t0 - n0 * t2)
-                det += h2 * (n0 * t1 - n1 * t0)
-                sums[x, 0] += (h0 * t0 + h1 * t1 + h2 * t2) * inv
-                sums[x, 1] += det * (inv * w)
-                sums[x, 2] += h0 * n0 + h1 * n1 + h2 * n2
-                c = 3
-            elif space == 2:
-                sums[x, 0] += h0
-                sums[x, 1] += h1
-                sums[x, 2] += h2
-                c = 3
-            if distance:
-                sums[x, c] += signed[i]
-                c += 1
-            if hits:
-                d = signed[i]
-                sums[x, c] += attributes[0, i] + d * axis[0, i]
-                sums[x, c + 1] += attributes[1, i] + d * axis[1, i]
-                sums[x, c + 2] += attributes[2, i] + d * axis[2, i]
-                sums[x, c + 3] += h0
-                sums[x, c + 4] += h1
-                sums[x, c + 5] += h2
-            i += 1
+    for i in range(n):
+        f = max(face[i], 0)
+        if corners:
+            h0 = b1[i] * table[f, 3] + b2[i] * table[f, 6] + table[f, 0]
+            h1 = b1[i] * table[f, 4] + b2[i] * table[f, 7] + table[f, 1]
+            h2 = b1[i] * table[f, 5] + b2[i] * table[f, 8] + table[f, 2]
+        else:
+            h0, h1, h2 = table[f, 0], table[f, 1], table[f, 2]
+        inv = one / max(np.sqrt(h0 * h0 + h1 * h1 + h2 * h2), tiny)
+        hx[i], hy[i], hz[i] = h0 * inv, h1 * inv, h2 * inv
+    values = np.empty((k, n), np.float32)
+    c = 0
+    if space == 1:
+        w = np.empty(n, np.float32)  # the handedness of each sample's face
+        start = 0
+        for p in range(span_face.shape[0]):
+            w[start:start + span_length[p]] = sign[span_face[p]]
+            start += span_length[p]
+        nx, ny, nz = attributes[3], attributes[4], attributes[5]
+        tx, ty, tz = attributes[tangent_row], attributes[tangent_row + 1], attributes[tangent_row + 2]
+        v0, v1, v2 = values[0], values[1], values[2]
+        for i in range(n):
+            n0, n1, n2, h0, h1, h2 = nx[i], ny[i], nz[i], hx[i], hy[i], hz[i]
+            t0, t1, t2 = tx[i], ty[i], tz[i]
+            along = t0 * n0 + t1 * n1 + t2 * n2
+            t0, t1, t2 = t0 - along * n0, t1 - along * n1, t2 - along * n2
+            inv = one / max(np.sqrt(t0 * t0 + t1 * t1 + t2 * t2), tiny)
+            det = h0 * (n1 * t2 - n2 * t1)
+            det += h1 * (n2 * t0 - n0 * t2)
+            det += h2 * (n0 * t1 - n1 * t0)
+            v0[i] = (h0 * t0 + h1 * t1 + h2 * t2) * inv
+            v1[i] = det * (inv * w[i])
+            v2[i] = h0 * n0 + h1 * n1 + h2 * n2
+        c = 3
+    elif space == 2:
+        values[0], values[1], values[2] = hx, hy, hz
+        c = 3
+    if distance:
+        values[c] = signed
+        c += 1
+    if hits:
+        for e in range(3):
+            position, ray_axis, out = attributes[e], axis[e], values[c + e]
+            for i in range(n):
+                out[i] = position[i] + signed[i] * ray_axis[i]
+        values[c + 3], values[c + 4], values[c + 5] = hx, hy, hz
+    # per texel, in sample order
+    sums = np.zeros((k, texels), np.float64)
+    count = np.zeros(texels, np.int64)
+    for i in range(n):
+        if face[i] >= 0:
+            count[texel[i]] += 1
+    for e in range(k):
+        value, total = values[e], sums[e]
+        for i in range(n):
+            if face[i] >= 0:
+                total[texel[i]] += value[i]
     return sums, count
 
 
@@ -875,25 +899,25 @@ def _store_texels(row0, col0, sums, count, coverage, s, smooth, space, distance,
             if space:
                 length = 0.0
                 if k:
-                    length = np.sqrt(sums[t, 0] * sums[t, 0] + sums[t, 1] * sums[t, 1] + sums[t, 2] * sums[t, 2])
+                    length = np.sqrt(sums[0, t] * sums[0, t] + sums[1, t] * sums[1, t] + sums[2, t] * sums[2, t])
                 if length > 0:
                     inv = 1.0 / length
                     for e in range(3):
-                        normal[y, x, e] = sums[t, e] * inv * scale[e] + offset[e]
+                        normal[y, x, e] = sums[e, t] * inv * scale[e] + offset[e]
                 else:
                     for e in range(3):
                         normal[y, x, e] = background[e]
                 c = 3
             if distance:
-                distance_map[y, x] = sums[t, c] / k if k else 0.0
+                distance_map[y, x] = sums[c, t] / k if k else 0.0
                 c += 1
             if hits:
                 if k:
-                    n0, n1, n2 = sums[t, c + 3], sums[t, c + 4], sums[t, c + 5]
+                    n0, n1, n2 = sums[c + 3, t], sums[c + 4, t], sums[c + 5, t]
                     inv = 1.0 / max(np.sqrt(n0 * n0 + n1 * n1 + n2 * n2), 1e-300)
                     for e in range(3):
-                        hit_position[y, x, e] = sums[t, c + e] / k
-                        hit_normal[y, x, e] = sums[t, c + 3 + e] * inv
+                        hit_position[y, x, e] = sums[c + e, t] / k
+                        hit_normal[y, x, e] = sums[c + 3 + e, t] * inv
                 else:
                     for e in range(3):
                         hit_position[y, x, e] = 0.0
