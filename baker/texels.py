@@ -347,49 +347,76 @@ def _row_spans(box, sign, start, delta, owns, unit, gy0, gx0, nsy, nsx):
 
 
 @numba.njit(nogil=True, cache=True)
+def _spans_overlap(row, lo, hi, rows):
+    """Whether two spans of one sample row intersect (overlapping UVs): the spans bucketed by
+    row (rows sample rows), each row's sorted by start as they are placed, then neighbours
+    compared."""
+    spans = row.shape[0]
+    start = np.zeros(rows + 1, np.int64)
+    for p in range(spans):
+        start[row[p] + 1] += 1
+    for r in range(rows):
+        start[r + 1] += start[r]
+    fill = start[:rows].copy()
+    lows, highs = np.empty(spans, np.int64), np.empty(spans, np.int64)
+    for p in range(spans):
+        q = fill[row[p]]
+        fill[row[p]] += 1
+        while q > start[row[p]] and lows[q - 1] > lo[p]:  # insertion into the row's sorted run
+            lows[q], highs[q] = lows[q - 1], highs[q - 1]
+            q -= 1
+        lows[q], highs[q] = lo[p], hi[p]
+    for r in range(rows):
+        for q in range(start[r] + 1, start[r + 1]):
+            if lows[q] <= highs[q - 1]:
+                return True
+    return False
+
+
+@numba.njit(nogil=True, cache=True)
 def _expand_spans(row, lo, hi, face, gy0, s, h, w, skip):
     """The samples of a tile's spans (`_row_spans`), leaving out those of the texels in ``skip``
     (h*w,) bool, and each texel's count of covered samples (skipped texels included).
 
-    Spans are cut at texel columns into segments (one texel's samples in the span); a span keeps
-    its face and row and the samples of its kept segments (it may then have gaps), and spans
-    left empty are dropped, so the kept samples are those of the full tile in its order.
-    Returns overlap (True when two spans claim one sample: overlapping UVs, and the rest is
-    empty), then SampleSpans' face, row (global sample row), length, column, texel, and count
+    A span keeps its face and row and the samples of its kept texels (it may then have gaps),
+    and spans left empty are dropped, so the kept samples are those of the full tile in its
+    order. Returns overlap (True when two spans claim one sample: overlapping UVs, and the rest
+    is empty), then SampleSpans' face, row (global sample row), length, column, texel, and count
     (h*w,) int64.
     """
     spans = row.shape[0]
-    # overlapping UVs: two spans of one sample row that intersect (then two sorted by row and
-    # start that follow each other do)
-    order = np.argsort(row * (w * s) + lo)
-    for a in range(spans - 1):
-        first, second = order[a], order[a + 1]
-        if row[first] == row[second] and lo[second] <= hi[first]:
-            return True, row[:0], row[:0], row[:0], row[:0], row[:0], np.zeros(h * w, np.int64)
+    if _spans_overlap(row, lo, hi, h * s):
+        return True, row[:0], row[:0], row[:0], row[:0], row[:0], np.zeros(h * w, np.int64)
     total = 0
     for p in range(spans):
         total += hi[p] - lo[p] + 1
+    texel_of = np.empty(w * s, np.int64)  # each sample column's texel column
+    for c in range(w * s):
+        texel_of[c] = c // s
     count = np.zeros(h * w, np.int64)
-    column = np.empty(total, np.int64)
-    texel = np.empty(total, np.int64)
-    span_face = np.empty(spans, np.int64)
-    span_row = np.empty(spans, np.int64)
-    length = np.empty(spans, np.int64)
+    column, texel = np.empty(total, np.int64), np.empty(total, np.int64)
+    span_face, span_row, length = np.empty(spans, np.int64), np.empty(spans, np.int64), np.empty(spans, np.int64)
     n = q = 0
     for p in range(spans):
-        texel_row = row[p] // s * w
+        # slices: indices from a range need no wraparound test, so the loops vectorise
+        first, m, texel_row = lo[p], hi[p] - lo[p] + 1, row[p] // s * w
+        counts, skips, of = count[texel_row:texel_row + w], skip[texel_row:texel_row + w], texel_of[first:first + m]
+        skipped = 0
+        for k in range(m):
+            counts[of[k]] += 1
+            skipped += skips[of[k]]
         kept = 0
-        col = lo[p]
-        while col <= hi[p]:
-            t = texel_row + col // s
-            end = min(hi[p], col // s * s + s - 1)
-            count[t] += end - col + 1
-            if not skip[t]:
-                for c in range(col, end + 1):
-                    column[n], texel[n] = c, t
-                    n += 1
-                kept += end - col + 1
-            col = end + 1
+        if skipped == 0:
+            columns, texels = column[n:n + m], texel[n:n + m]
+            for k in range(m):
+                columns[k], texels[k] = first + k, texel_row + of[k]
+            kept = m
+        elif skipped < m:
+            for k in range(m):
+                if not skips[of[k]]:
+                    column[n + kept], texel[n + kept] = first + k, texel_row + of[k]
+                    kept += 1
+        n += kept
         if kept:
             span_face[q], span_row[q], length[q] = face[p], row[p] + gy0, kept
             q += 1

@@ -193,13 +193,15 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
                 if rule == "nearest" else None)
 
     centre = smooth = None
+    centre_sides = rule == "nearest" and front > 0 and back > 0
     if adaptive > 0:
         centre = _bake_pass(low, cage_positions, 1, shared, distance=distance or rule == "nearest",
-                            hits=hits or distance, pad=0, progress=_part(progress, 0), side=side_map(1))
+                            hits=hits or distance, pad=0, progress=_part(progress, 0), side=side_map(1),
+                            want_sides=centre_sides)
         smooth = _smooth_texels(centre, adaptive, distance, threads)
         for key in ("coverage", "claims", "band_maps"):  # the S x S pass gives these
             del centre[key]
-    if rule == "nearest" and centre is not None and front > 0 and back > 0:
+    if centre is not None and centre_sides:
         side = _centre_side_map(centre)
     else:
         side = side_map(s)
@@ -277,7 +279,7 @@ def _part(progress, part):
 
 
 def _bake_pass(low, cage_positions, s, shared, *, distance, hits, pad, progress, side=None,
-               centre=None, smooth=None):
+               centre=None, smooth=None, want_sides=False):
     """Rasterise at S x S and run the tiles; each writes its own window of the full-size maps.
 
     With ``smooth`` (H, W) bool (adaptive, see _smooth_texels), those texels cast no rays and take
@@ -314,13 +316,12 @@ def _bake_pass(low, cage_positions, s, shared, *, distance, hits, pad, progress,
     tiles = tile_grid(height, width, tile)
     encoding = (_encoding(shared["convention"], shared["space"]) if shared["space"]
                 else (np.zeros(3), np.zeros(3), np.zeros(3, F32)))
-    # the workers write their own windows of these (tiles never overlap); the images as
-    # `_store_texels` takes them, those not asked for as empty arrays
-    store_maps = tuple(np.empty((0,) * (2 if key == "distance" else 3), F32) if out[key] is None else out[key]
-                       for key in ("normal", "distance", "hit_position", "hit_normal")) + (count,)
+    # the workers write their own windows of these (tiles never overlap); the centre pass of
+    # 'nearest' also writes the side map the S x S pass casts from (see _centre_side_map)
+    sides = np.empty((height, width), F32) if want_sides else None
     context = dict(shared, raster=raster, low=low_table, distance=bool(distance), hits=bool(hits), encoding=encoding,
-                   space_code={"tangent": 1, "object": 2}.get(shared["space"], 0), store_maps=store_maps,
-                   coverage=coverage, claims=claims,
+                   space_code={"tangent": 1, "object": 2}.get(shared["space"], 0), out=out, count=count,
+                   sides=sides, coverage=coverage, claims=claims,
                    supersample=s, centre=centre, smooth=smooth)
 
     # padding depends on the coverage only: each band of rows (whole tile rows, >= 256 texel rows
@@ -351,7 +352,8 @@ def _bake_pass(low, cage_positions, s, shared, *, distance, hits, pad, progress,
 
     run_tiles(_project_tile, tiles, context, store_and_pad, threads=threads, progress=progress, name="bake")
     band_maps = [m.result() if isinstance(m, Future) else m for m in band_maps]
-    return dict(out=out, count=count, coverage=coverage, claims=claims, totals=totals, band_maps=band_maps)
+    return dict(out=out, count=count, coverage=coverage, claims=claims, totals=totals, band_maps=band_maps,
+                sides=sides)
 
 
 def _smooth_texels(centre, tolerance, distance, threads, band=128):
@@ -395,10 +397,10 @@ def _smooth_texels(centre, tolerance, distance, threads, band=128):
 def _centre_side_map(centre):
     """The 'nearest' side map at texel resolution from the centre pass: -1 where the texel's
     centre hit is inward (d < 0), else +1 (texels whose centre ray missed too: their rays mostly
-    miss again, and a wrong side only costs the two-ray follow-up, see _nearest_side_map)."""
-    count, d = centre["count"], centre["out"]["distance"]
-    side = np.where((count > 0) & (d < 0), F32(-1.0), F32(1.0))
-    return dict(side=side.reshape(-1), rows=count.shape[0], cols=count.shape[1])
+    miss again, and a wrong side only costs the two-ray follow-up, see _nearest_side_map). The
+    centre pass's tiles write it (`_store_sides`)."""
+    sides = centre.pop("sides")
+    return dict(side=sides.reshape(-1), rows=sides.shape[0], cols=sides.shape[1])
 
 
 def _padding_sources_of_coverage(coverage, rows, pixels):
@@ -546,10 +548,22 @@ def _project_tile(window, ctx):
             layout["tangent"].start if space == 1 else -1, low["sign"], ctx["high_normals"], space,
             ctx["distance"], ctx["hits"], h * w)
     else:
-        sums, hits_per_texel = np.zeros((0, h * w)), np.zeros(h * w, np.int64)
+        values = (3 if space else 0) + ctx["distance"] + 6 * ctx["hits"]
+        sums, hits_per_texel = np.zeros((values, h * w)), np.zeros(h * w, np.int64)
     # 4. per texel the means (background where nothing hit) into the maps
-    with_misses = _store_texels(row0, col0, sums, hits_per_texel, texels.coverage, ctx["supersample"], smooth,
-                                space, ctx["distance"], ctx["hits"], *ctx["encoding"], *ctx["store_maps"])
+    out, c = ctx["out"], 0
+    with_misses = _store_counts(row0, col0, hits_per_texel, texels.coverage, ctx["supersample"], smooth, ctx["count"])
+    if out["normal"] is not None:
+        _store_normal(row0, col0, h, w, sums[0:3], hits_per_texel, smooth, *ctx["encoding"], out["normal"])
+        c = 3
+    if out["distance"] is not None:
+        _store_mean(row0, col0, h, w, sums[c:c + 1], hits_per_texel, smooth, False, out["distance"][..., None])
+        c += 1
+    if out["hit_position"] is not None:
+        _store_mean(row0, col0, h, w, sums[c:c + 3], hits_per_texel, smooth, False, out["hit_position"])
+        _store_mean(row0, col0, h, w, sums[c + 3:c + 6], hits_per_texel, smooth, True, out["hit_normal"])
+    if ctx["sides"] is not None:
+        _store_sides(row0, col0, h, w, ctx["count"], out["distance"], ctx["sides"])
     index = (slice(row0, row0 + h), slice(col0, col0 + w))
     ctx["coverage"][index], ctx["claims"][index] = texels.coverage, texels.claims
     return dict(sample_rays=texels.samples, missed_rays=len(spans) - int(hits_per_texel.sum()),
@@ -872,57 +886,82 @@ def _shade_and_sum(span_face, span_length, texel, face, b1, b2, signed, attribut
     return sums, count
 
 
+# The per-texel stores of one h x w tile at (row0, col0) (step 6 of `project`) into the full-size
+# maps, one kernel per map: count (h*w,) the hitting samples and sums (K, h*w) their sums
+# (`_shade_and_sum`); texels where ``smooth`` (h*w,) bool are left as they are (adaptive: the
+# centre pass's values). The loops run over row views (indices from a range: no wraparound tests).
+
 @numba.njit(nogil=True, cache=True)
-def _store_texels(row0, col0, sums, count, coverage, s, smooth, space, distance, hits, scale, offset,
-                  background, normal, distance_map, hit_position, hit_normal, count_map):
-    """Per texel of the tile at (row0, col0) (step 6 of `project`), into the full-size maps:
-    the mean of the unit vectors, renormalised and encoded colour_c = offset_c + scale_c n_c
-    (`_encoding`; ``background`` where nothing hit or the vectors cancel exactly); the mean
-    distance; the mean hit point and the renormalised mean hit normal (0 where nothing hit);
-    the hit count. sums, count : `_shade_and_sum`'s; coverage (h, w) the rasteriser's; smooth
-    (h*w,) bool texels left as they are (adaptive: the centre pass's values). Maps not asked for
-    are passed empty. Returns the number of texels, smooth ones not counted, where some covered
-    sub-sample missed.
-    """
+def _store_counts(row0, col0, count, coverage, s, smooth, count_map):
+    """The hit counts. Returns the number of texels, smooth ones not counted, where some covered
+    sub-sample missed (coverage (h, w), the rasteriser's)."""
     h, w = coverage.shape
     with_misses = 0
     for i in range(h):
+        out, cover = count_map[row0 + i, col0:col0 + w], coverage[i]
+        k, keep = count[i * w:(i + 1) * w], smooth[i * w:(i + 1) * w]
         for j in range(w):
-            t = i * w + j
-            if smooth[t]:
-                continue
-            y, x, k = row0 + i, col0 + j, count[t]
-            count_map[y, x] = k
-            if k < int(coverage[i, j] * (s * s) + 0.5):
-                with_misses += 1
-            c = 0
-            if space:
-                length = 0.0
-                if k:
-                    length = np.sqrt(sums[0, t] * sums[0, t] + sums[1, t] * sums[1, t] + sums[2, t] * sums[2, t])
-                if length > 0:
-                    inv = 1.0 / length
-                    for e in range(3):
-                        normal[y, x, e] = sums[e, t] * inv * scale[e] + offset[e]
-                else:
-                    for e in range(3):
-                        normal[y, x, e] = background[e]
-                c = 3
-            if distance:
-                distance_map[y, x] = sums[c, t] / k if k else 0.0
-                c += 1
-            if hits:
-                if k:
-                    n0, n1, n2 = sums[c + 3, t], sums[c + 4, t], sums[c + 5, t]
-                    inv = 1.0 / max(np.sqrt(n0 * n0 + n1 * n1 + n2 * n2), 1e-300)
-                    for e in range(3):
-                        hit_position[y, x, e] = sums[c + e, t] / k
-                        hit_normal[y, x, e] = sums[c + 3 + e, t] * inv
-                else:
-                    for e in range(3):
-                        hit_position[y, x, e] = 0.0
-                        hit_normal[y, x, e] = 0.0
+            if not keep[j]:
+                out[j] = k[j]
+                if k[j] < int(cover[j] * (s * s) + 0.5):
+                    with_misses += 1
     return with_misses
+
+
+@numba.njit(nogil=True, cache=True)
+def _store_normal(row0, col0, h, w, sums, count, smooth, scale, offset, background, image):
+    """The mean of the unit vectors, renormalised, encoded colour_c = offset_c + scale_c n_c
+    (`_encoding`); ``background`` where nothing hit or the vectors cancel exactly."""
+    for i in range(h):
+        out, k, keep = image[row0 + i, col0:col0 + w], count[i * w:(i + 1) * w], smooth[i * w:(i + 1) * w]
+        x, y, z = sums[0, i * w:(i + 1) * w], sums[1, i * w:(i + 1) * w], sums[2, i * w:(i + 1) * w]
+        for j in range(w):
+            if keep[j]:
+                continue
+            length = np.sqrt(x[j] * x[j] + y[j] * y[j] + z[j] * z[j]) if k[j] else 0.0
+            if length > 0:
+                inv = 1.0 / length
+                out[j, 0] = x[j] * inv * scale[0] + offset[0]
+                out[j, 1] = y[j] * inv * scale[1] + offset[1]
+                out[j, 2] = z[j] * inv * scale[2] + offset[2]
+            else:
+                out[j, 0], out[j, 1], out[j, 2] = background[0], background[1], background[2]
+
+
+@numba.njit(nogil=True, cache=True)
+def _store_mean(row0, col0, h, w, sums, count, smooth, unit, image):
+    """The mean of C values (sums (C, h*w), image (H, W, C)), or with ``unit`` their sum
+    renormalised; 0 where nothing hit."""
+    channels = image.shape[2]
+    for i in range(h):
+        out, k, keep = image[row0 + i, col0:col0 + w], count[i * w:(i + 1) * w], smooth[i * w:(i + 1) * w]
+        for j in range(w):
+            if keep[j]:
+                continue
+            t = i * w + j
+            if k[j] == 0:
+                for c in range(channels):
+                    out[j, c] = 0.0
+            elif unit:
+                length = 0.0
+                for c in range(channels):
+                    length += sums[c, t] * sums[c, t]
+                inv = 1.0 / max(np.sqrt(length), 1e-300)
+                for c in range(channels):
+                    out[j, c] = sums[c, t] * inv
+            else:
+                for c in range(channels):
+                    out[j, c] = sums[c, t] / k[j]
+
+
+@numba.njit(nogil=True, cache=True)
+def _store_sides(row0, col0, h, w, count_map, distance_map, sides):
+    """The centre pass's 'nearest' side map (see _centre_side_map): -1 where the texel's centre
+    hit is inward (d < 0), else +1."""
+    for i in range(h):
+        k, d, out = count_map[row0 + i, col0:col0 + w], distance_map[row0 + i, col0:col0 + w], sides[row0 + i, col0:col0 + w]
+        for j in range(w):
+            out[j] = -1.0 if k[j] > 0 and d[j] < 0 else 1.0
 
 
 @numba.njit(nogil=True, cache=True)
