@@ -423,6 +423,13 @@ def _expand_spans(row, lo, hi, face, gy0, s, h, w, skip):
     return False, span_face[:q], span_row[:q], length[:q], column[:n], texel[:n], count
 
 
+@numba.njit(nogil=True, cache=True)
+def _mark_spans(row, first, last, out):
+    """out[row[p], first[p]:last[p] + 1] = True for every p."""
+    for p in range(row.shape[0]):
+        out[row[p], first[p]:last[p] + 1] = True
+
+
 def tile_grid(height, width, tile):
     """Tiles of a H x W map in row-major order: list of (row0, col0, h, w)."""
     return [(r, c, min(tile, height - r), min(tile, width - c))
@@ -430,17 +437,16 @@ def tile_grid(height, width, tile):
 
 
 def run_tiles(work, tiles, context, store, *, threads, progress=None, name="tiles"):
-    """Run ``work(tile, context)`` for every tile and hand each result to ``store(result, pool)``
-    in tile order (so outputs never depend on the thread count).
+    """Run ``work(tile, context)`` for every tile and hand each result to ``store(result)`` in
+    tile order (so outputs never depend on the thread count).
 
-    threads : 1 runs in this thread (``pool`` is None); more runs a pool with a bounded look-ahead
-    of 2 * threads tiles, so memory stays at a few tiles whatever the map size; ``store`` may submit
-    follow-up work to ``pool`` (it is shut down, and that work finished, before this returns).
+    threads : 1 runs in this thread; more runs a pool with a bounded look-ahead of 2 * threads
+    tiles, so memory stays at a few tiles whatever the map size.
     progress : optional callable(done_tiles, total_tiles), called from this thread.
     """
     if threads == 1:
         for k, t in enumerate(tiles):
-            store(work(t, context), None)
+            store(work(t, context))
             if progress:
                 progress(k + 1, len(tiles))
         return
@@ -449,11 +455,11 @@ def run_tiles(work, tiles, context, store, *, threads, progress=None, name="tile
         for k, t in enumerate(tiles):
             pending.append(pool.submit(work, t, context))
             if len(pending) > 2 * threads:
-                store(pending.pop(0).result(), pool)
+                store(pending.pop(0).result())
                 if progress:
                     progress(k + 1 - len(pending), len(tiles))
         for f in pending:
-            store(f.result(), pool)
+            store(f.result())
         if progress:
             progress(len(tiles), len(tiles))
 
@@ -487,6 +493,18 @@ class UVRasterizer:
         skip : optional (h*w,) bool, texels whose samples the tile's spans leave out (their coverage
         and claims are still counted): the kept samples are those of the full tile, in its order."""
         return _rasterize_tile(row0, col0, h, w, self.supersample, self._table, skip)
+
+    def covered(self, rows=256):
+        """(H, W) bool: the texels some sub-sample of which a face covers (the tiles' coverage > 0),
+        from the spans alone (no samples), ``rows`` texel rows at a time."""
+        s, t = self.supersample, self._table
+        covered = np.zeros((self.height, self.width), bool)
+        for row0 in range(0, self.height, rows):
+            h = min(rows, self.height - row0)
+            row, lo, hi, _ = _row_spans(t["box"], t["sign"], t["start"], t["delta"], t["owns"], t["unit"],
+                                        row0 * s, 0, h * s, self.width * s)
+            _mark_spans(row // s, lo // s, hi // s, covered[row0:row0 + h])
+        return covered
 
 
 def rasterize_uv(uv, faces, height, width, *, supersample=2, tile=256):
@@ -614,22 +632,6 @@ def _copy_rows(values, dst, src):
     for k in range(dst.shape[0]):
         for c in range(values.shape[1]):
             values[dst[k], c] = values[src[k], c]
-
-
-def padding_sources(covered, rows, pixels):
-    """The padding copies (`Dilation(covered).grow(pixels)`) of one band of rows only, computed on
-    the rows within `pixels` of the band: everything a band texel's ring and source depend on lies
-    within Chebyshev distance `pixels` of it, so the result is exactly the whole map's, and bands
-    can be computed as soon as their rows' coverage is known (in parallel with the bake).
-
-    covered : (H, W) bool (only rows rows.start - pixels : rows.stop + pixels are read);
-    rows : slice of the band. Returns dst, src (G,) int64 flat texel indices of the whole map.
-    """
-    h, w = covered.shape
-    lo, hi = max(0, rows.start - pixels), min(h, rows.stop + pixels)
-    dst, src = Dilation(covered[lo:hi]).grow(pixels).sources()
-    keep = (dst >= (rows.start - lo) * w) & (dst < (rows.stop - lo) * w)
-    return dst[keep] + lo * w, src[keep] + lo * w
 
 
 def dilate(image, covered, *, pixels=16, within=None):

@@ -256,19 +256,20 @@ def test_dilation_matches_brute_force():
         assert np.array_equal(dilation_source_map(chained, (h, w)), expected), (h, w)
 
 
-def test_padding_bands_give_the_whole_maps_copies():
-    from baker.texels import Dilation, padding_sources
+def test_covered_from_spans_matches_the_tiles():
+    from baker.texels import UVRasterizer
 
     rng = np.random.default_rng(3)
-    covered = rng.random((70, 45)) < 0.01
-    covered[30:40, 10:30] = True
-    dst, src = Dilation(covered).grow(5).sources()
-    whole = sorted(zip(dst.tolist(), src.tolist()))
-    for band in (1, 7, 16, 70):
-        parts = [padding_sources(covered, slice(r, min(r + band, 70)), 5) for r in range(0, 70, band)]
-        banded = sorted(zip(np.concatenate([p[0] for p in parts]).tolist(),
-                            np.concatenate([p[1] for p in parts]).tolist()))
-        assert banded == whole, band
+    uv = rng.random((60, 2))
+    faces = rng.integers(0, 60, (40, 3))  # overlapping, some degenerate
+    for s in (1, 2, 3):
+        raster = UVRasterizer(uv, faces, 37, 53, supersample=s)
+        tiles = np.zeros((37, 53), bool)
+        for r in range(0, 37, 16):
+            for c in range(0, 53, 16):
+                tile = raster.tile(r, c, min(16, 37 - r), min(16, 53 - c))
+                tiles[r:r + 16, c:c + 16] = tile.coverage > 0
+        assert tiles.any() and np.array_equal(raster.covered(rows=7), tiles), s
 
 
 def test_one_dilation_pads_several_images():

@@ -444,7 +444,7 @@ def bake_ao_map(low, high=None, *, height, width, supersample=1, samples=64, dis
                    offset=float(offset))
     tiles = tile_grid(height, width, tile)
 
-    def store(result, _pool):
+    def store(result):
         (row0, col0, h, w), tile_sums, tile_counts, tile_coverage, tile_tally = result
         window = (slice(row0, row0 + h), slice(col0, col0 + w))
         sums[window], counts[window], coverage[window] = tile_sums, tile_counts, tile_coverage

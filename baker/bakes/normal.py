@@ -67,6 +67,7 @@ or not distances and hits are asked for.
 """
 
 import os
+import threading
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
 
@@ -76,7 +77,7 @@ import numpy as np
 from baker.conventions import encode_normals
 from baker.mesh import corner_normals, face_normals
 from baker.raycast import EmbreeCaster
-from baker.texels import Dilation, UVRasterizer, copy_texels, padding_sources, run_tiles, tile_grid
+from baker.texels import Dilation, UVRasterizer, copy_texels, run_tiles, tile_grid
 
 SPACES = ("tangent", "object")
 CONVENTIONS = ("opengl", "directx")
@@ -171,16 +172,22 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
     threads = max(1, int(threads or os.cpu_count() or 1))
     adaptive = float(adaptive) if s > 1 else 0.0
 
-    # 1. tables computed once: the high's normals and BVH (shared by both passes)
+    # 1. computed once: the high's normals and BVH (shared by both passes), and the padding
+    #    copies, which depend on the UV layout only: the BVH build (one Embree thread) and the
+    #    padding run in threads of their own beside this one
+    background = threads > 1
+    padding_job = _start(background, _padding_copies, low, height, width, s, int(padding)) if padding else None
     high_positions = np.asarray(high["positions"], np.float64)
     high_faces = np.asarray(high["faces"], np.int64)
+    built = caster is None
+    if built:
+        caster = _start(background, EmbreeCaster, high_positions, high_faces, threads=threads)
     if high_normals == "face":
         high_table = _high_normal_table(None, face_normals(high_positions, high_faces))
     else:
         high_table = _high_normal_table(_high_corner_normals(high, high_positions, high_faces, sharp_angle), None)
-    built = caster is None
     if built:
-        caster = EmbreeCaster(high_positions, high_faces, threads=threads)
+        caster = caster.result()
     embree_before, rays_before = caster.embree_seconds, caster.rays_cast
     embree_cpu_before = getattr(caster, "embree_cpu_seconds", 0.0)
     shared = dict(caster=caster, rule=rule, front=float(front), back=float(back), space=space,
@@ -196,16 +203,16 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
     centre_sides = rule == "nearest" and front > 0 and back > 0
     if adaptive > 0:
         centre = _bake_pass(low, cage_positions, 1, shared, distance=distance or rule == "nearest",
-                            hits=hits or distance, pad=0, progress=_part(progress, 0), side=side_map(1),
+                            hits=hits or distance, progress=_part(progress, 0), side=side_map(1),
                             want_sides=centre_sides)
         smooth = _smooth_texels(centre, adaptive, distance, threads)
-        for key in ("coverage", "claims", "band_maps"):  # the S x S pass gives these
+        for key in ("coverage", "claims"):  # the S x S pass gives these
             del centre[key]
     if centre is not None and centre_sides:
         side = _centre_side_map(centre)
     else:
         side = side_map(s)
-    result = _bake_pass(low, cage_positions, s, shared, distance=distance, hits=hits, pad=int(padding),
+    result = _bake_pass(low, cage_positions, s, shared, distance=distance, hits=hits,
                         progress=_part(progress, 1 if centre is not None else None), side=side,
                         centre=centre, smooth=smooth)
     out, count, coverage, claims, totals = (result[k] for k in ("out", "count", "coverage", "claims", "totals"))
@@ -218,10 +225,11 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
     valid = count > 0
     fill = Dilation(valid).grow(None, within=covered)
     unfilled = int(np.count_nonzero(covered & ~fill.filled))
-    if padding and unfilled:
+    padded = None if padding_job is None else padding_job.result()  # (dst, src) of the rings
+    if padded is not None and unfilled:
         copies = [fill.grow(int(padding)).sources()]
     else:
-        copies = [fill.sources()] + result["band_maps"]
+        copies = [fill.sources()] + ([] if padded is None else [padded])
     for key in ("normal", "distance"):
         if out[key] is not None:
             for dst, src in copies:
@@ -278,14 +286,14 @@ def _part(progress, part):
     return lambda done, total: progress(100 + done * 900 // total, 1000)
 
 
-def _bake_pass(low, cage_positions, s, shared, *, distance, hits, pad, progress, side=None,
+def _bake_pass(low, cage_positions, s, shared, *, distance, hits, progress, side=None,
                centre=None, smooth=None, want_sides=False):
     """Rasterise at S x S and run the tiles; each writes its own window of the full-size maps.
 
     With ``smooth`` (H, W) bool (adaptive, see _smooth_texels), those texels cast no rays and take
     the ``centre`` pass's values. Returns dict out {normal, distance, hit_position, hit_normal}
     images (None where not asked), count (H, W) int32 hitting sub-samples, coverage, claims,
-    totals, band_maps (the padding copies of each band, computed while the tiles run)."""
+    totals, sides (the centre pass's side map with want_sides, else None)."""
     height, width, threads = shared["height"], shared["width"], shared["threads"]
     # tiles of ~SAMPLES_PER_TILE cast samples (adaptive: of the refined texels' only)
     cast = 1.0 if smooth is None else max(1.0 / (s * s), 1.0 - np.count_nonzero(smooth)
@@ -324,36 +332,12 @@ def _bake_pass(low, cage_positions, s, shared, *, distance, hits, pad, progress,
                    sides=sides, coverage=coverage, claims=claims,
                    supersample=s, centre=centre, smooth=smooth)
 
-    # padding depends on the coverage only: each band of rows (whole tile rows, >= 256 texel rows
-    # so the rows read round it add little) is padded as soon as the rows within `padding` of it
-    # are stored, in the workers between tiles
-    band_rows = tile * -(-256 // tile)
-    bands = [slice(r, min(r + band_rows, height)) for r in range(0, height, band_rows)] if pad else []
-    tiles_per_row = -(-width // tile)
-    band_maps = []
-    progress_rows = dict(next_band=0, stored=0)
-
-    def ready_bands():
-        known = min(height, progress_rows["stored"] // tiles_per_row * tile)  # rows fully stored
-        while progress_rows["next_band"] < len(bands):
-            band = bands[progress_rows["next_band"]]
-            if band.stop + pad > known and known < height:
-                return
-            progress_rows["next_band"] += 1
-            yield band
-
-    def store_and_pad(result, pool=None):
+    def store(result):
         for key in totals:
             totals[key] += result[key]
-        progress_rows["stored"] += 1
-        for band in ready_bands():
-            job = (_padding_sources_of_coverage, coverage, band, pad)
-            band_maps.append(job[0](*job[1:]) if pool is None else pool.submit(*job))
 
-    run_tiles(_project_tile, tiles, context, store_and_pad, threads=threads, progress=progress, name="bake")
-    band_maps = [m.result() if isinstance(m, Future) else m for m in band_maps]
-    return dict(out=out, count=count, coverage=coverage, claims=claims, totals=totals, band_maps=band_maps,
-                sides=sides)
+    run_tiles(_project_tile, tiles, context, store, threads=threads, progress=progress, name="bake")
+    return dict(out=out, count=count, coverage=coverage, claims=claims, totals=totals, sides=sides)
 
 
 def _smooth_texels(centre, tolerance, distance, threads, band=128):
@@ -403,12 +387,29 @@ def _centre_side_map(centre):
     return dict(side=sides.reshape(-1), rows=sides.shape[0], cols=sides.shape[1])
 
 
-def _padding_sources_of_coverage(coverage, rows, pixels):
-    """Padding copies of one band of rows from the stored coverage (see texels.padding_sources)."""
-    lo, hi = max(0, rows.start - pixels), min(len(coverage), rows.stop + pixels)
-    dst, src = padding_sources(coverage[lo:hi] > 0, slice(rows.start - lo, rows.stop - lo), pixels)
-    offset = lo * coverage.shape[1]
-    return dst + offset, src + offset
+def _padding_copies(low, height, width, supersample, pixels):
+    """The padding copies (dst, src flat texel indices) of ``pixels`` rings round the texels the
+    low-poly's UVs cover at S x S sub-samples."""
+    covered = UVRasterizer(low["uv"], low["faces"], height, width, supersample=supersample).covered()
+    return Dilation(covered).grow(pixels).sources()
+
+
+def _start(background, work, *args, **kwargs):
+    """work(*args, **kwargs) in a thread of its own when ``background`` (compiled kernels and
+    Embree release the GIL), else now. Returns a Future."""
+    future = Future()
+
+    def run():
+        try:
+            future.set_result(work(*args, **kwargs))
+        except BaseException as error:  # re-raised by future.result() in the caller
+            future.set_exception(error)
+
+    if background:
+        threading.Thread(target=run, name="baker-" + work.__name__, daemon=True).start()
+    else:
+        run()
+    return future
 
 
 def _check_options(normal, distance, hits, high_normals, rule, cage_positions, supersample, padding,
