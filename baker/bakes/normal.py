@@ -816,7 +816,7 @@ def _shade_and_sum(span_face, span_length, texel, face, b1, b2, signed, attribut
     The high-poly normal h = normalize(t0 + b1 t1 + b2 t2) (or the face's); in tangent space
     t = normalize(T - (T.n) n), b = w (n x t) and h -> (h.t, h.b, h.n), h.t and h.b formed with
     t unnormalised then scaled by 1/|t|.
-    Returns sums (K, texels) float64, the values in the order normal (3), distance (1),
+    Returns sums (K, texels) float64 (defined where count > 0), the values in the order normal (3), distance (1),
     hit position (3, P + d axis), hit normal (3, h), only those asked for; and count (texels,)
     int64, the hitting samples of each texel.
     """
@@ -873,11 +873,13 @@ def _shade_and_sum(span_face, span_length, texel, face, b1, b2, signed, attribut
             for i in range(n):
                 out[i] = position[i] + signed[i] * ray_axis[i]
         values[c + 3], values[c + 4], values[c + 5] = hx, hy, hz
-    # per texel, in sample order
-    sums = np.zeros((k, texels), np.float64)
+    # per texel, in sample order; sums are zeroed at the texels hit only (read only there)
+    sums = np.empty((k, texels), np.float64)
     count = np.zeros(texels, np.int64)
     for i in range(n):
         if face[i] >= 0:
+            if count[texel[i]] == 0:
+                sums[:, texel[i]] = 0.0
             count[texel[i]] += 1
     for e in range(k):
         value, total = values[e], sums[e]
