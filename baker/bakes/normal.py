@@ -206,8 +206,7 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
                             hits=hits or distance, progress=_part(progress, 0), side=side_map(1),
                             want_sides=centre_sides)
         smooth = _smooth_texels(centre, adaptive, distance, threads)
-        for key in ("coverage", "claims"):  # the S x S pass gives these
-            del centre[key]
+        del centre["covered"]  # the S x S pass gives it
     if centre is not None and centre_sides:
         side = _centre_side_map(centre)
     else:
@@ -215,13 +214,12 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
     result = _bake_pass(low, cage_positions, s, shared, distance=distance, hits=hits,
                         progress=_part(progress, 1 if centre is not None else None), side=side,
                         centre=centre, smooth=smooth)
-    out, count, coverage, claims, totals = (result[k] for k in ("out", "count", "coverage", "claims", "totals"))
+    out, count, covered, totals = (result[k] for k in ("out", "count", "covered", "totals"))
 
     # 3. misses: fill from neighbours inside the islands, then the padding copies (their sources
     #    are covered texels, whose values are final once filled). Only if some island had no hit
     #    at all does the padding have to start from the filled texels instead of the covered ones.
     finish_began = time.perf_counter()
-    covered = coverage > 0
     valid = count > 0
     fill = Dilation(valid).grow(None, within=covered)
     unfilled = int(np.count_nonzero(covered & ~fill.filled))
@@ -235,12 +233,11 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
             for dst, src in copies:
                 copy_texels(out[key], dst, src)
 
-    covered_texels = int(np.count_nonzero(covered))
-    missed_texels = int(np.count_nonzero(covered & ~valid))
-    overlapping = int(np.count_nonzero(claims >= 2))
+    covered_texels, missed_texels = totals["covered_texels"], totals["missed_texels"]
+    overlapping = totals["overlapping_texels"]
     if centre is not None:
         totals["tile_time_s"] += centre["totals"]["tile_time_s"]
-    refined = covered_texels if smooth is None else int(np.count_nonzero(covered & ~smooth))
+    refined = covered_texels - (0 if smooth is None else int(np.count_nonzero(smooth)))  # smooth texels are covered
     metrics = dict(
         covered_texels=covered_texels,
         overlapping_texels=overlapping,
@@ -292,8 +289,8 @@ def _bake_pass(low, cage_positions, s, shared, *, distance, hits, progress, side
 
     With ``smooth`` (H, W) bool (adaptive, see _smooth_texels), those texels cast no rays and take
     the ``centre`` pass's values. Returns dict out {normal, distance, hit_position, hit_normal}
-    images (None where not asked), count (H, W) int32 hitting sub-samples, coverage, claims,
-    totals, sides (the centre pass's side map with want_sides, else None)."""
+    images (None where not asked), count (H, W) int32 hitting sub-samples, covered (H, W) bool,
+    totals (sums of the tiles' counts), sides (the centre pass's side map with want_sides, else None)."""
     height, width, threads = shared["height"], shared["width"], shared["threads"]
     # tiles of ~SAMPLES_PER_TILE cast samples (adaptive: of the refined texels' only)
     cast = 1.0 if smooth is None else max(1.0 / (s * s), 1.0 - np.count_nonzero(smooth)
@@ -318,9 +315,9 @@ def _bake_pass(low, cage_positions, s, shared, *, distance, hits, progress, side
         hit_position=image("hit_position", 3) if hits else None,
         hit_normal=image("hit_normal", 3) if hits else None)
     count = centre["count"] if centre is not None else np.zeros((height, width), np.int32)
-    coverage = np.zeros((height, width), np.float32)
-    claims = np.zeros((height, width), np.int16)
-    totals = dict(sample_rays=0, missed_rays=0, texels_with_misses=0, tile_time_s=0.0)
+    covered = np.empty((height, width), bool)
+    totals = dict(sample_rays=0, missed_rays=0, texels_with_misses=0, covered_texels=0, overlapping_texels=0,
+                  missed_texels=0, tile_time_s=0.0)
     tiles = tile_grid(height, width, tile)
     encoding = (_encoding(shared["convention"], shared["space"]) if shared["space"]
                 else (np.zeros(3), np.zeros(3), np.zeros(3, F32)))
@@ -329,7 +326,7 @@ def _bake_pass(low, cage_positions, s, shared, *, distance, hits, progress, side
     sides = np.empty((height, width), F32) if want_sides else None
     context = dict(shared, raster=raster, low=low_table, distance=bool(distance), hits=bool(hits), encoding=encoding,
                    space_code={"tangent": 1, "object": 2}.get(shared["space"], 0), out=out, count=count,
-                   sides=sides, coverage=coverage, claims=claims,
+                   sides=sides, covered=covered,
                    supersample=s, centre=centre, smooth=smooth)
 
     def store(result):
@@ -337,7 +334,7 @@ def _bake_pass(low, cage_positions, s, shared, *, distance, hits, progress, side
             totals[key] += result[key]
 
     run_tiles(_project_tile, tiles, context, store, threads=threads, progress=progress, name="bake")
-    return dict(out=out, count=count, coverage=coverage, claims=claims, totals=totals, sides=sides)
+    return dict(out=out, count=count, covered=covered, totals=totals, sides=sides)
 
 
 def _smooth_texels(centre, tolerance, distance, threads, band=128):
@@ -553,7 +550,8 @@ def _project_tile(window, ctx):
         sums, hits_per_texel = np.zeros((values, h * w)), np.zeros(h * w, np.int64)
     # 4. per texel the means (background where nothing hit) into the maps
     out, c = ctx["out"], 0
-    with_misses = _store_counts(row0, col0, hits_per_texel, texels.coverage, ctx["supersample"], smooth, ctx["count"])
+    with_misses, missed = _store_counts(row0, col0, hits_per_texel, texels.coverage, ctx["supersample"], smooth,
+                                        ctx["count"], ctx["covered"])
     if out["normal"] is not None:
         _store_normal(row0, col0, h, w, sums[0:3], hits_per_texel, smooth, *ctx["encoding"], out["normal"])
         c = 3
@@ -565,10 +563,10 @@ def _project_tile(window, ctx):
         _store_mean(row0, col0, h, w, sums[c + 3:c + 6], hits_per_texel, smooth, True, out["hit_normal"])
     if ctx["sides"] is not None:
         _store_sides(row0, col0, h, w, ctx["count"], out["distance"], ctx["sides"])
-    index = (slice(row0, row0 + h), slice(col0, col0 + w))
-    ctx["coverage"][index], ctx["claims"][index] = texels.coverage, texels.claims
     return dict(sample_rays=texels.samples, missed_rays=len(spans) - int(hits_per_texel.sum()),
-                texels_with_misses=with_misses, tile_time_s=time.perf_counter() - began)
+                texels_with_misses=with_misses, covered_texels=int(np.count_nonzero(texels.coverage)),
+                overlapping_texels=int(np.count_nonzero(texels.claims >= 2)), missed_texels=missed,
+                tile_time_s=time.perf_counter() - began)
 
 
 def _encoding(convention, space):
@@ -895,20 +893,24 @@ def _shade_and_sum(span_face, span_length, texel, face, b1, b2, signed, attribut
 # centre pass's values). The loops run over row views (indices from a range: no wraparound tests).
 
 @numba.njit(nogil=True, cache=True)
-def _store_counts(row0, col0, count, coverage, s, smooth, count_map):
-    """The hit counts. Returns the number of texels, smooth ones not counted, where some covered
-    sub-sample missed (coverage (h, w), the rasteriser's)."""
+def _store_counts(row0, col0, count, coverage, s, smooth, count_map, covered_map):
+    """The hit counts, and the covered mask (coverage (h, w), the rasteriser's). Returns the
+    numbers of texels, smooth ones not counted (they hit), where some covered sub-sample missed
+    and of covered texels where all did."""
     h, w = coverage.shape
-    with_misses = 0
+    with_misses = missed = 0
     for i in range(h):
-        out, cover = count_map[row0 + i, col0:col0 + w], coverage[i]
+        out, cover, covered = count_map[row0 + i, col0:col0 + w], coverage[i], covered_map[row0 + i, col0:col0 + w]
         k, keep = count[i * w:(i + 1) * w], smooth[i * w:(i + 1) * w]
         for j in range(w):
+            covered[j] = cover[j] > 0
             if not keep[j]:
                 out[j] = k[j]
                 if k[j] < int(cover[j] * (s * s) + 0.5):
                     with_misses += 1
-    return with_misses
+                    if k[j] == 0 and cover[j] > 0:
+                        missed += 1
+    return with_misses, missed
 
 
 @numba.njit(nogil=True, cache=True)
