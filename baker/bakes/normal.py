@@ -172,22 +172,19 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
     threads = max(1, int(threads or os.cpu_count() or 1))
     adaptive = float(adaptive) if s > 1 else 0.0
 
-    # 1. computed once: the high's normals and BVH (shared by both passes), and the padding
-    #    copies, which depend on the UV layout only: the BVH build (one Embree thread) and the
-    #    padding run in threads of their own beside this one
-    background = threads > 1
-    padding_job = _start(background, _padding_copies, low, height, width, s, int(padding)) if padding else None
+    # 1. computed once: the high's normals and BVH (shared by both passes), and beside them in a
+    #    thread of its own the padding copies, which depend on the UV layout only (compiled
+    #    kernels: they run while embreex holds the GIL to copy the mesh into Embree)
+    padding_job = _start(threads > 1, _padding_copies, low, height, width, s, int(padding)) if padding else None
     high_positions = np.asarray(high["positions"], np.float64)
     high_faces = np.asarray(high["faces"], np.int64)
-    built = caster is None
-    if built:
-        caster = _start(background, EmbreeCaster, high_positions, high_faces, threads=threads)
     if high_normals == "face":
         high_table = _high_normal_table(None, face_normals(high_positions, high_faces))
     else:
         high_table = _high_normal_table(_high_corner_normals(high, high_positions, high_faces, sharp_angle), None)
+    built = caster is None
     if built:
-        caster = caster.result()
+        caster = EmbreeCaster(high_positions, high_faces, threads=threads)
     embree_before, rays_before = caster.embree_seconds, caster.rays_cast
     embree_cpu_before = getattr(caster, "embree_cpu_seconds", 0.0)
     shared = dict(caster=caster, rule=rule, front=float(front), back=float(back), space=space,
@@ -876,9 +873,11 @@ def _shade_and_sum(span_face, span_length, texel, face, b1, b2, signed, attribut
     count = np.zeros(texels, np.int64)
     for i in range(n):
         if face[i] >= 0:
-            if count[texel[i]] == 0:
-                sums[:, texel[i]] = 0.0
-            count[texel[i]] += 1
+            x = texel[i]
+            if count[x] == 0:
+                for e in range(k):
+                    sums[e, x] = 0.0
+            count[x] += 1
     for e in range(k):
         value, total = values[e], sums[e]
         for i in range(n):
