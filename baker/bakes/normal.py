@@ -219,16 +219,19 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
     finish_began = time.perf_counter()
     valid = count > 0
     fill = Dilation(valid).grow(None, within=covered)
-    unfilled = int(np.count_nonzero(covered & ~fill.filled))
+    filled = fill.sources()  # the missed texels (covered, no hit) reached from a hit
+    unfilled = totals["missed_texels"] - len(filled[0])
     padded = None if padding_job is None else padding_job.result()  # (dst, src) of the rings
     if padded is not None and unfilled:
-        copies = [fill.grow(int(padding)).sources()]
-    else:
-        copies = [fill.sources()] + ([] if padded is None else [padded])
+        filled, padded = fill.grow(int(padding)).sources(), None
     for key in ("normal", "distance"):
         if out[key] is not None:
-            for dst, src in copies:
-                copy_texels(out[key], dst, src)
+            copy_texels(out[key], *filled)
+            if padded is not None:  # in two halves, in parallel (disjoint texels, sources not among them)
+                half = len(padded[0]) // 2
+                job = _start(threads > 1, copy_texels, out[key], padded[0][:half], padded[1][:half])
+                copy_texels(out[key], padded[0][half:], padded[1][half:])
+                job.result()
 
     covered_texels, missed_texels = totals["covered_texels"], totals["missed_texels"]
     overlapping = totals["overlapping_texels"]
