@@ -281,14 +281,14 @@ def test_nearest_from_one_side_matches_the_two_ray_rule():
     position = np.stack([rng.uniform(0.05, 0.95, n), rng.uniform(0.05, 0.95, n), rng.uniform(-0.03, 0.03, n)]).astype(np.float32)
     normal = (np.array([[0.0], [0.0], [1.0]]) + 0.3 * rng.normal(size=(3, n))).astype(np.float32)
     normal /= np.linalg.norm(normal, axis=0)
+    attributes = np.concatenate([position, normal])
     for front, back in ((0.06, 0.06), (0.02, 0.08), (0.1, 0.01), (0.0, 0.05), (0.05, 0.0)):
-        expected = _nearest_two_rays(position, normal, caster, front, back)
+        expected = _nearest_two_rays(attributes, np.arange(n), caster, front, back)
         for side in (np.ones(n, np.float32), -np.ones(n, np.float32), np.where(rng.random(n) < 0.5, 1, -1).astype(np.float32)):
             # the one-ray cast as baker.bakes.normal._low_samples builds it: P + start n, side n
             start = np.where(side > 0, -back, front).astype(np.float32)
             origin = np.ascontiguousarray((position + start * normal).T)
             direction = np.ascontiguousarray((side * normal).T)
-            attributes = np.concatenate([position, normal])
             got = _cast(attributes, dict(position=slice(0, 3), normal=slice(3, 6)), origin, direction, side,
                         dict(caster=caster, front=front, back=back, rule="nearest"))
             hit = got[0] >= 0

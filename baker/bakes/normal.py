@@ -623,39 +623,61 @@ def _cast(attributes, layout, origin, direction, side, ctx):
     # samples of its cell usually find their nearest hit; two more only where it met the other side
     signed, other = _signed_on_side(face, t, side, F32(front), F32(back))
     if len(other):
-        _, face[other], b1[other], b2[other], signed[other] = _nearest_two_rays(
-            position[:, other], normal[:, other], caster, front, back)
+        _, face[other], b1[other], b2[other], signed[other] = _nearest_two_rays(attributes, other, caster, front, back)
     return face, b1, b2, signed, normal
 
 
-def _nearest_two_rays(position, normal, caster, front, back):
+def _nearest_two_rays(attributes, index, caster, front, back):
     """The 'nearest' rule by two casts from P: inward (-n) up to back, outward (+n) up to front,
-    capped at the inward hit; the smaller distance wins, inward on a tie. position, normal :
-    (3, N) float32. Returns hit (N,) bool, face (N,) int32, b1, b2, signed distance (N,) float32."""
-    n = position.shape[1]
-    origin = _rays((1.0, position))
-    direction = _rays((-1.0, normal))
+    capped at the inward hit; the smaller distance wins, inward on a tie. attributes (C, N)
+    float32 with position rows 0:3 and unit normal rows 3:6; index (M,) the samples to cast.
+    Returns hit (M,) bool, face (M,) int32, b1, b2, signed distance (M,) float32."""
+    origin, direction, t_in = _inward_rays(attributes, index, F32(back))
+    m = len(index)
     if back > 0:
-        face, t_in, b1, b2 = caster.intersect_raw(origin, direction, np.full(n, back, F32))
-        hit = face >= 0
+        face, t_in, b1, b2 = caster.intersect_raw(origin, direction, t_in)
     else:
-        face, t_in = np.full(n, -1, np.int32), np.full(n, np.inf, F32)
-        b1, b2, hit = np.zeros(n, F32), np.zeros(n, F32), np.zeros(n, bool)
+        face, t_in, b1, b2 = np.full(m, -1, np.int32), np.full(m, np.inf, F32), np.zeros(m, F32), np.zeros(m, F32)
     if front > 0:
         # an outward hit only wins when closer than the inward one: cap the ray there
-        cap = np.full(n, front, F32)
-        np.minimum(cap, t_in, out=cap, where=hit)
-        np.negative(direction, out=direction)
+        cap = _outward_rays(direction, face, t_in, F32(front))
         face_out, t_out, b1_out, b2_out = caster.intersect_raw(origin, direction, cap)
-        hit_out = face_out >= 0
-        outward = hit_out & ~(hit & (t_in <= t_out))
-        np.negative(t_in, out=t_in)
-        for inward_field, outward_field in ((face, face_out), (b1, b1_out), (b2, b2_out), (t_in, t_out)):
-            np.copyto(inward_field, outward_field, where=outward)
-        hit |= hit_out
-    else:
-        np.negative(t_in, out=t_in)
-    return hit, face, b1, b2, t_in
+        _closer_outward(face, t_in, b1, b2, face_out, t_out, b1_out, b2_out)
+    np.negative(t_in, out=t_in)
+    return face >= 0, face, b1, b2, t_in
+
+
+@numba.njit(nogil=True, cache=True)
+def _inward_rays(attributes, index, back):
+    """`_nearest_two_rays`' inward rays of the samples ``index``: origin P, direction -n (M, 3),
+    tfar back (M,)."""
+    m = index.shape[0]
+    origin, direction = np.empty((m, 3), np.float32), np.empty((m, 3), np.float32)
+    for k in range(m):
+        i = index[k]
+        for c in range(3):
+            origin[k, c], direction[k, c] = attributes[c, i], -attributes[3 + c, i]
+    return origin, direction, np.full(m, back, np.float32)
+
+
+@numba.njit(nogil=True, cache=True)
+def _outward_rays(direction, face, t_in, front):
+    """Turns the inward directions outward (in place); returns tfar: front, or the inward hit's
+    distance where that is closer."""
+    cap = np.empty(face.shape[0], np.float32)
+    for k in range(face.shape[0]):
+        direction[k, 0], direction[k, 1], direction[k, 2] = -direction[k, 0], -direction[k, 1], -direction[k, 2]
+        cap[k] = min(front, t_in[k]) if face[k] >= 0 else front
+    return cap
+
+
+@numba.njit(nogil=True, cache=True)
+def _closer_outward(face, t, b1, b2, face_out, t_out, b1_out, b2_out):
+    """Where the outward ray hit and the inward one did not hit at least as close, the outward
+    hit replaces it (in place; t becomes the outward distance, negated later with the rest)."""
+    for k in range(face.shape[0]):
+        if face_out[k] >= 0 and not (face[k] >= 0 and t[k] <= t_out[k]):
+            face[k], t[k], b1[k], b2[k] = face_out[k], -t_out[k], b1_out[k], b2_out[k]
 
 
 SIDE_CELL = 8  # samples per edge of a cell of the 'nearest' side map (see _nearest_side_map)
@@ -690,7 +712,8 @@ def _nearest_side_map(low, caster, front, back, height, width, supersample, thre
         base = (table["k0"][:, spans.face] + (spans.row + 0.5) * table["ky"][:, spans.face]).astype(F32)
         values = np.repeat(base, spans.length, axis=1)
         values += px * np.repeat(table["kx"][:, spans.face], spans.length, axis=1)
-        hit, _, _, _, signed = _nearest_two_rays(values[0:3], _normalize(values[3:6]), caster, front, back)
+        _normalize(values[3:6])
+        hit, _, _, _, signed = _nearest_two_rays(values, np.arange(values.shape[1]), caster, front, back)
         index = (np.repeat(spans.row, spans.length)) * cols + col0 + spans.column
         return index[hit], np.where(signed[hit] >= 0, F32(1.0), F32(-1.0))
 
