@@ -506,13 +506,6 @@ def _high_normal_table(corners, face_normals):
     return np.ascontiguousarray(rows, dtype=F32)
 
 
-def _normalize(v):
-    """Normalise (3, N) float32 columns in place; zero vectors stay zero. Returns v."""
-    length = np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-    v *= F32(1.0) / np.maximum(length, F32(1e-30))
-    return v
-
-
 def _project_tile(window, ctx):
     """One tile: rasterise, cast, shade, sum per texel, and write the tile's window of the
     full-size maps here in the worker (tiles never overlap). Returns the tile's counts and time.
@@ -702,17 +695,15 @@ def _nearest_side_map(low, caster, front, back, height, width, supersample, thre
     raster = UVRasterizer(low["uv"], low["faces"], rows, cols, supersample=1)
     table = _low_face_table(low, None, raster.bary_maps, need_frame=False)
     side = np.zeros(rows * cols, F32)
+    no_cells = np.zeros(1, F32)  # (no rays: the side map is not read)
 
     def cells(window):
         row0, col0, h, w = window
         spans = raster.tile(row0, col0, h, w).spans()
         if len(spans) == 0:
             return None
-        px = spans.column.astype(F32) + F32(col0 + 0.5)
-        base = (table["k0"][:, spans.face] + (spans.row + 0.5) * table["ky"][:, spans.face]).astype(F32)
-        values = np.repeat(base, spans.length, axis=1)
-        values += px * np.repeat(table["kx"][:, spans.face], spans.length, axis=1)
-        _normalize(values[3:6])
+        values = _low_samples(table["k0"], table["kx"], table["ky"], spans.face, spans.row, spans.length, spans.column,
+                              col0, 1, no_cells, 1, 1, rows, cols, F32(front), F32(back), False)[0]
         hit, _, _, _, signed = _nearest_two_rays(values, np.arange(values.shape[1]), caster, front, back)
         index = (np.repeat(spans.row, spans.length)) * cols + col0 + spans.column
         return index[hit], np.where(signed[hit] >= 0, F32(1.0), F32(-1.0))
