@@ -300,7 +300,7 @@ def _bake_pass(low, cage_positions, s, shared, *, distance, hits, progress, side
     low_table = _low_face_table(low, cage_positions, raster.bary_maps, need_frame=shared["space"] == "tangent")
     # the one-ray cast's side map as the kernel reads it: cells, rows, cols ('first': one cell, -1)
     side = side or dict(constant=F32(-1.0))
-    low_table["side"] = ((np.array([side["constant"]], F32), 1, 1) if "constant" in side
+    low_table["side"] = ((np.array([side["constant"]], np.int8), 1, 1) if "constant" in side
                          else (side["side"], side["rows"], side["cols"]))
     def image(key, channels):
         # adaptive: the S x S pass writes into the centre pass's own images, leaving the smooth
@@ -323,7 +323,7 @@ def _bake_pass(low, cage_positions, s, shared, *, distance, hits, progress, side
                 else (np.zeros(3), np.zeros(3), np.zeros(3, F32)))
     # the workers write their own windows of these (tiles never overlap); the centre pass of
     # 'nearest' also writes the side map the S x S pass casts from (see _centre_side_map)
-    sides = np.empty((height, width), F32) if want_sides else None
+    sides = np.empty((height, width), np.int8) if want_sides else None
     context = dict(shared, raster=raster, low=low_table, distance=bool(distance), hits=bool(hits), encoding=encoding,
                    space_code={"tangent": 1, "object": 2}.get(shared["space"], 0), out=out, count=count,
                    sides=sides, covered=covered,
@@ -685,7 +685,7 @@ def _nearest_side_map(low, caster, front, back, height, width, supersample, thre
     from its cell's side and the two-ray rule only where that ray met the other side. On the
     bunny (2048², 4 samples) the samples whose nearest hit is not on their cell's side are 4%
     (8-sample cells) against 26% for one side a low-poly face; the map costs 2 rays a cell,
-    1/32 of a ray a sample. Returns dict side (Hc * Wc,) float32, rows Hc, cols Wc, or a
+    1/32 of a ray a sample. Returns dict side (Hc * Wc,) int8, rows Hc, cols Wc, or a
     constant side when front or back is 0 (then only one side can hold hits).
     """
     if back == 0 or front == 0:
@@ -695,7 +695,7 @@ def _nearest_side_map(low, caster, front, back, height, width, supersample, thre
     raster = UVRasterizer(low["uv"], low["faces"], rows, cols, supersample=1)
     table = _low_face_table(low, None, raster.bary_maps, need_frame=False)
     side = np.zeros(rows * cols, F32)
-    no_cells = np.zeros(1, F32)  # (no rays: the side map is not read)
+    no_cells = np.zeros(1, np.int8)  # (no rays: the side map is not read)
 
     def cells(window):
         row0, col0, h, w = window
@@ -721,8 +721,7 @@ def _nearest_side_map(low, caster, front, back, height, width, supersample, thre
     # cells without a hit take a neighbour's side (2 rings reach every cell a covered sample can
     # fall in; farther cells hold no samples); any left over say +1
     side = Dilation(known.reshape(rows, cols)).grow(2).apply(side.reshape(rows, cols)).reshape(-1)
-    side[side == 0] = 1.0
-    return dict(side=side, rows=rows, cols=cols)
+    return dict(side=np.where(side < 0, -1, 1).astype(np.int8), rows=rows, cols=cols)
 
 
 # PER-SAMPLE KERNELS. Compiled loops (numba, nogil: the tile workers run them in parallel) over one
@@ -738,7 +737,7 @@ def _low_samples(k0, kx, ky, face, row, length, column, col0, s, cells, cell_row
 
     k0, kx, ky : (C, F) affine attribute tables (`_low_face_table`: position rows 0:3, normal
     3:6); face, row, length : (P,) the spans, column (N,) each sample's tile-local sample column
-    (baker.texels.SampleSpans); cells (Hc * Wc,) float32 +-1 the side map
+    (baker.texels.SampleSpans); cells (Hc * Wc,) int8 +-1 the side map
     of Hc = cell_rows x Wc = cell_cols cells over the sample grid of sample_rows x sample_cols
     (one cell -1 for 'first'); front, back : float32; rays : whether to build the rays.
     Returns attributes (C, N) float32, a = k0 + py ky (rounded to float32) + px kx with
@@ -784,7 +783,7 @@ def _low_samples(k0, kx, ky, face, row, length, column, col0, s, cells, cell_row
             end = start + length[p]
             line, columns, sides = cells[row[p] * cell_rows // sample_rows * cell_cols:], column[start:end], side[start:end]
             for i in range(end - start):
-                sides[i] = line[cell_of[columns[i]]]
+                sides[i] = np.float32(line[cell_of[columns[i]]])
             start = end
         x, y, z = attributes[0], attributes[1], attributes[2]
         for i in range(n):
@@ -982,7 +981,7 @@ def _store_sides(row0, col0, h, w, count_map, distance_map, sides):
     for i in range(h):
         k, d, out = count_map[row0 + i, col0:col0 + w], distance_map[row0 + i, col0:col0 + w], sides[row0 + i, col0:col0 + w]
         for j in range(w):
-            out[j] = -1.0 if k[j] > 0 and d[j] < 0 else 1.0
+            out[j] = -1 if k[j] > 0 and d[j] < 0 else 1
 
 
 @numba.njit(nogil=True, cache=True)
