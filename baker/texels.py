@@ -60,23 +60,27 @@ class SampleSpans:
 class TexelTile:
     """The rasterised samples of one tile of the map: rows row0:row0+h, columns col0:col0+w.
 
-    coverage  : (h, w) float32, fraction of the texel's sub-samples that some face covers.
+    count     : (h, w) int64, the texel's sub-samples that some face covers.
+    coverage  : (h, w) float32, that as a fraction of the S*S sub-samples (computed on first use).
     samples   : int, the covered sub-samples of the tile (all texels, skipped ones included).
-    claims    : (h, w) int16, most faces claiming any one sub-sample (>= 2: overlapping UVs).
+    overlapping : bool, whether faces overlap in this tile.
+    claims    : (h, w) int16, most faces claiming any one sub-sample (>= 2: overlapping UVs;
+                computed on first use where they do not).
     face      : (h, w, S*S) int32, low-poly face of each sub-sample, -1 where uncovered (computed on
                 first use, like bary: the bakes only need `spans`).
     bary      : (h, w, S*S, 2) float64, barycentrics (b1, b2) of each sub-sample in its face, 0 where
                 uncovered (computed on first use).
     """
 
-    def __init__(self, row0, col0, supersample, shape, coverage, claims, bary_maps, spans, samples):
+    def __init__(self, row0, col0, supersample, shape, count, claims, bary_maps, spans, samples):
         self.row0 = row0
         self.samples = samples
         self.col0 = col0
         self.supersample = supersample
         self._shape = shape
-        self.coverage = coverage
-        self.claims = claims
+        self.count = count
+        self.overlapping = claims is not None
+        self._claims = claims
         self._bary_maps = bary_maps
         self._spans = spans
         self._index = None  # (N,) int64 into face.ravel(): texel * S*S + sub-sample, on first use
@@ -92,7 +96,17 @@ class TexelTile:
     @property
     def covered(self):
         """(h, w) bool: at least one sub-sample of the texel is covered."""
-        return self.coverage > 0
+        return self.count > 0
+
+    @property
+    def coverage(self):
+        return self.count.astype(np.float32) / (self.supersample ** 2)
+
+    @property
+    def claims(self):
+        if self._claims is None:
+            self._claims = (self.count > 0).astype(np.int16)
+        return self._claims
 
     def spans(self):
         """The covered samples as SampleSpans (the bakes' fast path)."""
@@ -266,9 +280,7 @@ def _rasterize_tile(row0, col0, h, w, s, table, skip=None):
         row, lo, hi, face, row0 * s, s, h, w, keep_all)
     if overlap:
         return _rasterize_overlapping(row0, col0, h, w, s, table, skip, row, lo, hi, face)
-    count = count.reshape(h, w)
-    return TexelTile(row0=row0, col0=col0, supersample=s, shape=(h, w),
-                     coverage=count.astype(np.float32) / (s * s), claims=(count > 0).astype(np.int16),
+    return TexelTile(row0=row0, col0=col0, supersample=s, shape=(h, w), count=count.reshape(h, w), claims=None,
                      bary_maps=table["bary"], spans=SampleSpans(span_face, span_row, length, column, texel),
                      samples=int(count.sum()))
 
@@ -294,8 +306,7 @@ def _rasterize_overlapping(row0, col0, h, w, s, table, skip, row, lo, hi, face):
     keep = slice(None) if skip is None else ~skip[texel]
     spans = SampleSpans(face=face[keep], row=(row + row0 * s)[keep], length=length[keep], column=column[keep],
                         texel=texel[keep])
-    return TexelTile(row0=row0, col0=col0, supersample=s, shape=(h, w),
-                     coverage=count.astype(np.float32) / (s * s),
+    return TexelTile(row0=row0, col0=col0, supersample=s, shape=(h, w), count=count,
                      claims=claims.reshape(h, s, w, s).max(axis=(1, 3)).astype(np.int16),
                      bary_maps=table["bary"], spans=spans, samples=int(count.sum()))
 

@@ -543,8 +543,8 @@ def _project_tile(window, ctx):
         sums, hits_per_texel = np.zeros((values, h * w)), np.zeros(h * w, np.int64)
     # 4. per texel the means (background where nothing hit) into the maps
     out, c = ctx["out"], 0
-    with_misses, missed = _store_counts(row0, col0, hits_per_texel, texels.coverage, ctx["supersample"], smooth,
-                                        ctx["count"], ctx["covered"])
+    with_misses, missed, covered = _store_counts(row0, col0, hits_per_texel, texels.count, smooth, ctx["count"],
+                                                 ctx["covered"])
     if out["normal"] is not None:
         _store_normal(row0, col0, h, w, sums[0:3], hits_per_texel, smooth, *ctx["encoding"], out["normal"])
         c = 3
@@ -557,8 +557,8 @@ def _project_tile(window, ctx):
     if ctx["sides"] is not None:
         _store_sides(row0, col0, h, w, ctx["count"], out["distance"], ctx["sides"])
     return dict(sample_rays=texels.samples, missed_rays=len(spans) - int(hits_per_texel.sum()),
-                texels_with_misses=with_misses, covered_texels=int(np.count_nonzero(texels.coverage)),
-                overlapping_texels=int(np.count_nonzero(texels.claims >= 2)), missed_texels=missed,
+                texels_with_misses=with_misses, covered_texels=covered, missed_texels=missed,
+                overlapping_texels=int(np.count_nonzero(texels.claims >= 2)) if texels.overlapping else 0,
                 tile_time_s=time.perf_counter() - began)
 
 
@@ -908,24 +908,25 @@ def _shade_and_sum(span_face, span_length, texel, face, b1, b2, signed, attribut
 # centre pass's values). The loops run over row views (indices from a range: no wraparound tests).
 
 @numba.njit(nogil=True, cache=True)
-def _store_counts(row0, col0, count, coverage, s, smooth, count_map, covered_map):
-    """The hit counts, and the covered mask (coverage (h, w), the rasteriser's). Returns the
-    numbers of texels, smooth ones not counted (they hit), where some covered sub-sample missed
-    and of covered texels where all did."""
-    h, w = coverage.shape
-    with_misses = missed = 0
+def _store_counts(row0, col0, count, samples, smooth, count_map, covered_map):
+    """The hit counts, and the covered mask (samples (h, w), the covered sub-samples per texel,
+    the rasteriser's). Returns the numbers of texels, smooth ones not counted (they hit), where
+    some covered sub-sample missed and of covered texels where all did, and of covered texels."""
+    h, w = samples.shape
+    with_misses = missed = covered_texels = 0
     for i in range(h):
-        out, cover, covered = count_map[row0 + i, col0:col0 + w], coverage[i], covered_map[row0 + i, col0:col0 + w]
+        out, cover, covered = count_map[row0 + i, col0:col0 + w], samples[i], covered_map[row0 + i, col0:col0 + w]
         k, keep = count[i * w:(i + 1) * w], smooth[i * w:(i + 1) * w]
         for j in range(w):
             covered[j] = cover[j] > 0
+            covered_texels += cover[j] > 0
             if not keep[j]:
                 out[j] = k[j]
-                if k[j] < int(cover[j] * (s * s) + 0.5):
+                if k[j] < cover[j]:
                     with_misses += 1
-                    if k[j] == 0 and cover[j] > 0:
+                    if k[j] == 0:
                         missed += 1
-    return with_misses, missed
+    return with_misses, missed, covered_texels
 
 
 @numba.njit(nogil=True, cache=True)
