@@ -27,10 +27,12 @@ A bake, step by step (per tile of texels, tiles in parallel):
    8 neighbours all hit and bend by at most ``adaptive`` degrees along the row, the column and
    both diagonals; the S x S pass then leaves those texels' samples out of its spans (the
    rasteriser's ``skip``: the others keep their spans, so they are computed exactly as in the
-   full bake) and they keep the centre values (`_store_texels` leaves them). docs/normal_bake.md has the bound and the measurements.
+   full bake) and they keep the centre values (the stores leave them). docs/normal_bake.md has the bound and the measurements.
 7. Texels none of whose rays hit are filled from neighbouring texels inside the UV islands; then
-   `padding` rings of dilation outside them (one baker.texels.Dilation for the normal and the
-   distance maps). The hit maps are not filled: they come with their valid mask.
+   `padding` rings of dilation outside them (baker.texels.Dilation, one copy list for the normal
+   and the distance maps; the padding rings depend on the UV layout only, so they are computed
+   from the start in a thread of their own, `_padding_copies`). The hit maps are not filled:
+   they come with their valid mask.
 
 RAY RULES (``rule``; distances in mesh units, the config layer converts % of the diagonal):
 - ``'nearest'`` (default): the hit of smallest |signed distance| along the normal line within
@@ -511,7 +513,7 @@ def _project_tile(window, ctx):
     full-size maps here in the worker (tiles never overlap). Returns the tile's counts and time.
 
     The per-sample and per-texel work runs in compiled loops (`_low_samples` before Embree,
-    `_shade_and_sum` after it, `_store_texels`; see PER-SAMPLE KERNELS); per-sample arrays are
+    `_shade_and_sum` after it, the `_store_*` kernels; see PER-SAMPLE KERNELS); per-sample arrays are
     component-major float32 (C, N), the rays (N, 3) as Embree takes them.
     """
     began = time.perf_counter()
@@ -729,6 +731,9 @@ def _nearest_side_map(low, caster, front, back, height, width, supersample, thre
 # (docs/normal_bake.md §5). Each reproduces the float32 operations and their order of the numpy
 # form it replaced (no fused multiply-adds: numba does not contract without fastmath), and the
 # per-texel sums run in sample order in float64 as np.bincount did, so the maps are bit-identical.
+# The loops run one value at a time over runs of samples through slices (an index from a range
+# needs no negative-index wraparound test, so LLVM vectorises them): 2-3x faster per sample than
+# one loop over the samples doing every value (docs/normal_bake.md §5).
 
 @numba.njit(nogil=True, cache=True)
 def _low_samples(k0, kx, ky, face, row, length, column, col0, s, cells, cell_rows, cell_cols,
