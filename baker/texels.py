@@ -581,8 +581,10 @@ class Dilation:
         self._stride = w + 2
         self._state = np.full((h + 2, self._stride), FROZEN, dtype=np.int8)
         self._state[1:h + 1, 1:w + 1] = covered  # COVERED = 1, FILLABLE = 0
-        # (padded size,) the source (unpadded flat index) of each grown texel; written only there
-        self._source = np.empty(self._state.size, np.int64)
+        # (padded size,) the source (unpadded flat index) of each grown texel; written only there.
+        # Positions as int32 while they fit (they are most of a whole-map dilation's memory)
+        self._index_type = np.int32 if self._state.size < 2**31 else np.int64
+        self._source = np.empty(self._state.size, self._index_type)
         self._grown = []  # (padded, unpadded) positions of the texels of each grow
 
     @property
@@ -609,9 +611,10 @@ class Dilation:
         return self
 
     def sources(self):
-        """dst, src : (G,) int64 flat (row-major H*W) indices: grown texel dst copies texel src."""
+        """dst, src : (G,) int32 (int64 for maps of 2^31 texels or more) flat (row-major H*W)
+        indices: grown texel dst copies texel src."""
         if not self._grown:
-            empty = np.zeros(0, dtype=np.int64)
+            empty = np.zeros(0, dtype=self._index_type)
             return empty, empty
         padded = np.concatenate([p for p, _ in self._grown])
         return np.concatenate([u for _, u in self._grown]), self._source[padded]
@@ -676,11 +679,12 @@ def _grow_rings(state, source, offsets, width, within, pixels):
     by one scan of the image (row by row: a fillable texel with a filled texel in the 3-row
     columns either side of it), then only the front is visited, each texel's neighbours read
     once (its source, and the next ring's texels in offsets order). Writes ``source`` at the
-    grown texels. Returns their padded and unpadded positions (G,) int64, ring by ring."""
+    grown texels. Returns their padded and unpadded positions (G,) (of source's dtype), ring by
+    ring."""
     stride = width + 2
     bounded = within.shape[0] > 0
-    queue = np.empty(state.shape[0], np.int64)  # pages are touched only as the queue fills
-    texel = np.empty(state.shape[0], np.int64)
+    queue = np.empty(state.shape[0], source.dtype)  # pages are touched only as the queue fills
+    texel = np.empty(state.shape[0], source.dtype)
     end = 0
     near = np.zeros(stride, np.uint8)  # a filled texel in this column, in the row or either side
     for r in range(1, state.shape[0] // stride - 1):
