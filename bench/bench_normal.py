@@ -157,6 +157,7 @@ def before_bake(tree, size, samples, rule, threads):
 
 def _before_main(size, samples, rule, threads):
     low, high = load_pair()
+    bake(low, high, 64, samples, rule, threads)  # numba's kernels compiled or loaded from its cache first
     _, _, m = bake(low, high, size, samples, rule, threads)
     print(json.dumps(dict(wall_s=m["wall_s"], cpu_s=m["cpu_s"], rays=m["rays"],
                           embree_share=m["embree_time_s"] / (m["wall_s"] * m["threads"]))))
@@ -234,6 +235,7 @@ def main(argv=None):
     baseline = baseline_rays_per_s(low, high, args.threads)
     print(f"baseline (bare Embree, this run): {baseline / 1e6:.2f} M rays/s")
     tree = before_tree(args.before) if args.before else None
+    bake(low, high, 64, 4, rules[0], args.threads)  # numba's kernels compiled or loaded from its cache first
 
     rows = []
     for size in sizes:
