@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from baker.conventions import decode_normals
+from baker.envmap.irradiance import LUMINANCE
 from baker.errors import BakerError
 from baker.mesh import corner_normals, face_normals, weld_index
 
@@ -537,9 +538,9 @@ def _verify_envmap(job, base_dir, out_dir, report, result):
     source_energy = float(np.asarray(report["metrics"]["source"]["energy_rgb"])[:3] @ LUMINANCE)
     mips = []
     if "specular" in outputs:
-        for mip in range(len(report["metrics"]["specular"]["sizes"])):
-            mips.append(read_cube(out_dir, outputs["specular"], f"specular/m{mip}_") if any(
-                f.startswith("specular/") for f in outputs["specular"]) else read_cube(out_dir, outputs["specular"], f"specular_m{mip}_"))
+        folder = "specular/" if any(f.startswith("specular/") for f in outputs["specular"]) else "specular_"
+        mips = [read_cube(out_dir, outputs["specular"], f"{folder}m{mip}_")
+                for mip in range(len(report["metrics"]["specular"]["sizes"]))]
         errors = [abs(float((_luminance(f) * cube_texel_solid_angles(f.shape[1])).sum()) / source_energy - 1.0)
                   for f in mips if f.shape[1] >= 4]
         metrics["energy_error"] = max(errors) if errors else 0.0
@@ -581,9 +582,6 @@ def _verify_envmap(job, base_dir, out_dir, report, result):
             metrics["white_furnace"] = worst
     result["metrics"]["envmap"] = metrics
     result["checks"] += compare(metrics, budgets.model_dump(), map_name="envmap")
-
-
-LUMINANCE = np.array([0.2126, 0.7152, 0.0722])  # Rec.709
 
 
 def _luminance(pixels):
