@@ -61,7 +61,7 @@ class TexelTile:
     """The rasterised samples of one tile of the map: rows row0:row0+h, columns col0:col0+w.
 
     count     : (h, w) int64, the texel's sub-samples that some face covers.
-    coverage  : (h, w) float32, that as a fraction of the S*S sub-samples (computed on first use).
+    coverage  : (h, w) float32, that as a fraction of the S*S sub-samples (computed when read).
     samples   : int, the covered sub-samples of the tile (all texels, skipped ones included).
     overlapping : bool, whether faces overlap in this tile.
     claims    : (h, w) int16, most faces claiming any one sub-sample (>= 2: overlapping UVs;

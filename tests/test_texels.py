@@ -284,6 +284,8 @@ def test_one_dilation_pads_several_images():
     assert np.array_equal(d.apply(b), dilate(b, covered, pixels=4)[0])
     out = a.copy()
     assert d.apply(out, out=out) is out and np.array_equal(out, d.apply(a))
+    with pytest.raises(ValueError, match="within"):
+        Dilation(covered).grow(2, within=np.ones((3, 3), bool))
 
 
 @pytest.mark.parametrize("overlap", [False, True])
