@@ -3,29 +3,28 @@ against the highest-quality setting (the last value given) and the bake's wall t
 
     baker chart CONFIG.yaml --job NAME --sweep supersample=1,2,3,4
 
-Errors: normal maps, mean angle (degrees) between decoded normals over texels covered by the UVs;
-other maps, RMSE of the stored values over those texels.
+Errors: each map type's own (baker.registry.MapType.error: the normal map's mean angle in degrees
+between decoded normals), else the RMSE of the stored values, over the texels the UVs cover.
 """
 
-import json
 import time
 from pathlib import Path
 
 import numpy as np
+import yaml
 
+from baker.bakes import MAP_TYPES
 from baker.config import Config
-from baker.conventions import decode_normals
 from baker.errors import ConfigError
 from baker.io.files import atomic_path
 from baker.io.gltf import read_glb
 from baker.io.images import read_image
-from baker.verify import coverage_mask
+from baker.io.report import read_report, write_report
+from baker.pipeline import run_job_isolated
 
 
 def parse_sweep(text):
     """'maps.ao.samples=8,16,32' -> (['maps', 'ao', 'samples'], [8, 16, 32]) (YAML scalars)."""
-    import yaml
-
     if "=" not in text:
         raise ConfigError(f"--sweep {text!r}: expected KEY=V1,V2,... (e.g. supersample=1,2,4)")
     key, values = text.split("=", 1)
@@ -41,7 +40,7 @@ def sweep_job(job, key, values, *, base_dir: Path, out_dir: Path, on_event=None)
     Returns {"key", "values", "seconds", "errors": {map: [error per value]}, "png"} and writes the
     chart PNG into ``out_dir``. The last value is the reference (error 0 by definition).
     """
-    from baker.pipeline import run_job_isolated
+    from baker.texels import coverage_mask  # numba: off the `baker --help` path
 
     dotted = ".".join(key)
     runs = []
@@ -69,24 +68,32 @@ def sweep_job(job, key, values, *, base_dir: Path, out_dir: Path, on_event=None)
     width, height = job.width_height
     covered = coverage_mask(mesh["uv"], mesh["faces"], height, width)
     errors = {name: [map_error(folder / report["outputs"][name], reference_folder / reference_report["outputs"][name],
-                               covered, normal=name == "normal") for _, folder, report, *_ in runs] for name in maps}
+                               covered, error=_error_of(name)) for _, folder, report, *_ in runs] for name in maps}
     result = {"key": dotted, "values": values, "seconds": [run[3] for run in runs], "errors": errors,
-              "error_units": {name: "mean angle (deg)" if name == "normal" else "RMSE" for name in maps},
+              "error_units": {name: MAP_TYPES[name].error_units if name in MAP_TYPES else "RMSE" for name in maps},
               "reference": reference_value}
     result["png"] = plot_sweep(result, out_dir / f"chart_{dotted}.png", title=f"{job.name}: {dotted}")
     return result
 
 
-def map_error(path, reference_path, covered, *, normal):
-    """Error of one stored map against the reference map over the ``covered`` (H, W) texels."""
+def _error_of(name):
+    """The map type's error function, else RMSE (outputs that are not map types)."""
+    map_type = MAP_TYPES.get(name)
+    return map_type.error if map_type is not None and map_type.error is not None else rmse
+
+
+def rmse(image, reference, covered):
+    """RMS difference of the stored values over the ``covered`` texels."""
+    return float(np.sqrt(((image - reference) ** 2)[covered].mean()))
+
+
+def map_error(path, reference_path, covered, *, error=rmse):
+    """error(image, reference, covered) of one stored map against the reference map."""
     image, reference = read_image(path), read_image(reference_path)
     if image.shape != reference.shape:
         raise ConfigError(f"{path}: size {image.shape[:2]} differs from the reference {reference.shape[:2]}: "
                           "sweep options that do not change the map size")
-    if normal:
-        a, b = decode_normals(image[..., :3]), decode_normals(reference[..., :3])
-        return float(np.degrees(np.arccos(np.clip((a * b).sum(-1), -1, 1)))[covered].mean())
-    return float(np.sqrt(((image - reference) ** 2)[covered].mean()))
+    return error(image, reference, covered)
 
 
 def plot_sweep(result, path, *, title):
@@ -117,8 +124,6 @@ def plot_sweep(result, path, *, title):
 
 def record_chart(report_path, chart):
     """Add (or replace) a chart in the job's report.json, for report.html."""
-    from baker.pipeline import write_report
-
-    report = json.loads(Path(report_path).read_text())
+    report = read_report(Path(report_path))
     report["charts"] = [c for c in report.get("charts", []) if c["key"] != chart["key"]] + [chart]
     write_report(report_path, report)

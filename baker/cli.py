@@ -18,8 +18,13 @@ from rich.progress import BarColumn, Progress, SpinnerColumn, TextColumn, TimeEl
 from rich.table import Table
 
 import baker
+from baker.chart import parse_sweep, record_chart, sweep_job
 from baker.config import config_schema, load_config
 from baker.errors import BakerError, ConfigError
+from baker.io.html import write_html_report
+from baker.io.report import read_report
+from baker.jobs import JOB_TYPES
+from baker.pipeline import run_job_isolated
 
 EXIT_OK, EXIT_JOB_FAILED, EXIT_USAGE = 0, 1, 2
 
@@ -93,10 +98,7 @@ def cmd_validate(args) -> int:
 
 
 def _check_inputs(config, base_dir, config_path):
-    """Every input file exists and loads (meshes through the same loader the bake uses)."""
-    from baker.io.images import read_image
-    from baker.io.mesh import load_mesh
-
+    """Every input file exists and loads (through the loaders the job type's stages use)."""
     problems = []
     for index, job in enumerate(config.jobs):
         for key, relative in job.input_files().items():
@@ -104,10 +106,7 @@ def _check_inputs(config, base_dir, config_path):
             try:
                 if not path.is_file():
                     raise BakerError(f"{path}: file not found")
-                if key in ("low", "high", "cage"):
-                    load_mesh(path)
-                else:
-                    read_image(path)
+                JOB_TYPES[job.type].check_input(key, path)
             except BakerError as exc:
                 problems.append(f"{config_path}: jobs[{index}].{key}: {exc}")
     if problems:
@@ -155,8 +154,6 @@ def cmd_verify(args) -> int:
 
 
 def cmd_chart(args) -> int:
-    from baker.chart import parse_sweep, record_chart, sweep_job
-
     console = Console(stderr=True, soft_wrap=True)
     try:
         args.only = [args.job]
@@ -188,8 +185,6 @@ def cmd_chart(args) -> int:
 
 def _run_tasks(task, jobs, base_dir, output, console, quiet):
     """Bake or verify each job in its own process, with progress; returns {job name: result}."""
-    from baker.pipeline import run_job_isolated
-
     results = {}
     with Progress(SpinnerColumn(), TextColumn("{task.description}"), BarColumn(), TextColumn("{task.fields[note]}"),
                   TimeElapsedColumn(), console=console, disable=quiet, transient=True) as progress:
@@ -237,15 +232,13 @@ def _print_checks(console, name, result):
 
 def _read_report(job_dir):
     try:
-        return json.loads((job_dir / "report.json").read_text())
+        return read_report(job_dir / "report.json")
     except (OSError, ValueError):
         return {"status": "failed", "error": f"{job_dir / 'report.json'}: no readable bake report"}
 
 
 def _finish(jobs, reports, verified, output, console, started) -> int:
     """Summary, report.html, exit code."""
-    from baker.io.html import write_html_report
-
     failed = []
     for job in jobs:
         report, check = reports.get(job.name, {}), verified.get(job.name)

@@ -10,6 +10,10 @@ import numpy as np
 
 from baker.errors import MeshError
 
+# degrees: edges whose two faces' normals differ by more than this split the smooth vertex normals
+# (corner_normals), the default of maps.normal.sharp_angle and of the projection's high-poly shading
+SHARP_ANGLE = 60.0
+
 
 @dataclass(frozen=True)
 class Mesh:

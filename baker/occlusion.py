@@ -384,7 +384,7 @@ def bake_ao_map(low, high=None, *, height, width, supersample=1, samples=64, dis
 
     AO is taken at each low-poly surface point with its interpolated normal, so this is the bake for
     a low-poly that is the surface (high None, or ``high`` an occluder around it). For AO on a
-    high-poly's surface, project first and bake at its hits: baker.bakes.normal.project(...,
+    high-poly's surface, project first and bake at its hits: baker.projection.project(...,
     supersample=1, padding=0, hits=True), then `bake_ao_at_hits` (as baker.pipeline does).
 
     low   : dict of arrays: positions (V, 3), faces (F, 3), normals (V, 3), uv (V, 2) bottom-left.
@@ -523,7 +523,7 @@ def _unit(v):
 
 def bake_ao_at_hits(hits, caster, *, samples=64, distance, seed=0, method="sobol", padding=16, offset=None,
                     threads=None):
-    """AO map at the high-poly hit points of a projection (`baker.bakes.normal.project(..., hits=True)`).
+    """AO map at the high-poly hit points of a projection (`baker.projection.project(..., hits=True)`).
 
     hits : project()'s result with hit_position, hit_normal, hit_valid, covered (H, W) maps; one hit per
            texel (supersample=1) puts every point exactly on the high-poly surface, so the AO rays
@@ -533,11 +533,11 @@ def bake_ao_at_hits(hits, caster, *, samples=64, distance, seed=0, method="sobol
     1 = unoccluded and outside the padded islands, metrics dict).
     """
     began = time.perf_counter()
-    valid, covered = hits["hit_valid"], hits["covered"]
+    valid, covered = hits.hit_valid, hits.covered
     height, width = covered.shape
     rows, cols = np.nonzero(valid)
     embree_before = getattr(caster, "embree_seconds", 0.0)
-    values = bake_ao(hits["hit_position"][valid].astype(np.float64), hits["hit_normal"][valid].astype(np.float64),
+    values = bake_ao(hits.hit_position[valid].astype(np.float64), hits.hit_normal[valid].astype(np.float64),
                      caster, samples=samples, distance=distance, seed=seed, texel_ids=rows * width + cols,
                      method=method, offset=offset, threads=threads)
     ao = np.ones((height, width), np.float32)

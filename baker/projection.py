@@ -72,12 +72,13 @@ import os
 import threading
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
 
 import numba
 import numpy as np
 
 from baker.conventions import encode_normals
-from baker.mesh import corner_normals, face_normals
+from baker.mesh import SHARP_ANGLE, corner_normals, face_normals
 from baker.raycast import EmbreeCaster
 from baker.texels import Dilation, UVRasterizer, copy_texels, run_tiles, tile_grid
 
@@ -85,9 +86,21 @@ SPACES = ("tangent", "object")
 CONVENTIONS = ("opengl", "directx")
 HIGH_NORMALS = ("smooth", "face")
 RULES = ("nearest", "first")
-SHARP_ANGLE = 60.0  # degrees: high-poly edges sharper than this split its smooth normals (see project)
 SAMPLES_PER_TILE = 1 << 16  # tile edge = sqrt(this) / supersample texels (small tiles balance workers)
 F32 = np.float32
+
+
+@dataclass(frozen=True)
+class Projection:
+    """What `project` returns; shapes and meanings in its docstring."""
+
+    normal: np.ndarray | None
+    distance: np.ndarray | None
+    hit_position: np.ndarray | None
+    hit_normal: np.ndarray | None
+    hit_valid: np.ndarray | None
+    covered: np.ndarray
+    metrics: dict
 
 
 def bake_normal_map(low, high, *, height, width, supersample=2, space="tangent", convention="opengl",
@@ -104,7 +117,7 @@ def bake_normal_map(low, high, *, height, width, supersample=2, space="tangent",
                      sharp_angle=sharp_angle,
                      padding=padding, normal=dict(space=space, convention=convention), adaptive=adaptive,
                      progress=progress, threads=threads, caster=caster, tile=tile)
-    return result["normal"], result["covered"], result["metrics"]
+    return result.normal, result.covered, result.metrics
 
 
 def project(low, high, *, height, width, supersample=2, front, back, cage_positions=None, rule=None,
@@ -135,7 +148,7 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
     caster : optional EmbreeCaster already built over high (positions, faces), to share it.
     tile : tile edge in texels (default: 2^16 samples per tile); results do not depend on it.
 
-    Returns dict
+    Returns a Projection:
       normal       : (H, W, 3) float32 encoded colours in [0, 1] (row 0 = top = v near 1), or None;
                      missed texels filled, `padding` rings, flat beyond ((0.5, 0.5, 1) in tangent
                      space, (0.5, 0.5, 0.5) in object space);
@@ -270,9 +283,9 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
     metrics["finish_time_s"] = time.perf_counter() - finish_began
     metrics["wall_s"] = wall
     metrics["rays_per_s"] = metrics["rays"] / wall if wall > 0 else 0.0
-    return dict(normal=out["normal"], distance=out["distance"], hit_position=out["hit_position"],
-                hit_normal=out["hit_normal"], hit_valid=valid if hits else None, covered=covered,
-                metrics=metrics)
+    return Projection(normal=out["normal"], distance=out["distance"], hit_position=out["hit_position"],
+                      hit_normal=out["hit_normal"], hit_valid=valid if hits else None, covered=covered,
+                      metrics=metrics)
 
 
 def _part(progress, part):

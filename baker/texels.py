@@ -725,3 +725,23 @@ def _grow_rings(state, source, offsets, width, within, pixels):
     for k in range(start, end):  # a ring left over when `pixels` rings are done stays fillable
         state[queue[k]] = FILLABLE
     return queue[:start], texel[:start]
+
+
+def coverage_mask(uv, faces, height, width):
+    """(H, W) bool: texels whose centre some face covers."""
+    covered = np.zeros((height, width), bool)
+    for tile in rasterize_uv(uv, faces, height, width, supersample=1):
+        h, w = tile.shape
+        covered[tile.row0:tile.row0 + h, tile.col0:tile.col0 + w] = tile.covered
+    return covered
+
+
+def texel_faces(uv, faces, height, width):
+    """(H, W) int face at each texel centre (-1 where uncovered) and (H, W, 2) its barycentrics."""
+    face = np.full((height, width), -1, np.int64)
+    bary = np.zeros((height, width, 2))
+    for tile in rasterize_uv(uv, faces, height, width, supersample=1):
+        h, w = tile.shape
+        face[tile.row0:tile.row0 + h, tile.col0:tile.col0 + w] = tile.face[:, :, 0]
+        bary[tile.row0:tile.row0 + h, tile.col0:tile.col0 + w] = tile.bary[:, :, 0]
+    return face, bary

@@ -6,19 +6,77 @@ new faces into them, and ``vertex_map`` (V',) giving the input vertex each outpu
 UVs use baker's bottom-left origin.
 """
 
-import multiprocessing
-import signal
 import time
 from dataclasses import dataclass, field
+from typing import Annotated, Literal
 
 import numpy as np
+from pydantic import Field
 
 from baker.errors import UnwrapError
+from baker.isolate import ChildFailed, run_isolated
+from baker.options import Strict
 
 # spherical projection: |direction_xz| below this (relative) is "on the axis": u is undefined there
 POLE_EPS = 1e-9
 
 
+# ---------------------------------------------------------------------------------------------- options
+class UVKeep(Strict):
+    """Use the low-poly's authored UVs (error if it has none)."""
+
+    method: Literal["keep"] = "keep"
+
+
+class XatlasChart(Strict):
+    """xatlas ChartOptions (see xatlas.h). 0 for a limit means "no limit"."""
+
+    max_chart_area: float = Field(0.0, ge=0, description="Largest chart area, in mesh units squared; 0 = no limit.")
+    max_boundary_length: float = Field(0.0, ge=0, description="Longest chart boundary, mesh units; 0 = no limit.")
+    normal_deviation_weight: float = Field(2.0, ge=0, description="Weight of normal deviation from the chart average.")
+    roundness_weight: float = Field(0.01, ge=0, description="Weight of chart roundness.")
+    straightness_weight: float = Field(6.0, ge=0, description="Weight of straight chart boundaries.")
+    normal_seam_weight: float = Field(4.0, ge=0, description="Weight of cutting along normal seams (hard edges).")
+    texture_seam_weight: float = Field(0.5, ge=0, description="Weight of cutting along existing UV seams.")
+    max_cost: float = Field(2.0, gt=0, description="Charts grow while their cost stays below this.")
+    max_iterations: int = Field(1, ge=1, description="Chart growing iterations; more = better charts, slower.")
+
+
+class XatlasPack(Strict):
+    """xatlas PackOptions. Padding and texel density are in texels of the atlas."""
+
+    resolution: int = Field(0, ge=0, description="Atlas size in texels; 0 = the job's size (largest side).")
+    padding: int = Field(4, ge=0, description="Texels between charts (mip-map bleeding guard).")
+    texels_per_unit: float = Field(0.0, ge=0, description="Texel density per mesh unit; 0 = fit the resolution.")
+    bilinear: bool = Field(True, description="Leave room for bilinear filtering around charts.")
+    block_align: bool = Field(False, description="Align charts to 4x4 blocks (block compression).")
+    brute_force: bool = Field(False, description="Slower, tighter packing.")
+    rotate_charts: bool = Field(True, description="Allow rotating charts for a tighter pack.")
+
+
+class UVXatlas(Strict):
+    """Unwrap with xatlas, isolated in a child process (a native crash or time-out is a job error)."""
+
+    method: Literal["xatlas"]
+    chart: XatlasChart = XatlasChart()
+    pack: XatlasPack = XatlasPack()
+    timeout_s: float = Field(300.0, ge=0, description="Kill xatlas after this many seconds; 0 = no limit.")
+
+
+class UVSpherical(Strict):
+    """Spherical projection about a centre."""
+
+    method: Literal["spherical"]
+    center: tuple[float, float, float] | None = Field(None, description="Projection centre, mesh units; default = bounding-box centre.")
+    projection: Literal["longlat", "asin"] = Field(
+        "longlat", description="longlat: longitude/latitude of the direction from the centre (no front/back overlap). "
+        "asin: the seed's sphere-normal formula u = asin(x)/pi + 0.5 (front and back overlap; for comparison).")
+
+
+UV = Annotated[UVKeep | UVXatlas | UVSpherical, Field(discriminator="method")]
+
+
+# ---------------------------------------------------------------------------------------------- result
 @dataclass
 class Unwrap:
     """uv (V', 2) float64; faces (F, 3) int64 into uv; vertex_map (V',) int64 into the input vertices."""
@@ -27,6 +85,21 @@ class Unwrap:
     faces: np.ndarray
     vertex_map: np.ndarray
     counts: dict = field(default_factory=dict)
+
+
+def unwrap(mesh, options, size):
+    """UVs for ``mesh`` (baker.mesh.Mesh) by the method ``options`` names (UVKeep, UVXatlas or
+    UVSpherical); ``size`` (width, height) is the map size xatlas packs for by default."""
+    if options.method == "keep":
+        return keep_uv(mesh.uv, mesh.faces, source=mesh.source)
+    if options.method == "xatlas":
+        pack = options.pack.model_dump()
+        pack["resolution"] = pack["resolution"] or max(size)
+        pack = {"blockAlign" if k == "block_align" else "bruteForce" if k == "brute_force" else k: v
+                for k, v in pack.items()}
+        return unwrap_xatlas(mesh.positions, mesh.faces, chart=options.chart.model_dump(), pack=pack,
+                             timeout_s=options.timeout_s, source=mesh.source)
+    return unwrap_spherical(mesh.positions, mesh.faces, center=options.center, projection=options.projection)
 
 
 def keep_uv(uv, faces, *, source="<mesh>"):
@@ -41,39 +114,20 @@ def keep_uv(uv, faces, *, source="<mesh>"):
 
 # ---------------------------------------------------------------------------------------------- xatlas
 def unwrap_xatlas(positions, faces, *, chart, pack, timeout_s, source="<mesh>"):
-    """Unwrap with xatlas in a child process, so a native crash or a hang becomes an UnwrapError.
+    """Unwrap with xatlas in a child process (baker.isolate), so a native crash or a hang becomes an
+    UnwrapError.
 
     chart : dict of xatlas.ChartOptions fields; pack : dict of xatlas.PackOptions fields.
     timeout_s : seconds before the child is killed (0 = no limit).
     xatlas 0.0.11 segfaults in PackCharts on some meshes (e.g. an 82k-face icosphere); running it
     in-process would take the whole batch down.
     """
-    context = multiprocessing.get_context("spawn")  # no fork: the parent may hold ray-casting threads
-    receiver, sender = context.Pipe(duplex=False)
-    child = context.Process(target=_xatlas_child, args=(sender, positions, faces, chart, pack), daemon=True)
     start = time.perf_counter()
-    child.start()
-    sender.close()
-    result = None
-    deadline = None if not timeout_s else start + timeout_s
-    while result is None:
-        remaining = None if deadline is None else max(0.0, deadline - time.perf_counter())
-        if receiver.poll(remaining if remaining is not None else 1.0):
-            try:
-                result = receiver.recv()
-            except EOFError:  # the child died before sending
-                break
-        elif deadline is not None and time.perf_counter() >= deadline:
-            child.kill()
-            child.join()
-            raise UnwrapError(_xatlas_failure(source, faces, f"timed out after {timeout_s:g} s (uv.timeout_s)"))
-        elif not child.is_alive() and not receiver.poll():
-            break
-    child.join()
-    if result is None:
-        code = child.exitcode
-        how = f"crashed with {signal.Signals(-code).name}" if code is not None and code < 0 else f"exited with code {code}"
-        raise UnwrapError(_xatlas_failure(source, faces, how))
+    try:
+        result = run_isolated(_xatlas_child, positions, faces, chart, pack, timeout_s=timeout_s)
+    except ChildFailed as failure:
+        how = f"{failure.how} (uv.timeout_s)" if failure.how.startswith("timed out") else failure.how
+        raise UnwrapError(_xatlas_failure(source, faces, how)) from None
     if isinstance(result, str):
         raise UnwrapError(_xatlas_failure(source, faces, f"failed: {result}"))
     vertex_map, new_faces, uv = result
@@ -89,11 +143,11 @@ def _xatlas_failure(source, faces, how):
             "PackCharts on some meshes of ~80k faces)")
 
 
-def _xatlas_child(sender, positions, faces, chart, pack):
-    """Runs in the child process: unwrap and send (vertex_map, faces, uv) or an error string."""
-    try:
-        import xatlas
+def _xatlas_child(positions, faces, chart, pack):
+    """Runs in the child process: (vertex_map, faces, uv), or an error string."""
+    import xatlas  # in the child only: the parent never loads xatlas
 
+    try:
         atlas = xatlas.Atlas()
         atlas.add_mesh(np.ascontiguousarray(positions, np.float32), np.ascontiguousarray(faces, np.uint32))
         chart_options, pack_options = xatlas.ChartOptions(), xatlas.PackOptions()
@@ -101,12 +155,9 @@ def _xatlas_child(sender, positions, faces, chart, pack):
             for name, value in values.items():
                 setattr(options, name, value)
         atlas.generate(chart_options=chart_options, pack_options=pack_options)
-        vertex_map, new_faces, uv = atlas[0]
-        sender.send((vertex_map, new_faces, uv))
+        return atlas[0]
     except Exception as exc:  # noqa: BLE001 - reported to the parent as text
-        sender.send(f"{type(exc).__name__}: {exc}")
-    finally:
-        sender.close()
+        return f"{type(exc).__name__}: {exc}"
 
 
 # ------------------------------------------------------------------------------------------- spherical

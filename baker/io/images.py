@@ -7,7 +7,6 @@ fields, PNG text chunks) so a map says what it holds (space, convention, range, 
 from pathlib import Path
 
 import numpy as np
-import OpenImageIO as oiio
 
 from baker.errors import ImageError
 from baker.io.files import atomic_path
@@ -17,11 +16,19 @@ PIXEL_TYPES = {"png8": "uint8", "png16": "uint16", "exr": "half", "exr32": "floa
 EXTENSIONS = {"png8": ".png", "png16": ".png", "exr": ".exr", "exr32": ".exr", "hdr": ".hdr"}
 
 
+def _oiio():
+    """The OpenImageIO module, imported on first use: off the `baker schema` / `baker --help` path."""
+    import OpenImageIO
+
+    return OpenImageIO
+
+
 def read_image(path) -> np.ndarray:
     """Read an image as float32 ``(H, W, C)``; 8/16-bit integers are scaled to [0, 1].
 
     Raises ImageError naming the file when it is missing or cannot be decoded.
     """
+    oiio = _oiio()
     path = Path(path)
     if not path.is_file():
         raise ImageError(f"{path}: file not found")
@@ -42,6 +49,7 @@ def read_image(path) -> np.ndarray:
 
 def read_metadata(path) -> dict:
     """Image attributes (EXR header fields / PNG text chunks) as a ``{name: value}`` dict."""
+    oiio = _oiio()
     inp = oiio.ImageInput.open(str(path))
     if inp is None:
         raise ImageError(f"{path}: cannot open image ({oiio.geterror()})")
@@ -59,6 +67,7 @@ def write_image(path, pixels, *, fmt=None, metadata=None):
     Integer formats clip to [0, 1] and round to nearest; values are linear (no sRGB curve).
     metadata : {name: str | int | float} attributes written into the file.
     """
+    oiio = _oiio()
     path = Path(path)
     pixels = np.asarray(pixels, dtype=np.float32)
     if pixels.ndim == 2:

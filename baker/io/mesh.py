@@ -8,7 +8,6 @@ tests/test_mesh_io.py proves it on NormalTangentTest.glb). Vertices keep the fil
 from pathlib import Path
 
 import numpy as np
-import trimesh
 
 from baker.errors import MeshError
 from baker.mesh import Mesh, validate_and_clean
@@ -23,6 +22,8 @@ def load_mesh(path) -> Mesh:
     (``file_vertices``, ``file_faces``, ``degenerate_faces``, ``duplicate_faces``...).
     Raises MeshError naming the file for a missing, unreadable, empty or defective mesh.
     """
+    import trimesh  # half a second to import: off the `baker schema` / `baker --help` path
+
     path = Path(path)
     if not path.is_file():
         raise MeshError(f"{path}: file not found")
@@ -32,7 +33,7 @@ def load_mesh(path) -> Mesh:
         loaded = trimesh.load(str(path), process=False)
     except Exception as exc:  # trimesh raises many types for corrupt files
         raise MeshError(f"{path}: cannot read mesh ({type(exc).__name__}: {exc})") from exc
-    parts = _flatten(loaded)
+    parts = _flatten(loaded, trimesh)
     if not parts or sum(len(p.faces) for p, _ in parts) == 0:
         raise MeshError(f"{path}: mesh has no triangles")
 
@@ -56,7 +57,7 @@ def load_mesh(path) -> Mesh:
     return validate_and_clean(mesh)
 
 
-def _flatten(loaded):
+def _flatten(loaded, trimesh):
     """[(Trimesh part, file normals (V, 3) or None)] with scene-graph transforms applied."""
     if isinstance(loaded, trimesh.Trimesh):
         return [(loaded, _file_normals(loaded))]

@@ -1,4 +1,4 @@
-"""The ``type: envmap`` job: its config model and ``run_envmap_job`` (the only envmap module doing I/O).
+"""The ``type: envmap`` job: its config model, ``run_envmap_job`` (the only envmap module doing I/O) and its verify.
 
 A job reads one panorama (equirect .hdr/.exr, six faces, or a horizontal cross) and writes each
 output it names into its output folder; an output that is absent from the YAML is not produced,
@@ -15,6 +15,7 @@ one given with no value (``cube:``) is produced with its defaults. Files (relati
 """
 
 import math
+import tempfile
 import time
 from pathlib import Path
 from typing import Literal
@@ -27,6 +28,7 @@ from baker.envmap import projections as proj
 from baker.envmap.resample import CubeMap, EquirectMap, cube_energy, energy, reduce_cube, resample
 from baker.errors import ImageError
 from baker.io.images import EXTENSIONS, read_image, write_image
+from baker.registry import JobType
 
 HDR_FORMATS = Literal["exr", "exr32", "hdr"]
 CUBE_LAYOUTS = Literal["faces", "cross", "both"]
@@ -488,3 +490,147 @@ def verify_specular(env, mips, roughness, *, count=16, seed=0):
     worst = max(e for e in means if e is not None) if any(e is not None for e in means) else 0.0
     return {"mean_relative_error_per_mip": means, "max_relative_error_per_mip": maxima,
             "budget_mean": budgets.TOLERANCES["specular_mean"], "within_budget": worst <= budgets.TOLERANCES["specular_mean"]}
+
+
+def run(job, run):
+    """The job's outputs, with its stages as progress events (baker.pipeline.JobRun)."""
+
+    def progress(stage, done, total):
+        if stage != run.stage_name:
+            run.stage_name = stage
+            run.events("stage", stage)
+        run.events("progress", stage, done, total)
+
+    result = run_envmap_job(job, base_dir=run.base_dir, out_dir=run.out_dir, progress=progress)
+    run.timings.update(result.pop("timings_s"))
+    run.metrics.update(result.pop("metrics"))
+    run.outputs.update(result.pop("outputs"))
+    for warning in result.pop("warnings"):
+        run.warn(warning)
+    run.metrics.update(result)  # the irradiance and specular sections
+
+
+def check_input(key, path):
+    """Every input is a source image, read as the read stage does (``baker validate``)."""
+    read_image(path)
+
+
+# ------------------------------------------------------------------------------------------- verify
+def read_cube(out_dir, files, prefix):
+    """(6, N, N, C) faces of one cube among an output list: '<prefix>px.exr'... or a '<...>cross' file."""
+    by_name = {Path(f).stem.removeprefix(Path(prefix).name): f for f in files if f.startswith(prefix)}
+    if all(name in by_name for name in proj.FACE_NAMES):
+        return np.stack([read_image(out_dir / by_name[name]) for name in proj.FACE_NAMES])
+    cross = [f for f in files if Path(f).stem == f"{prefix.rstrip('/_')}_cross" or Path(f).stem == f"{prefix}cross"]
+    if not cross:
+        raise BakerError(f"{out_dir}: no cube faces or cross for {prefix!r} among the outputs")
+    return proj.cross_to_faces(read_image(out_dir / cross[0]))
+
+
+def cube_edge_ratio(faces):
+    """Worst face edge: mean relative jump across the edge / the mean step beside it inside both faces.
+
+    faces : (6, N, N, C). The jump between each edge texel and its neighbour across the edge (found
+    through the direction of the edge point, baker.envmap.projections) is compared with the mean
+    step one texel inside each of the two faces; the 24 face edges are scored separately, so one bad
+    edge is not averaged away. About 1 for a seamless map: the image changes across the edge as it
+    does next to it; a seam is a jump the slopes beside it do not explain.
+    """
+    size = faces.shape[1]
+    luminance = _luminance(faces)
+    idx = np.arange(size)
+    sides = ((idx, 0 * idx, -1, 0), (idx, 0 * idx + size - 1, 1, 0), (0 * idx, idx, 0, -1), (0 * idx + size - 1, idx, 0, 1))
+    worst = 0.0
+    for face in range(6):
+        for rows, cols, ds, dt in sides:
+            # a hair beyond the edge point: the neighbour's edge texel at the same place along the edge;
+            # 1.5 texels beyond: the neighbour's next texel inward
+            def across(offset):
+                s = (cols + 0.5) / size if ds == 0 else np.full(size, 1.0 + offset if ds > 0 else -offset)
+                t = (rows + 0.5) / size if dt == 0 else np.full(size, 1.0 + offset if dt > 0 else -offset)
+                other, s2, t2 = proj.dir_to_face_st(proj.face_st_to_dir(np.full(size, face), s, t))
+                i2 = np.clip((t2 * size).astype(np.int64), 0, size - 1)
+                j2 = np.clip((s2 * size).astype(np.int64), 0, size - 1)
+                return luminance[other, i2, j2]
+
+            edge, beyond, beyond_inner = luminance[face, rows, cols], across(1e-9), across(1.5 / size)
+            jump = np.mean(_relative_difference(edge, beyond))
+            slope = 0.5 * (np.mean(_relative_difference(edge, luminance[face, rows - dt, cols - ds]))
+                           + np.mean(_relative_difference(beyond, beyond_inner)))
+            worst = max(worst, float(jump / max(slope, 1e-4)))
+    return worst
+
+
+def count_fireflies(faces, *, factor=4.0):
+    """Texels (away from face borders) brighter than ``factor`` times each of their 8 neighbours."""
+    lum = _luminance(faces)
+    if lum.shape[1] < 3:
+        return 0
+    centre = lum[:, 1:-1, 1:-1]
+    neighbours = np.max([lum[:, 1 + di:lum.shape[1] - 1 + di, 1 + dj:lum.shape[2] - 1 + dj]
+                         for di in (-1, 0, 1) for dj in (-1, 0, 1) if di or dj], axis=0)
+    floor = 1e-3 * float(lum.max())
+    return int(np.count_nonzero((centre > factor * neighbours) & (centre > floor)))
+
+
+def verify(job, ctx):
+    """Energy, edge, negative-irradiance and firefly checks of the stored outputs; the white furnace."""
+    base_dir, out_dir, report, result = ctx.base_dir, ctx.out_dir, ctx.report, ctx.result
+    budgets, outputs, metrics = job.verify, report["outputs"], {}
+    source_energy = float(np.asarray(report["metrics"]["source"]["energy_rgb"])[:3] @ irradiance.LUMINANCE)
+    mips = []
+    if "specular" in outputs:
+        folder = "specular/" if any(f.startswith("specular/") for f in outputs["specular"]) else "specular_"
+        mips = [read_cube(out_dir, outputs["specular"], f"{folder}m{mip}_")
+                for mip in range(len(report["metrics"]["specular"]["sizes"]))]
+        errors = [abs(float((_luminance(f) * proj.cube_texel_solid_angles(f.shape[1])).sum()) / source_energy - 1.0)
+                  for f in mips if f.shape[1] >= 4]
+        metrics["energy_error"] = max(errors) if errors else 0.0
+        metrics["edge_ratio"] = max(cube_edge_ratio(f) for f in mips if f.shape[1] >= 8)  # coarser: no slope to compare with
+        metrics["fireflies"] = sum(count_fireflies(f) for f in mips[1:])
+    elif "cube" in outputs:
+        metrics["edge_ratio"] = cube_edge_ratio(read_cube(out_dir, outputs["cube"], "cube/"))
+    if "irradiance" in outputs:
+        irradiance = read_cube(out_dir, outputs["irradiance"], "irradiance/")
+        metrics["irradiance_negative_fraction"] = float((irradiance[..., :3] < 0).any(axis=-1).mean())
+        metrics["fireflies"] = metrics.get("fireflies", 0) + count_fireflies(irradiance)
+        checks = report["metrics"]["irradiance"].get("checks", {})
+        if checks.get("sh9_min", 0.0) < 0:
+            ctx.note(
+                f"SH9 would ring negative on this map (min {checks['sh9_min']:.3g}); irradiance used "
+                f"'{report['metrics']['irradiance']['method']}'")
+
+    # white furnace: the job's own settings on a constant environment L = 1
+    if "specular" in outputs or "irradiance" in outputs:
+        width, height = report["metrics"]["source"]["size"]
+        with tempfile.TemporaryDirectory() as folder:
+            folder = Path(folder)
+            write_image(folder / "white.exr", np.ones((height, width, 3), np.float32), fmt="exr32")
+            white = job.model_copy(update={"source": str(folder / "white.exr"), "source_layout": "auto", "ktx2": False,
+                                           "cube": None, "sphere": None, "paraboloid": None, "equirect": None,
+                                           "brdf_lut": None})
+            if white.specular is not None:
+                white = white.model_copy(update={"specular": white.specular.model_copy(update={"verify_samples": 0, "layout": "faces"})})
+            if white.irradiance is not None:
+                white = white.model_copy(update={"irradiance": white.irradiance.model_copy(update={"layout": "faces", "sphere_size": 0})})
+            furnace = run_envmap_job(white, base_dir=folder, out_dir=folder / "out")
+            worst = 0.0
+            for mip in range(len(furnace["metrics"].get("specular", {}).get("sizes", []))):
+                faces = read_cube(folder / "out", furnace["outputs"]["specular"], f"specular/m{mip}_")
+                worst = max(worst, float(np.abs(faces[..., :3] - 1.0).max()))
+            if "irradiance" in furnace["outputs"]:
+                faces = read_cube(folder / "out", furnace["outputs"]["irradiance"], "irradiance/")
+                worst = max(worst, float(np.abs(faces[..., :3] / np.pi - 1.0).max()))
+            metrics["white_furnace"] = worst
+    ctx.check("envmap", metrics, budgets)
+
+
+def _luminance(pixels):
+    return np.asarray(pixels[..., :3], np.float64) @ irradiance.LUMINANCE
+
+
+def _relative_difference(a, b):
+    return np.abs(a - b) / np.maximum(0.5 * (np.abs(a) + np.abs(b)), 1e-12)
+
+
+JOB_TYPE = JobType(name="envmap", config=EnvmapJob, run=run, verify=verify, check_input=check_input)

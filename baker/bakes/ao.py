@@ -1,0 +1,108 @@
+"""The ambient-occlusion map (``maps.ao``): AO of the high-poly at each texel's projection hit (its
+own one-ray-a-texel projection, by the job's ray rule or cage), or of the low-poly's own surface
+without a high-poly; ao.png, 1 = unoccluded, the GLB material's occlusionTexture. The estimator,
+its sampling schemes and seeding are in baker.occlusion.
+
+Verified (``verify.ao``) on the stored map: NaN and out-of-range texels, and the noise: the same
+bake with seed + 1, RMS difference / sqrt 2.
+"""
+
+from typing import Literal
+
+import numpy as np
+from pydantic import Field
+
+from baker.options import Distance, Strict
+from baker.raycast import EmbreeCaster
+from baker.registry import MapImage, MapResult, MapType
+
+
+class AOMap(Strict):
+    """Ambient occlusion of the high-poly (the low-poly itself without a high) at each texel: ao.png,
+    1 = unoccluded; the GLB's occlusionTexture."""
+
+    samples: int = Field(64, ge=1, le=65536, description="Cosine-weighted hemisphere rays per texel.")
+    distance: Distance = Field(Distance("10%"), description="Longest occlusion ray: mesh units, or % of the high-poly's diagonal.")
+    method: Literal["sobol", "r2", "jittered", "random"] = Field(
+        "sobol", description="Sample pattern: sobol (Owen-scrambled, default), r2 lattice, jittered grid, random.")
+    format: Literal["png8", "png16"] = Field("png8", description="8- or 16-bit grey, linear.")
+
+
+class AOBudgets(Strict):
+    """Budgets for ambient-occlusion maps."""
+
+    nan_fraction: float = Field(0.0, ge=0, le=1, description="Share of covered texels that are NaN.")
+    out_of_range_fraction: float = Field(0.0, ge=0, le=1, description="Share of covered texels outside [0, 1].")
+    noise_rmse: float = Field(0.03, ge=0, description="Per-texel noise: RMS difference to a bake with seed + 1, divided by sqrt 2.")
+
+
+def ao_texels(options, job, *, low, high, cage, front, back, caster, distance, shading, seed, progress=None):
+    """The AO map (H, W) float32 and its metrics: at each texel's hit on ``high`` (one hit a texel,
+    by the job's rule or cage, shaded as ``shading`` says: high_normals, sharp_angle), or on ``low``
+    itself when ``high`` is None. Shared by the bake and verify's seed + 1 re-bake.
+
+    low : dict positions, faces, normals, uv (tangents unused); high : baker.mesh.Mesh or None;
+    caster : EmbreeCaster over the occluder (high, else the low-poly); distances in mesh units.
+    """
+    # the compiled (numba) kernels: loaded here, off the `baker schema` / `baker --help` path
+    from baker.occlusion import bake_ao_at_hits, bake_ao_map
+    from baker.projection import project
+
+    width, height = job.width_height
+    if high is None:
+        ao, _, metrics = bake_ao_map(low, None, height=height, width=width, samples=options.samples,
+                                     distance=distance, seed=seed, padding=job.padding, method=options.method,
+                                     caster=caster, progress=progress)
+        return ao, metrics
+    hits = project(low, {"positions": high.positions, "faces": high.faces}, height=height, width=width,
+                   supersample=1, front=front, back=back, cage_positions=cage,
+                   rule=None if cage is not None else job.ray.rule, padding=0, hits=True, caster=caster,
+                   progress=progress, **shading)
+    ao, metrics = bake_ao_at_hits(hits, caster, samples=options.samples, distance=distance, seed=seed,
+                                  method=options.method, padding=job.padding)
+    metrics["projection_miss_fraction"] = hits.metrics["miss_fraction"]
+    return ao, metrics
+
+
+def bake(options, state):
+    ao, metrics = ao_texels(options, state.job, low=state.low, high=state.high, cage=state.cage, front=state.front,
+                            back=state.back, caster=state.caster, distance=options.distance.resolve(state.diagonal),
+                            shading=state.shading, seed=state.job.seed, progress=state.progress)
+    warnings = (f"ao: {metrics['missed_texels']} texels found no high-poly (filled from neighbours)",) \
+        if metrics.get("missed_texels") else ()
+    metadata = {"baker:map": "ao", "baker:samples": options.samples, "baker:distance": metrics["distance"],
+                "baker:method": options.method, "baker:encoding": "1 = unoccluded, linear"}
+    return MapResult(MapImage("ao", ao, options.format, metadata), metrics=metrics, warnings=warnings,
+                     slot="occlusionTexture")
+
+
+def verify(options, budgets, ctx):
+    """Range and NaN of the stored AO, and its noise: the same bake with seed + 1 (the bake's own
+    distances, from report.json), RMS difference / sqrt 2."""
+    stored, _ = ctx.read_map("ao")
+    ao = stored[..., 0].astype(np.float64)
+    low = ctx.low
+    covered = ctx.covered(ao.shape)
+    values = ao[covered]
+    metrics = {"nan_fraction": float((~np.isfinite(values)).mean()) if len(values) else 0.0,
+               "out_of_range_fraction": float(((values < 0) | (values > 1)).mean()) if len(values) else 0.0}
+    high = ctx.high
+    positions, faces = (high.positions, high.faces) if high is not None else (low["positions"], low["faces"])
+    if ctx.job.cage:  # the GLB does not keep the map back to the cage's vertices
+        ctx.note("ao noise: the seed + 1 re-bake projects by ray.rule, not the cage")
+    bake_report = ctx.report
+    caster = EmbreeCaster(positions, faces)
+    try:
+        other, _ = ao_texels(options, ctx.job, low=low, high=high, cage=None, front=bake_report["counts"]["ray_front"],
+                             back=bake_report["counts"]["ray_back"], caster=caster,
+                             distance=bake_report["metrics"]["ao"]["distance"], shading=ctx.shading,
+                             seed=ctx.job.seed + 1)
+    finally:
+        caster.close()
+    step = 1.0 / (255.0 if options.format == "png8" else 65535.0)
+    difference = (ao - np.round(other / step) * step)[covered]
+    metrics["noise_rmse"] = float(np.sqrt(np.mean(difference ** 2) / 2.0)) if len(difference) else 0.0
+    return metrics
+
+
+MAP_TYPE = MapType(name="ao", options=AOMap, budgets=AOBudgets, bake=bake, verify=verify)

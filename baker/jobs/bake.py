@@ -1,0 +1,297 @@
+"""The ``type: bake`` job: the low-poly's UVs and tangent frames, the maps asked for (every map type
+in baker.bakes.MAP_TYPES), and the low-poly written as a GLB whose material references them.
+
+Stages, over one BakeState:
+    load -> normals -> uv -> tangents -> uv_metrics (baker.lowpoly.prepare_low)
+         -> project (one shared projection, when a map asks for it) -> one stage per map -> write_mesh
+"""
+
+from dataclasses import dataclass, field
+from functools import cached_property
+from typing import Literal
+
+import numpy as np
+from pydantic import Field, create_model, field_validator, model_validator
+
+from baker.bakes import MAP_TYPES
+from baker.errors import MeshError
+from baker.io.gltf import write_glb
+from baker.io.images import EXTENSIONS, write_image
+from baker.io.mesh import load_mesh
+from baker.mesh import SHARP_ANGLE, weld
+from baker.options import Distance, Strict
+from baker.raycast import EmbreeCaster
+from baker.registry import JobType
+from baker.unwrap import UV, UVKeep
+
+
+class Ray(Strict):
+    """High-to-low projection rays: from the low-poly surface pushed out by ``front`` along its
+    interpolated normal, towards the inside, up to ``front + back``. Distances in mesh units, or a
+    string like '4%' = percent of the high-poly's bounding-box diagonal."""
+
+    front: Distance = Field(Distance("4%"), description="Distance outside the low-poly the rays start from.")
+    back: Distance = Field(Distance("4%"), description="Distance inside the low-poly the rays reach.")
+    rule: Literal["nearest", "first"] = Field(
+        "nearest", description="nearest: the hit closest to the low-poly surface; first: the first hit from the ray start.")
+
+
+class UVBudgets(Strict):
+    """Budgets for the UV layout and tangent frames of every bake job."""
+
+    uv_overlap_fraction: float = Field(0.001, ge=0, le=1, description="Share of covered texels claimed by two or more faces (at the job's size).")
+    uv_out_of_unit_fraction: float = Field(0.01, ge=0, le=1, description="Share of faces with a UV outside [0, 1].")
+    degenerate_uv_faces: int = Field(0, ge=0, description="Faces with (near-)zero UV area.")
+    fallback_frames: int = Field(0, ge=0, description="Vertices that got a fallback tangent frame.")
+
+
+class _Maps(Strict):
+    """Maps to bake; a key given with no value (``normal:``) bakes that map with its defaults.
+    Empty = UVs, tangents and the GLB only."""
+
+    @model_validator(mode="before")
+    @classmethod
+    def _empty_means_defaults(cls, data):
+        return {key: {} if value is None else value for key, value in data.items()} if isinstance(data, dict) else data
+
+
+class _Verify(Strict):
+    """How ``baker verify`` (and ``baker run --verify``) checks this job's outputs."""
+
+    uv: UVBudgets = UVBudgets()
+    rerender_resolution: int = Field(192, ge=16, le=2048, description="Pixels per side of each of the six re-render views.")
+    rerender_gap: Distance = Field(Distance("0.5%"), description="Largest depth difference at which a low- and a high-poly pixel count as the same surface.")
+
+
+# one optional field per map type: maps.<name> (absent = not baked), verify.<name> (its budgets)
+BakeMaps = create_model("BakeMaps", __base__=_Maps, __module__=__name__,
+                        **{name: (t.options | None, None) for name, t in MAP_TYPES.items()})
+Verify = create_model("Verify", __base__=_Verify, __module__=__name__,
+                      **{name: (t.budgets, t.budgets()) for name, t in MAP_TYPES.items() if t.budgets is not None})
+
+
+class BakeJob(Strict):
+    """High-to-low bake: UVs, tangent frames, the low-poly as GLB, and the maps asked for."""
+
+    name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]*$", description="Unique; the job's output folder.")
+    type: Literal["bake"]
+    low: str = Field(description="Low-poly mesh (OBJ, PLY, STL, OFF, glTF, GLB), relative to the YAML file.")
+    high: str | None = Field(None, description="High-poly mesh to project from; none = the low-poly itself.")
+    cage: str | None = Field(None, description="Optional cage mesh (same topology as the low-poly) the rays start from, instead of ray.front.")
+    uv: UV = Field(UVKeep(), description="How the low-poly gets its UVs.")
+    size: int | tuple[int, int] = Field(1024, description="Map size in texels: an int (square) or [width, height].")
+    supersample: int = Field(2, ge=1, le=8, description="S: S x S stratified samples per texel.")
+    adaptive: float = Field(0.25, ge=0, lt=90, description=(
+        "Adaptive supersampling tolerance in degrees: one ray per texel first, then S x S rays only where "
+        "that map bends by more than this (edges, seams, misses); 0 = S x S rays in every texel."))
+    padding: int = Field(16, ge=0, description="Texels of dilation outside the UV islands (mip-map bleeding guard).")
+    ray: Ray = Ray()
+    seed: int = Field(0, ge=0, description="Seed for every random choice; equal seeds give bit-identical outputs.")
+    maps: BakeMaps = BakeMaps()
+    verify: Verify = Verify()
+
+    @field_validator("size")
+    @classmethod
+    def _size_in_range(cls, size):
+        for side in (size,) if isinstance(size, int) else size:
+            if not 1 <= side <= 16384:
+                raise ValueError(f"{side} is not between 1 and 16384")
+        return size
+
+    @property
+    def width_height(self) -> tuple[int, int]:
+        return (self.size, self.size) if isinstance(self.size, int) else tuple(self.size)
+
+    def input_files(self) -> dict[str, str]:
+        return {key: path for key, path in (("low", self.low), ("high", self.high), ("cage", self.cage)) if path}
+
+
+def present_maps(job):
+    """[(name, map type, options)] of the maps the job asks for, in MAP_TYPES order."""
+    return [(name, map_type, getattr(job.maps, name)) for name, map_type in MAP_TYPES.items()
+            if getattr(job.maps, name) is not None]
+
+
+def shared_projection(job) -> dict:
+    """What the maps ask of the one shared projection (baker.projection.project keywords: normal,
+    distance, hits) merged, and the high-poly shading every projection of the job uses
+    (high_normals, sharp_angle: a map's request, else smooth split at SHARP_ANGLE). Empty of
+    channels when no map asks."""
+    request = {"high_normals": "smooth", "sharp_angle": SHARP_ANGLE}
+    for _, map_type, options in present_maps(job):
+        for key, value in (map_type.projection(options) if map_type.projection else {}).items():
+            request[key] = request.get(key) or value if key in ("distance", "hits") else value
+    return request
+
+
+def high_shading(job) -> dict:
+    """high_normals and sharp_angle of every projection of the job (``shared_projection``'s)."""
+    request = shared_projection(job)
+    return {"high_normals": request["high_normals"], "sharp_angle": request["sharp_angle"]}
+
+
+# ------------------------------------------------------------------------------------------- the bake
+@dataclass
+class BakeState:
+    """What the stages share. low_mesh / high: as loaded (high welded, None without a high-poly);
+    low: the prepared low-poly's arrays (baker.lowpoly.LowPoly.arrays); target: what rays hit (the
+    high-poly, else the low-poly itself), diagonal its bounding-box diagonal, front/back the ray
+    distances resolved on it; shading: the high-poly shading of every projection; projection:
+    the shared projection (baker.projection.Projection) once the project stage ran."""
+
+    job: object
+    run: object
+    low_mesh: object = None
+    high: object = None
+    low: dict | None = None
+    vertex_map: np.ndarray | None = None
+    projection: object = None
+    textures: dict = field(default_factory=dict)
+
+    @property
+    def target(self):
+        return self.high if self.high is not None else self.low_mesh
+
+    @cached_property
+    def diagonal(self) -> float:
+        return self.target.diagonal
+
+    @cached_property
+    def front(self) -> float:
+        return self.job.ray.front.resolve(self.diagonal)
+
+    @cached_property
+    def back(self) -> float:
+        return self.job.ray.back.resolve(self.diagonal)
+
+    @cached_property
+    def shading(self) -> dict:
+        return high_shading(self.job)
+
+    @cached_property
+    def caster(self):
+        """The Embree scene over the target, shared by every map's rays (closed by ``close``)."""
+        return EmbreeCaster(self.target.positions, self.target.faces)
+
+    @cached_property
+    def cage(self):
+        """The cage's positions at the output vertices, or None."""
+        if self.job.cage is None:
+            return None
+        return _load_cage(self.run.inputs["cage"], self.low_mesh, self.vertex_map)
+
+    def progress(self, done, total):
+        self.run.progress(done, total)
+
+    def close(self):
+        if "caster" in self.__dict__:
+            self.caster.close()
+
+
+def run(job, run):
+    """The stages of a bake job, in order, recorded in ``run`` (baker.pipeline.JobRun)."""
+    # the compiled (numba) kernels: loaded here, off the `baker schema` / `baker --help` path
+    from baker.lowpoly import prepare_low
+    from baker.projection import project
+
+    state = BakeState(job, run)
+    try:
+        with run.stage("load"):
+            _load(state)
+        low = prepare_low(state.low_mesh, uv=job.uv, size=job.width_height, stage=run.stage)
+        state.low, state.vertex_map = low.arrays(), low.vertex_map
+        run.counts.update(low.counts)
+        run.metrics.update(low.metrics)
+        run.timings.update(low.timings)
+        for warning in low.warnings:
+            run.warn(warning)
+
+        maps = present_maps(job)
+        if maps:
+            run.counts.update(ray_front=state.front, ray_back=state.back)
+        request = shared_projection(job)
+        if any(key in request for key in ("normal", "distance", "hits")):
+            with run.stage("project"):
+                state.projection = _project(state, request, project)
+        for name, map_type, options in maps:
+            with run.stage(name):
+                result = map_type.bake(options, state)
+                image = result.image
+                file = image.stem + EXTENSIONS[image.fmt]
+                write_image(run.out_dir / file, image.pixels, fmt=image.fmt, metadata=image.metadata)
+                run.outputs[name] = file
+                if result.metrics is not None:
+                    run.metrics[name] = result.metrics
+                for warning in result.warnings:
+                    run.warn(warning)
+                if result.slot and file.endswith(".png"):
+                    state.textures[result.slot] = run.out_dir / file
+
+        with run.stage("write_mesh"):
+            write_glb(run.out_dir / "mesh.glb", **state.low, textures=state.textures, name=job.name)
+            run.outputs["mesh"] = "mesh.glb"
+    finally:
+        state.close()
+
+
+def _load(state):
+    """The low-poly and (welded) high-poly as loaded and cleaned; counts and warnings."""
+    run = state.run
+    low = state.low_mesh = load_mesh(run.inputs["low"])
+    high = state.high = weld(load_mesh(run.inputs["high"])) if "high" in run.inputs else None
+    run.counts.update(low_vertices_loaded=len(low.positions), low_faces=len(low.faces),
+                      removed_degenerate_faces=low.counts["degenerate_faces"],
+                      removed_duplicate_faces=low.counts["duplicate_faces"])
+    if high is not None:
+        run.counts.update(high_vertices=len(high.positions), high_faces=len(high.faces))
+    for mesh in (low, high):
+        if mesh is not None and mesh.counts["degenerate_faces"] + mesh.counts["duplicate_faces"]:
+            run.warn(f"{mesh.source}: removed {mesh.counts['degenerate_faces']} degenerate and "
+                     f"{mesh.counts['duplicate_faces']} duplicate faces")
+
+
+def _project(state, request, project):
+    """The shared projection at the job's size and supersampling; its metrics and miss warning."""
+    job, run = state.job, state.run
+    width, height = job.width_height
+    result = project(state.low, {"positions": state.target.positions, "faces": state.target.faces},
+                     height=height, width=width, supersample=job.supersample, adaptive=job.adaptive,
+                     front=state.front, back=state.back, cage_positions=state.cage,
+                     rule=None if state.cage is not None else job.ray.rule, padding=job.padding,
+                     normal=request.get("normal"), distance=bool(request.get("distance")),
+                     hits=bool(request.get("hits")), caster=state.caster, progress=state.progress, **state.shading)
+    metrics = result.metrics
+    run.metrics["projection"] = metrics
+    if metrics["miss_fraction"] > 0:
+        run.warn(f"projection: {100 * metrics['miss_fraction']:.2f}% of rays missed the high-poly "
+                 f"({metrics['missed_texels']} texels filled from neighbours); raise ray.front/ray.back if this is large")
+    return result
+
+
+def _load_cage(path, low, vertex_map):
+    """Cage positions for the output vertices; the cage must have the low-poly's faces (same topology)."""
+    cage = load_mesh(path)
+    if len(cage.positions) != len(low.positions) or not np.array_equal(cage.faces, low.faces):
+        raise MeshError(f"{path}: the cage must have the low-poly's topology ({len(low.positions)} vertices, "
+                        f"{len(low.faces)} faces in the same order); it has {len(cage.positions)} vertices, "
+                        f"{len(cage.faces)} faces")
+    return cage.positions[vertex_map]
+
+
+# ------------------------------------------------------------------------------------------- verify
+def verify(job, ctx):
+    """The UV budgets from report.json, then each map type's own checks (baker.verify.VerifyContext)."""
+    ctx.shading = high_shading(job)
+    ctx.check("uv", ctx.report["metrics"], job.verify.uv, record=False)
+    for name, map_type, options in present_maps(job):
+        if map_type.verify is not None:
+            budgets = getattr(job.verify, name)
+            ctx.check(name, map_type.verify(options, budgets, ctx), budgets)
+
+
+def check_input(key, path):
+    """Every input is a mesh, loaded as the load stage does (``baker validate``)."""
+    load_mesh(path)
+
+
+JOB_TYPE = JobType(name="bake", config=BakeJob, run=run, verify=verify, check_input=check_input)

@@ -1,0 +1,86 @@
+"""What a map type and a job type declare: the entries of the tables in ``baker.bakes`` (MAP_TYPES)
+and ``baker.jobs`` (JOB_TYPES), which the config, pipeline, verify, chart and report read.
+
+docs/architecture.md has the recipe for a new map type (one module and one table line).
+"""
+
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+from pydantic import BaseModel
+
+
+@dataclass(frozen=True)
+class MapImage:
+    """One file a map writes: ``<stem><extension of fmt>`` in the job folder (baker.io.images formats).
+
+    pixels : (H, W) or (H, W, C) float32; metadata : written into the file (PNG text, EXR header).
+    """
+
+    stem: str
+    pixels: np.ndarray
+    fmt: str
+    metadata: dict
+
+
+@dataclass(frozen=True)
+class MapResult:
+    """What a map type's ``bake`` returns. The bake job writes ``image``, records ``metrics`` under
+    the map's name and the warnings, and references the image from the GLB's material ``slot``
+    (a glTF texture slot, e.g. 'normalTexture') when the image is a PNG."""
+
+    image: MapImage
+    metrics: dict = field(default_factory=dict)
+    warnings: tuple[str, ...] = ()
+    slot: str | None = None
+
+
+@dataclass(frozen=True)
+class MapType:
+    """A map a bake job can produce: ``maps.<name>`` in the YAML, ``verify.<name>`` its budgets.
+
+    options    : the pydantic model of ``maps.<name>`` (its options and defaults).
+    budgets    : the pydantic model of ``verify.<name>``, or None (no checks).
+    bake       : bake(options, state) -> MapResult; ``state`` is the bake job's state
+                 (baker.jobs.bake.BakeState: the prepared low-poly, the high-poly, the resolved ray
+                 distances, the shared caster, and ``state.projection`` when ``projection`` asks).
+    projection : projection(options) -> what the map needs from the job's one shared projection
+                 (baker.projection.project keywords: ``normal={space, convention}``, ``distance=True``,
+                 ``hits=True``, and the high-poly's shading ``high_normals`` / ``sharp_angle``),
+                 or None when the map casts its own rays (or none).
+    verify     : verify(options, budgets, ctx) -> metrics dict, compared with ``budgets``; ``ctx`` is
+                 baker.verify.VerifyContext (the files on disk, the input meshes). None: no checks.
+    error      : error(image, reference, covered) -> float, the difference ``baker chart`` plots
+                 between two bakes of this map ((H, W, C) stored values, (H, W) bool); default RMSE.
+    error_units : what ``error`` measures, for the chart's legend.
+    """
+
+    name: str
+    options: type[BaseModel]
+    bake: Callable[[Any, Any], MapResult]
+    budgets: type[BaseModel] | None = None
+    projection: Callable[[Any], dict] | None = None
+    verify: Callable[[Any, Any, Any], dict] | None = None
+    error: Callable[[np.ndarray, np.ndarray, np.ndarray], float] | None = None
+    error_units: str = "RMSE"
+
+
+@dataclass(frozen=True)
+class JobType:
+    """A kind of job: ``type: <name>`` in the YAML.
+
+    config       : the pydantic model of the job's YAML block (its ``type`` field is Literal[name]).
+    run          : run(job, run) -> None: the job's stages, recorded in ``run`` (baker.pipeline.JobRun:
+                   stage timings, counts, metrics, warnings, outputs).
+    verify       : verify(job, ctx) -> None: adds checks, metrics and images to ``ctx`` (baker.verify).
+    check_input  : check_input(key, path) -> None: the job's input ``key`` (from the config's
+                   ``input_files()``) loads as the stages load it (``baker validate``); raises
+                   BakerError naming the file.
+    """
+
+    name: str
+    config: type[BaseModel]
+    run: Callable[[Any, Any], None]
+    verify: Callable[[Any, Any], None]
+    check_input: Callable[[str, Any], None]
