@@ -35,7 +35,7 @@ def run_isolated(function, *args, timeout_s: float = 0, on_event=None, trace_pat
     """
     context = multiprocessing.get_context("spawn")  # no fork: the parent may hold ray-casting threads
     receiver, sender = context.Pipe(duplex=False)
-    child = context.Process(target=_child, args=(sender, function, args, on_event is not None, trace_path), daemon=True)
+    child = context.Process(target=_child, args=(sender, function, args, on_event is not None, trace_path))
     deadline = time.perf_counter() + timeout_s if timeout_s else None
     child.start()
     sender.close()

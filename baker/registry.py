@@ -4,7 +4,7 @@ and ``baker.jobs`` (JOB_TYPES), which the config, pipeline, verify, chart and re
 docs/architecture.md has the recipe for a new map type (one module and one table line).
 """
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
@@ -27,11 +27,11 @@ class MapImage:
 @dataclass(frozen=True)
 class MapResult:
     """What a map type's ``bake`` returns. The bake job writes ``image``, records ``metrics`` under
-    the map's name and the warnings, and references the image from the GLB's material ``slot``
+    the map's name (when not None) and the warnings, and references the image from the GLB's material ``slot``
     (a glTF texture slot, e.g. 'normalTexture') when the image is a PNG."""
 
     image: MapImage
-    metrics: dict = field(default_factory=dict)
+    metrics: dict | None = None
     warnings: tuple[str, ...] = ()
     slot: str | None = None
 

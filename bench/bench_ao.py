@@ -8,10 +8,10 @@
 What it bakes: AO of `stanford-bunny_full.obj` (69k faces, welded, angle-weighted smooth normals)
 onto the authored UVs of `bunny_low_1k_uv.obj` (1,040 faces), ray distance 10% of the high-poly's
 bbox diagonal (Blender's recorded setting), one point per texel (supersample 1), padding 16, the
-way baker.pipeline bakes it: each texel's low-poly point is projected onto the high-poly along the
+way the bake job (baker.bakes.ao) bakes it: each texel's low-poly point is projected onto the high-poly along the
 low-poly normal by the 'nearest' rule (within 1% of the diagonal outward and inward, the nearer hit
-wins; `baker.bakes.normal.project(..., supersample=1, padding=0, hits=True)`), and AO is taken at
-the hit with the high-poly's interpolated normal (`baker.bakes.ao.bake_ao_at_hits`).
+wins; `baker.projection.project(..., supersample=1, padding=0, hits=True)`), and AO is taken at
+the hit with the high-poly's interpolated normal (`baker.occlusion.bake_ao_at_hits`).
 
 What is timed: the BVH build, `project` (rasterisation, projection) and `bake_ao_at_hits` (AO rays,
 miss fill, padding); wall seconds and process CPU seconds. RMSE is over the covered texels, against a
@@ -37,8 +37,8 @@ from pathlib import Path
 
 import numpy as np
 
-from baker.bakes.ao import bake_ao_at_hits
-from baker.bakes.normal import project
+from baker.occlusion import bake_ao_at_hits
+from baker.projection import project
 from baker.io.images import read_image
 from baker.io.mesh import load_mesh
 from baker.mesh import smooth_normals, weld
@@ -84,7 +84,7 @@ def bake(low, high, diagonal, res, samples, method, seed):
         caster.close()
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     keep = ("ao_rays", "covered_texels", "missed_texels", "occluded_fraction")
-    return ao, hits["covered"], dict(wall_s=wall, cpu_s=cpu, rays=caster.rays_cast,
+    return ao, hits.covered, dict(wall_s=wall, cpu_s=cpu, rays=caster.rays_cast,
                                      embree_time_s=caster.embree_seconds, **{k: metrics[k] for k in keep})
 
 

@@ -14,7 +14,7 @@ sync, BVH build and rays; ours covers bake_normal_map with the BVH build inside 
 
 Printed per row: wall time, process CPU time (all threads; on a machine shared with other jobs
 the wall time stretches with the load, the CPU time much less), rays cast (the 'nearest' rule
-casts 1.1-1.2 per sample, see baker.bakes.normal), rays/s, the share of the wall time the workers spent inside Embree calls
+casts 1.1-1.2 per sample, see baker.projection), rays/s, the share of the wall time the workers spent inside Embree calls
 (summed worker time in Embree / (wall x workers)) and the share of the CPU time spent there, the
 angular error against a 64-sample bake of the same size (mean and 99th percentile over covered
 texels), and ratios: against Blender's recorded time, and against a baseline measured in this run
@@ -55,14 +55,19 @@ def load_pair():
     from baker.mesh import smooth_normals
 
     low, high = load_mesh(LOW), load_mesh(HIGH)
-    normals = low.normals if low.normals is not None else smooth_normals(low.positions, low.faces)
     try:
-        from baker.tangents import compute_tangents
-    except ImportError:  # the foundation's tangents not there yet: simple per-vertex UV-delta frames
-        compute_tangents = simple_tangents
-    tangents, faces, vertex_map, _ = compute_tangents(low.positions, low.faces, normals, low.uv)
-    low_arrays = dict(positions=low.positions[vertex_map], faces=faces, normals=normals[vertex_map],
-                      uv=low.uv[vertex_map], tangents=tangents)
+        from baker.lowpoly import prepare_low  # the pipeline's own preparation (authored UVs kept)
+
+        low_arrays = prepare_low(low).arrays()
+    except ImportError:  # a --before package older than baker.lowpoly
+        normals = low.normals if low.normals is not None else smooth_normals(low.positions, low.faces)
+        try:
+            from baker.tangents import compute_tangents
+        except ImportError:  # the foundation's tangents not there yet: simple per-vertex UV-delta frames
+            compute_tangents = simple_tangents
+        tangents, faces, vertex_map, _ = compute_tangents(low.positions, low.faces, normals, low.uv)
+        low_arrays = dict(positions=low.positions[vertex_map], faces=faces, normals=normals[vertex_map],
+                          uv=low.uv[vertex_map], tangents=tangents)
     high_normals = high.normals if high.normals is not None else smooth_normals(high.positions, high.faces)
     return low_arrays, dict(positions=high.positions, faces=high.faces, normals=high_normals)
 
@@ -113,17 +118,19 @@ def bake(low, high, size, samples, rule, threads, extra=False, adaptive=0.0):
     """One timed bake: (image, covered, metrics + cpu_s). extra: also distances and hit maps.
     adaptive: the tolerance in degrees (0: S x S rays in every texel; not passed when 0, so the
     --before packages, which predate it, run too)."""
-    from baker.bakes.normal import bake_normal_map
+    try:
+        from baker.projection import bake_normal_map, project
+    except ImportError:  # a --before package older than baker.projection
+        from baker.bakes.normal import bake_normal_map, project
 
     s = int(round(np.sqrt(samples)))
     options = dict(adaptive=adaptive) if adaptive else {}
     began = time.process_time()
     if extra:
-        from baker.bakes.normal import project
-
         result = project(low, high, height=size, width=size, supersample=s, front=FRONT, back=BACK,
                          padding=16, rule=rule, threads=threads, normal=dict(space="tangent"),
                          distance=True, hits=True, **options)
+        result = result if isinstance(result, dict) else vars(result)  # a Projection, or a --before package's dict
         image, covered, metrics = result["normal"], result["covered"], result["metrics"]
     else:
         image, covered, metrics = bake_normal_map(low, high, height=size, width=size, supersample=s,

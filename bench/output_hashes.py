@@ -81,7 +81,7 @@ def canonical_report(path):
     return strip({k: report.get(k) for k in ("status", "counts", "metrics", "warnings", "outputs", "verify")})
 
 
-def hash_tree(out):
+def hash_tree(out, dump=None):
     digests = {}
     for path in sorted(out.rglob("*")):
         relative = str(path.relative_to(out))
@@ -89,6 +89,10 @@ def hash_tree(out):
             continue
         if path.name == "report.json":
             text = json.dumps(canonical_report(path), sort_keys=True)
+            if dump is not None:
+                target = dump / relative.replace("/", "_")
+                target.parent.mkdir(parents=True, exist_ok=True)
+                target.write_text(json.dumps(canonical_report(path), sort_keys=True, indent=1))
             digests[relative] = hashlib.sha256(text.encode()).hexdigest()
         else:
             digests[relative] = hashlib.sha256(path.read_bytes()).hexdigest()
@@ -107,6 +111,7 @@ def main(argv=None):
     parser.add_argument("--write", type=Path)
     parser.add_argument("--compare", type=Path)
     parser.add_argument("--only", help="substring of the case names to run")
+    parser.add_argument("--dump", type=Path, help="also write each canonical report.json here, to diff")
     args = parser.parse_args(argv)
     digests, codes = {}, {}
     with tempfile.TemporaryDirectory() as folder:
@@ -121,7 +126,7 @@ def main(argv=None):
                 continue
             out = folder / "out" / name
             codes[name] = run(config, out)
-            digests.update({f"{name}/{k}": v for k, v in hash_tree(out).items()})
+            digests.update({f"{name}/{k}": v for k, v in hash_tree(out, args.dump and args.dump / name).items()})
     digests["exit codes"] = hashlib.sha256(json.dumps(codes, sort_keys=True).encode()).hexdigest()
     for key, value in digests.items():
         print(f"{value[:16]}  {key}")

@@ -25,6 +25,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from baker.envmap import brdf, budgets, irradiance, ktx2, specular
 from baker.envmap import projections as proj
+from baker.envmap.irradiance import LUMINANCE
 from baker.envmap.resample import CubeMap, EquirectMap, cube_energy, energy, reduce_cube, resample
 from baker.errors import ImageError
 from baker.io.images import EXTENSIONS, read_image, write_image
@@ -577,7 +578,7 @@ def verify(job, ctx):
     """Energy, edge, negative-irradiance and firefly checks of the stored outputs; the white furnace."""
     base_dir, out_dir, report, result = ctx.base_dir, ctx.out_dir, ctx.report, ctx.result
     budgets, outputs, metrics = job.verify, report["outputs"], {}
-    source_energy = float(np.asarray(report["metrics"]["source"]["energy_rgb"])[:3] @ irradiance.LUMINANCE)
+    source_energy = float(np.asarray(report["metrics"]["source"]["energy_rgb"])[:3] @ LUMINANCE)
     mips = []
     if "specular" in outputs:
         folder = "specular/" if any(f.startswith("specular/") for f in outputs["specular"]) else "specular_"
@@ -626,7 +627,7 @@ def verify(job, ctx):
 
 
 def _luminance(pixels):
-    return np.asarray(pixels[..., :3], np.float64) @ irradiance.LUMINANCE
+    return np.asarray(pixels[..., :3], np.float64) @ LUMINANCE
 
 
 def _relative_difference(a, b):
