@@ -2,13 +2,11 @@
 map bends by more than the tolerance. Checked against the full S x S bake and the one-ray bake of
 the same scene, with real Embree."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 from baker.bakes.normal import project
-from test_normal_bake import angles_deg, grid
+from fixtures import SAMPLES, angles_deg, grid
 
 TOLERANCE = 0.25  # degrees, the config default
 CREASE_X = 0.37  # a grid column of the 300-cell high-poly: an exact crease
@@ -146,7 +144,7 @@ def test_on_a_scanned_mesh_the_adaptive_map_tracks_the_full_one():
     from baker.mesh import smooth_normals
     from baker.tangents import compute_tangents
 
-    folder = Path(__file__).resolve().parents[1] / "sample_meshes" / "bunny"
+    folder = SAMPLES / "bunny"
     low_mesh, high_mesh = load_mesh(folder / "bunny_low_1k_uv.obj"), load_mesh(folder / "stanford-bunny_full.obj")
     normals = smooth_normals(low_mesh.positions, low_mesh.faces)
     tangents, faces, vertex_map, _ = compute_tangents(low_mesh.positions, low_mesh.faces, normals, low_mesh.uv)

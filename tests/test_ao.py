@@ -15,6 +15,7 @@ from baker.bakes.ao import (METHODS, bake_ao, bake_ao_map, cosine_hemisphere_pdf
                             point_keys, reverse_bits, sample_cosine_hemisphere, sample_unit_square,
                             self_intersection_offset, sobol_2d)
 from baker.raycast import EmbreeCaster, ReferenceCaster
+from fixtures import grid
 
 K_SIGMA = 4.0  # Monte Carlo tolerance in standard errors
 
@@ -381,18 +382,8 @@ def test_bad_inputs_are_errors():
 # ----------------------------------------------------------------------------------------------
 # AO maps
 
-def floor_low(n=4):
-    """The unit square z = 0 as an n x n grid with UVs u = x, v = y and normals +z."""
-    i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
-    positions = np.stack([j.ravel() / n, i.ravel() / n, np.zeros(i.size)], axis=-1)
-    a = (i[:-1, :-1] * (n + 1) + j[:-1, :-1]).ravel()
-    faces = np.concatenate([np.stack([a, a + 1, a + n + 2], -1), np.stack([a, a + n + 2, a + n + 1], -1)])
-    return dict(positions=positions, faces=faces, normals=np.tile([0.0, 0.0, 1.0], (len(positions), 1)),
-                uv=positions[:, :2].copy())
-
-
 def texel_centres(size):
-    """Floor points at the texel centres of a size x size map of `floor_low` (u = x, v = y)."""
+    """Floor points at the texel centres of a size x size map of the AO maps' low-poly floor (u = x, v = y)."""
     x = (np.arange(size) + 0.5) / size
     y = 1.0 - (np.arange(size) + 0.5) / size
     xx, yy = np.meshgrid(x, y)
@@ -400,7 +391,7 @@ def texel_centres(size):
 
 
 def test_ao_map_of_an_open_plane_is_one_and_padded():
-    low = floor_low()
+    low = grid(4, up_normals=True)  # the unit square z = 0, uv = (x, y), normals +z
     ao, covered, metrics = bake_ao_map(low, None, height=16, width=16, samples=32, distance=np.inf,
                                        padding=2)
     assert covered.all() and np.all(ao == 1.0)
@@ -423,7 +414,7 @@ def assert_matches_the_wall_closed_form(ao):
 def test_ao_map_beside_a_wall_matches_the_closed_form_per_texel():
     """The low-poly floor beside a wall (x = 1.05, 0.5 high), AO on the low-poly's own surface."""
     wall = quad([[WALL_X, -100, 0], [WALL_X, 100, 0], [WALL_X, 100, WALL_H], [WALL_X, -100, WALL_H]])
-    low = floor_low()
+    low = grid(4, up_normals=True)  # the unit square z = 0, uv = (x, y), normals +z
     high = dict(zip(("positions", "faces"), merge((low["positions"], low["faces"]), wall)))
     ao, covered, metrics = bake_ao_map(low, high, height=SIZE, width=SIZE, samples=SAMPLES,
                                        distance=np.inf, seed=3)
@@ -442,7 +433,7 @@ def test_ao_at_projection_hits_beside_a_wall_matches_the_closed_form_per_texel()
     floor = quad([[-100, -100, 0], [100, -100, 0], [100, 100, 0], [-100, 100, 0]])
     high = dict(zip(("positions", "faces"), merge(floor, wall)))
     high["normals"] = np.tile([0.0, 0.0, 1.0], (len(high["positions"]), 1))  # flat shading
-    low = floor_low()
+    low = grid(4, up_normals=True)  # the unit square z = 0, uv = (x, y), normals +z
     low = dict(low, positions=low["positions"] + [0, 0, 1e-3])
     caster = EmbreeCaster(high["positions"], high["faces"])
     hits = project(low, high, height=SIZE, width=SIZE, supersample=1, front=0.01, back=0.01, padding=0,
@@ -459,7 +450,7 @@ def test_ao_at_projection_hits_beside_a_wall_matches_the_closed_form_per_texel()
 
 def test_ao_map_is_identical_across_tiles_and_threads():
     wall = quad([[1.05, -100, 0], [1.05, 100, 0], [1.05, 100, 0.5], [1.05, -100, 0.5]])
-    low = floor_low()
+    low = grid(4, up_normals=True)  # the unit square z = 0, uv = (x, y), normals +z
     high = dict(zip(("positions", "faces"), merge((low["positions"], low["faces"]), wall)))
     a, _, _ = bake_ao_map(low, high, height=20, width=20, supersample=2, samples=19, distance=2.0,
                           seed=8, threads=1, tile=7)
@@ -477,15 +468,8 @@ def test_ao_at_projection_hits_open_plane_and_box_floor():
     from baker.bakes.normal import project
     from baker.raycast import EmbreeCaster
 
-    n = 4
-    ticks = np.linspace(0.0, 1.0, n + 1)
-    x, y = np.meshgrid(ticks, ticks)
-    positions = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], 1)
-    index = np.arange((n + 1) ** 2).reshape(n + 1, n + 1)
-    a, b, c, d = index[:-1, :-1].ravel(), index[:-1, 1:].ravel(), index[1:, 1:].ravel(), index[1:, :-1].ravel()
-    faces = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
-    low = dict(positions=positions, faces=faces, normals=np.tile([0.0, 0, 1], (len(positions), 1)),
-               uv=positions[:, :2], tangents=np.tile([1.0, 0, 0, 1], (len(positions), 1)))
+    low = grid(4, up_normals=True)  # the unit square z = 0, uv = (x, y), normals +z, tangents +x
+    positions, faces = low["positions"], low["faces"]
     for lid, expected in ((False, 1.0), (True, 0.0)):
         high_positions, high_faces = positions, faces
         if lid:  # a large lid just above the plane closes every hemisphere (distance 10 < its extent)

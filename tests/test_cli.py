@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import trimesh
 
-from conftest import ROOT, SAMPLES, grid, write_obj
+from fixtures import ROOT, SAMPLES, arrays, grid, write_obj
 
 
 def baker(*args, env=None, cwd=None):
@@ -31,7 +31,7 @@ def config(tmp_path, jobs, output="out"):
 
 
 def test_batch_with_a_failing_job_runs_the_others_and_exits_1(tmp_path):
-    positions, faces, uv = grid(4)
+    positions, faces, uv = arrays(grid(4))
     write_obj(tmp_path / "good.obj", positions, faces, uv)
     bad = positions.copy()
     bad[2, 0] = np.nan
@@ -91,7 +91,7 @@ def test_reruns_are_bit_identical(tmp_path):
 
 
 def test_native_crash_in_a_job_is_a_failed_job_not_a_dead_batch(tmp_path):
-    positions, faces, uv = grid(2)
+    positions, faces, uv = arrays(grid(2))
     write_obj(tmp_path / "good.obj", positions, faces, uv)
     path = config(tmp_path, [("one", "good.obj", []), ("two", "good.obj", [])])
     result = baker("run", path, env={"BAKER_TEST_SEGFAULT_IN_STAGE": "tangents"})
@@ -105,7 +105,7 @@ def test_native_crash_in_a_job_is_a_failed_job_not_a_dead_batch(tmp_path):
 
 def test_xatlas_crash_fails_only_its_job(tmp_path):
     trimesh.creation.icosphere(subdivisions=6).export(tmp_path / "ico6.ply")
-    positions, faces, uv = grid(2)
+    positions, faces, uv = arrays(grid(2))
     write_obj(tmp_path / "good.obj", positions, faces, uv)
     path = config(tmp_path, [("ico", "ico6.ply", ["uv: {method: xatlas}"]), ("ok", "good.obj", [])])
     result = baker("run", path)
@@ -126,7 +126,7 @@ def test_config_errors_exit_2_and_run_nothing(tmp_path):
 
 
 def test_validate_only_and_out(tmp_path):
-    positions, faces, uv = grid(2)
+    positions, faces, uv = arrays(grid(2))
     write_obj(tmp_path / "good.obj", positions, faces, uv)
     (tmp_path / "empty.obj").write_text("v 0 0 0\n")
     path = config(tmp_path, [("a", "good.obj", []), ("b", "good.obj", [])])

@@ -8,6 +8,7 @@ import pytest
 
 from baker.config import config_schema, load_config
 from baker.errors import ConfigError
+from fixtures import ROOT
 
 
 def write(tmp_path, text):
@@ -95,8 +96,6 @@ def test_schema_is_valid_json_schema_with_enums():
 
 def test_readme_documents_every_config_field():
     """Every key of the schema (all nesting levels) appears in the README's config reference."""
-    from conftest import ROOT
-
     schema, names = config_schema(), set()
 
     def collect(node):
@@ -115,8 +114,6 @@ def test_readme_documents_every_config_field():
 
 def test_ci_example_config_is_valid(tmp_path):
     """docs/ci.md's bake.yaml validates against the schema (paths aside), so the documented example stays true."""
-    from conftest import ROOT
-
     text = (ROOT / "docs" / "ci.md").read_text()
     block = text.split("`bake.yaml`:\n\n```yaml\n", 1)[1].split("```", 1)[0]
     config, _ = load_config(write(tmp_path, block))

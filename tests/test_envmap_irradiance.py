@@ -1,7 +1,5 @@
 """Irradiance E = int L max(0, n.l) dl (stored as E, not E/pi): closed forms, then the shared HDRIs."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -10,8 +8,8 @@ from baker.envmap import projections as proj
 from baker.envmap.budgets import TOLERANCES, mean_relative_error
 from baker.envmap.resample import CubeMap, EquirectMap
 from baker.io.images import read_image
+from fixtures import HDRI
 
-HDRI = Path(__file__).resolve().parent / "data" / "hdri"
 CUBE = proj.cube_texel_dirs(8).reshape(-1, 3)
 
 

@@ -13,8 +13,7 @@ from baker.envmap.job import EnvmapJob, run_envmap_job
 from baker.envmap.resample import EquirectMap
 from baker.errors import ImageError
 from baker.io.images import read_image, read_metadata, write_image
-
-HDRI = Path(__file__).resolve().parent / "data" / "hdri"
+from fixtures import HDRI
 
 SMALL = {
     "cube": {"size": 16}, "sphere": {"size": 32}, "paraboloid": {"size": 32}, "equirect": {"width": 64},

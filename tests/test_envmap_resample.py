@@ -1,7 +1,5 @@
 """Area-weighted resampling: round trips, energy, seams (cube edges at every mip, equirect wrap)."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -10,8 +8,7 @@ from baker.envmap import specular
 from baker.envmap.budgets import TOLERANCES
 from baker.envmap.resample import CubeMap, EquirectMap, energy, reduce_cube, resample
 from baker.io.images import read_image
-
-HDRI = Path(__file__).resolve().parent / "data" / "hdri"
+from fixtures import HDRI
 
 
 def smooth_radiance(dirs):

@@ -1,8 +1,6 @@
 """GGX prefiltered mips: white furnace, a single bright texel, the brute-force reference on the shared
 HDRIs, determinism, the spectral transform's exactness and the GGX sampling triad."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
@@ -11,8 +9,7 @@ from baker.envmap import projections as proj
 from baker.envmap.budgets import TOLERANCES, mean_relative_error
 from baker.envmap.resample import CubeMap, EquirectMap, resample
 from baker.io.images import read_image
-
-HDRI = Path(__file__).resolve().parent / "data" / "hdri"
+from fixtures import HDRI
 
 
 def test_roughness_per_mip():

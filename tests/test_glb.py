@@ -12,8 +12,7 @@ from baker.io.images import write_image
 from baker.io.mesh import load_mesh
 from baker.mesh import smooth_normals
 from baker.tangents import compute_tangents
-from conftest import SAMPLES
-from gltf_read import read_primitive
+from fixtures import SAMPLES, read_primitive
 
 
 def baked_spot():

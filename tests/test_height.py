@@ -14,7 +14,7 @@ import pytest
 from baker.bakes.height import encode_height
 from baker.bakes.normal import bake_normal_map, project
 from baker.texels import sample_offsets
-from test_normal_bake import grid, sines
+from fixtures import grid, sines
 
 AMPLITUDE = 0.02
 BUDGET = 0.005 * AMPLITUDE  # issue 4: within 0.5% of the amplitude

@@ -9,8 +9,7 @@ from baker.errors import MeshError
 from baker.io.images import read_image
 from baker.io.mesh import load_mesh
 from baker.tangents import compute_tangents
-from conftest import DATA, SAMPLES, grid, write_obj
-from gltf_read import read_primitive
+from fixtures import DATA, SAMPLES, angles_deg, arrays, grid, read_primitive, write_obj
 
 
 def test_missing_unsupported_and_unreadable(tmp_path):
@@ -31,7 +30,7 @@ def test_empty_mesh(tmp_path):
 
 
 def test_nan_vertices(tmp_path):
-    positions, faces, _ = grid(2)
+    positions, faces, _ = arrays(grid(2))
     positions[3, 1] = np.nan
     with pytest.raises(MeshError, match=r"nan.ply: 1 vertices have NaN/inf coordinates \(first: vertex 3\)"):
         load_mesh(trimesh.Trimesh(positions, faces, process=False).export(tmp_path / "nan.ply") and tmp_path / "nan.ply")
@@ -50,7 +49,7 @@ def test_out_of_range_indices(tmp_path):
 
 
 def test_degenerate_and_duplicate_faces_are_removed_and_counted(tmp_path):
-    positions, faces, uv = grid(2)  # 8 faces
+    positions, faces, uv = arrays(grid(2))  # 8 faces
     extra = np.array([[0, 0, 1],        # repeated index
                       [0, 1, 2],        # collinear: zero area
                       faces[0][[1, 2, 0]],  # duplicate of face 0, rotated
@@ -193,12 +192,6 @@ def _locate_2d(points, triangles):
     return face, np.stack([1 - l1[rows, face] - l2[rows, face], l1[rows, face], l2[rows, face]], 1), hit.any(axis=1)
 
 
-def angle_between(a, b):
-    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
-    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
-    return np.degrees(np.arccos(np.clip(np.sum(a * b, axis=-1), -1.0, 1.0)))
-
-
 def test_corner_normals_split_at_sharp_edges_only():
     from baker.mesh import corner_normals, smooth_normals
 
@@ -216,7 +209,7 @@ def test_corner_normals_split_at_sharp_edges_only():
     prism = trimesh.creation.cylinder(radius=1.0, height=1.0, sections=16)
     normals = corner_normals(prism.vertices, prism.faces, 60)
     side = np.abs(prism.face_normals[:, 2]) < 0.5
-    assert np.allclose(angle_between(normals[side], prism.face_normals[side][:, None]), 22.5 / 2)
+    assert np.allclose(angles_deg(normals[side], prism.face_normals[side][:, None]), 22.5 / 2)
     assert np.abs(normals[side][..., 2]).max() < 1e-12
     assert np.abs(normals[~side] - prism.face_normals[~side][:, None]).max() < 1e-12
     # the threshold is on the angle between the two faces' normals: below it, smooth again
@@ -229,6 +222,6 @@ def test_corner_normals_on_a_scan_change_only_its_sharp_corners():
     bunny = weld(load_mesh(SAMPLES / "bunny" / "stanford-bunny_full.obj"))
     split = corner_normals(bunny.positions, bunny.faces, 60)
     smooth = smooth_normals(bunny.positions, bunny.faces)[bunny.faces]
-    changed = angle_between(split, smooth) > 1e-6
+    changed = angles_deg(split, smooth) > 1e-6
     # measured: 0.18% of the corners, those of the 0.1% of edges sharper than 60 deg
     assert 0 < changed.mean() < 0.005, changed.mean()

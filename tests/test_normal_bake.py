@@ -6,6 +6,7 @@ import pytest
 from baker.bakes.normal import bake_normal_map
 from baker.conventions import decode_normals
 from baker.texels import interpolate, rasterize_uv
+from fixtures import angles_deg, grid, sines
 
 # a displaced grid's smooth normals are exact at the vertices and interpolated between them; at
 # 512^2 with 4 samples the stated budgets (issue 3) are mean <= 0.5 deg, p99 <= 2 deg
@@ -13,48 +14,10 @@ MEAN_DEG, P99_DEG = 0.5, 2.0
 ENCODE_TOL = 1e-5  # float32 colours of an exact (0, 0, 1) normal
 
 
-def grid(n, height_field=None, x0=0.0, x1=1.0):
-    """An n x n quad grid over [x0, x1] x [0, 1] in z = height_field(x, y), split into triangles.
-
-    Returns dict positions (V, 3), faces (F, 3), normals (V, 3) analytic unit normals,
-    uv (V, 2) = planar (x, y) mapped to [0, 1]^2, tangents (V, 4) along +x (w = +1).
-    """
-    i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
-    x = x0 + (x1 - x0) * j.ravel() / n
-    y = i.ravel() / n
-    if height_field is None:
-        z, zx, zy = np.zeros_like(x), np.zeros_like(x), np.zeros_like(x)
-    else:
-        z, zx, zy = height_field(x, y)
-    a = (i[:-1, :-1] * (n + 1) + j[:-1, :-1]).ravel()
-    faces = np.concatenate([np.stack([a, a + 1, a + n + 2], -1), np.stack([a, a + n + 2, a + n + 1], -1)])
-    normals = np.stack([-zx, -zy, np.ones_like(x)], -1)
-    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
-    tangent = np.stack([np.ones_like(x), np.zeros_like(x), zx], -1)
-    tangent /= np.linalg.norm(tangent, axis=1, keepdims=True)
-    return dict(positions=np.stack([x, y, z], -1), faces=faces, normals=normals,
-                uv=np.stack([(x - x0) / (x1 - x0), y], -1), tangents=np.concatenate([tangent, np.ones((len(x), 1))], 1))
-
-
-def sines(x, y, amplitude=0.02):
-    """A smooth height field and its derivatives: h, dh/dx, dh/dy."""
-    k1, k2 = 2 * np.pi * 2, 2 * np.pi * 3
-    h = amplitude * (np.sin(k1 * x) * np.cos(k2 * y) + 0.5 * np.sin(k2 * x + 1.0))
-    hx = amplitude * (k1 * np.cos(k1 * x) * np.cos(k2 * y) + 0.5 * k2 * np.cos(k2 * x + 1.0))
-    hy = amplitude * (-k2 * np.sin(k1 * x) * np.sin(k2 * y))
-    return h, hx, hy
-
-
 def bump(x, y):
     """A gentle bump for a curved low-poly (non-trivial tangent frames)."""
     h = 0.15 * np.sin(np.pi * x) * np.sin(np.pi * y)
     return h, 0.15 * np.pi * np.cos(np.pi * x) * np.sin(np.pi * y), 0.15 * np.pi * np.sin(np.pi * x) * np.cos(np.pi * y)
-
-
-def angles_deg(a, b):
-    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
-    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
-    return np.degrees(np.arccos(np.clip(np.sum(a * b, axis=-1), -1.0, 1.0)))
 
 
 def texel_centres(height, width):

@@ -5,6 +5,7 @@ import pytest
 import trimesh
 
 from baker.raycast import EmbreeCaster, ReferenceCaster
+from fixtures import arrays, grid
 
 # float32 at the Embree boundary: distances agree to a few float32 ulps of the scene scale (~2)
 T_TOL = 2e-6
@@ -17,18 +18,6 @@ def frozen_rays(n=4000, seed=1234):
     """A frozen ray set around the unit sphere: origins ~N(0, 1.5), unnormalised directions."""
     rng = np.random.default_rng(seed)
     return rng.normal(size=(n, 3)) * 1.5, rng.normal(size=(n, 3))
-
-
-def grid_mesh(n):
-    """An n x n grid of unit-square quads in z = 0, split into 2 triangles each."""
-    i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
-    vertices = np.stack([j.ravel() / n, i.ravel() / n, np.zeros(i.size)], axis=-1)
-    faces = []
-    for r in range(n):
-        for c in range(n):
-            a, b, d, e = r * (n + 1) + c, r * (n + 1) + c + 1, (r + 1) * (n + 1) + c, (r + 1) * (n + 1) + c + 1
-            faces += [[a, b, e], [a, e, d]]
-    return vertices, np.array(faces)
 
 
 @pytest.fixture(scope="module")
@@ -72,7 +61,7 @@ def test_occluded_matches_intersect(sphere):
 
 
 def test_tnear_and_tfar_bound_the_hit():
-    vertices, faces = grid_mesh(1)
+    vertices, faces = arrays(grid(1, face_order="cells"), "positions faces")
     caster = EmbreeCaster(vertices, faces)
     origins = np.tile([0.3, 0.4, 1.0], (4, 1))
     directions = np.tile([0.0, 0.0, -2.0], (4, 1))  # plane at t = 0.5
@@ -83,7 +72,7 @@ def test_tnear_and_tfar_bound_the_hit():
 
 def test_rays_through_shared_edges_and_vertices_hit():
     """Embree is watertight: rays exactly through grid edges and vertices never fall through."""
-    vertices, faces = grid_mesh(20)
+    vertices, faces = arrays(grid(20, face_order="cells"), "positions faces")
     caster = EmbreeCaster(vertices, faces)
     k = np.arange(1, 40) / 40.0  # vertices, edge midpoints and quad centres (diagonals)
     x, y = np.meshgrid(k, k)

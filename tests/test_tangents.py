@@ -5,13 +5,12 @@ import numpy as np
 from baker.io.mesh import load_mesh
 from baker.mesh import smooth_normals
 from baker.tangents import bitangents, compute_tangents
-from conftest import DATA, SAMPLES, grid
-from gltf_read import read_primitive
+from fixtures import DATA, SAMPLES, arrays, grid, read_primitive
 
 
 def test_planar_grid_closed_form():
     """uv = (x, y) on the XY plane: T = +X, B = +Y, w = +1 everywhere; uv = (-x, y) mirrors: T = -X, w = -1."""
-    positions, faces, uv = grid(4)
+    positions, faces, uv = arrays(grid(4))
     normals = np.tile([0.0, 0.0, 1.0], (len(positions), 1))
     frames, new_faces, vertex_map, counts = compute_tangents(positions, faces, normals, uv)
     np.testing.assert_allclose(frames, np.tile([1.0, 0, 0, 1], (len(positions), 1)), atol=1e-12)
@@ -28,7 +27,7 @@ def test_planar_grid_closed_form():
 def test_mirrored_half_splits_the_seam_vertices():
     """Left half uv = (x, y), right half mirrored about x = 0.5: vertices on x = 0.5 split into w = +1 and -1."""
     n = 4
-    positions, faces, uv = grid(n)
+    positions, faces, uv = arrays(grid(n))
     uv = np.column_stack([0.5 - np.abs(positions[:, 0] - 0.5), positions[:, 1]])
     normals = np.tile([0.0, 0.0, 1.0], (len(positions), 1))
     frames, new_faces, vertex_map, counts = compute_tangents(positions, faces, normals, uv)
@@ -54,7 +53,7 @@ def test_frames_are_orthonormal_on_a_real_mesh():
 
 
 def test_degenerate_uv_faces_contribute_nothing_and_fall_back():
-    positions, faces, uv = grid(2)
+    positions, faces, uv = arrays(grid(2))
     normals = np.tile([0.0, 0.0, 1.0], (len(positions), 1))
     # a lone extra triangle whose three UVs coincide: zero UV area
     positions = np.concatenate([positions, [[2.0, 0, 0], [3.0, 0, 0], [2.0, 1, 0]]])

@@ -5,6 +5,7 @@ import pytest
 
 from baker.texels import (dilate, interpolate, rasterize_uv, sample_offsets, sample_uvs,
                           tile_grid, uv_overlap_stats)
+from fixtures import arrays, grid
 
 SQUARE_UV = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
 SQUARE_FACES = np.array([[0, 1, 2], [0, 2, 3]])
@@ -28,18 +29,6 @@ def assemble(uv, faces, height, width, **kwargs):
     return face, claims, coverage, bary, uvs
 
 
-def grid_layout(n):
-    """An n x n grid of quads over [0, 1]^2, each split along a diagonal (alternating)."""
-    i, j = np.meshgrid(np.arange(n + 1), np.arange(n + 1), indexing="ij")
-    uv = np.stack([j.ravel() / n, i.ravel() / n], axis=-1)
-    faces = []
-    for r in range(n):
-        for c in range(n):
-            a, b, d, e = r * (n + 1) + c, r * (n + 1) + c + 1, (r + 1) * (n + 1) + c, (r + 1) * (n + 1) + c + 1
-            faces += [[a, b, e], [a, e, d]] if (r + c) % 2 else [[a, b, d], [b, e, d]]
-    return uv, np.array(faces)
-
-
 @pytest.mark.parametrize("supersample", [1, 2, 3])
 @pytest.mark.parametrize("size", [(37, 53), (64, 64)])
 def test_full_square_is_covered_exactly_once(supersample, size):
@@ -55,7 +44,7 @@ def test_full_square_is_covered_exactly_once(supersample, size):
 
 def test_shared_edges_and_vertices_on_samples_are_claimed_once():
     """Grid vertices at k/8 land exactly on texel centres and edges at 4x4 texels, S = 2 and 4."""
-    uv, faces = grid_layout(8)
+    uv, faces = arrays(grid(8, diagonals="alternating", face_order="cells"), "uv faces")
     for s in (1, 2, 4):
         face, claims, _, _, _ = assemble(uv, faces, 4, 4, supersample=s, tile=3)
         assert (claims == 1).all(), s
@@ -116,7 +105,7 @@ def test_barycentrics_reproduce_sample_uvs():
 
 
 def test_results_do_not_depend_on_tile_size():
-    uv, faces = grid_layout(5)
+    uv, faces = arrays(grid(5, diagonals="alternating", face_order="cells"), "uv faces")
     uv = uv ** 1.3  # non-uniform so faces straddle tiles
     a = assemble(uv, faces, 45, 39, supersample=2, tile=7)
     b = assemble(uv, faces, 45, 39, supersample=2, tile=256)
@@ -189,7 +178,7 @@ def test_dilate_rings_follow_the_island_shape():
 
 
 def test_covered_samples_match_the_dense_arrays():
-    uv, faces = grid_layout(3)
+    uv, faces = arrays(grid(3, diagonals="alternating", face_order="cells"), "uv faces")
     uv = uv * 0.8 + 0.05  # leave uncovered texels round the layout
     for tile in rasterize_uv(uv, faces, 21, 18, supersample=3, tile=8):
         index, face, px, py = tile.covered_samples()
@@ -295,7 +284,7 @@ def test_skipped_texels_leave_exactly_their_samples_out(overlap):
     sample count are the full tile's."""
     from baker.texels import UVRasterizer
 
-    uv, faces = grid_layout(3)
+    uv, faces = arrays(grid(3, diagonals="alternating", face_order="cells"), "uv faces")
     uv = uv * 0.8 + 0.05  # uncovered texels round the layout, faces meeting inside texels
     if overlap:  # a second copy of the lower-left face over the layout
         uv = np.concatenate([uv, uv[faces[0]] + 0.01])

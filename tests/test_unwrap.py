@@ -7,7 +7,7 @@ import trimesh
 from baker.errors import UnwrapError
 from baker.texels import uv_overlap_stats
 from baker.unwrap import count_uv_charts, keep_uv, unwrap_spherical, unwrap_xatlas
-from conftest import grid
+from fixtures import arrays, grid
 
 
 def y_up_uv_sphere(count):
@@ -18,7 +18,7 @@ def y_up_uv_sphere(count):
 
 
 def test_keep_requires_finite_uvs():
-    positions, faces, uv = grid(2)
+    positions, faces, uv = arrays(grid(2))
     kept = keep_uv(uv, faces)
     np.testing.assert_array_equal(kept.uv, uv)
     np.testing.assert_array_equal(kept.vertex_map, np.arange(len(uv)))
@@ -105,7 +105,7 @@ def test_asin_variant_overlaps_front_and_back():
 
 
 def test_chart_count():
-    positions, faces, uv = grid(2)
+    positions, faces, uv = arrays(grid(2))
     assert count_uv_charts(faces, uv) == 1
     # two copies of the grid side by side in UV: two charts
     faces2 = np.concatenate([faces, faces + len(uv)])

@@ -14,7 +14,7 @@ from baker.io.gltf import read_glb, write_glb
 from baker.io.images import read_image, read_metadata, write_image
 from baker.pipeline import run_job
 from baker.verify import sample_bilinear, verify_job
-from conftest import SAMPLES
+from fixtures import SAMPLES
 
 SPOT = {"name": "spot", "type": "bake", "low": str(SAMPLES / "spot" / "spot_triangulated.obj"),
         "high": str(SAMPLES / "spot" / "spot_highres_remesh.obj"), "size": 256,

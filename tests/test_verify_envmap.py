@@ -9,7 +9,7 @@ from baker.config import Config
 from baker.io.images import read_image, write_image
 from baker.pipeline import run_job
 from baker.verify import verify_job
-from conftest import DATA
+from fixtures import DATA
 
 JOB = {"name": "sky", "type": "envmap", "source": str(DATA / "hdri" / "potsdamer_platz_1k.hdr"),
        "specular": {"size": 32, "layout": "faces"}, "irradiance": {"size": 8, "layout": "faces", "sphere_size": 0}}
