@@ -1,42 +1,66 @@
-"""Shared fixtures: paths to the project's data and small meshes written on the fly."""
+"""pytest hooks and fixtures only; the shared builders and helpers are in fixtures.py.
 
-from pathlib import Path
+BAKER_REQUIRE_ALL=1 (set by .ci/run) turns every skip into a failure: a test that skips (pytest.skip,
+a skipif mark, importorskip, in its body, a fixture or at collection) fails with the skip's reason,
+so CI cannot pass while part of the suite did not run (e.g. the report test without Chromium).
+"""
 
-import numpy as np
+import os
+
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-DATA = ROOT / "tests" / "data"
-SAMPLES = ROOT / "sample_meshes"
+from fixtures import arrays, grid, write_obj
+
+REQUIRE_ALL = "BAKER_REQUIRE_ALL"
 
 
-def write_obj(path, positions, faces, uv=None):
-    """A minimal OBJ writer for test inputs (1-based indices; ``uv`` shares the vertex indices)."""
-    lines = [f"v {x:.17g} {y:.17g} {z:.17g}" for x, y, z in np.asarray(positions, float)]
-    if uv is not None:
-        lines += [f"vt {u:.17g} {v:.17g}" for u, v in np.asarray(uv, float)]
-        lines += [f"f {a + 1}/{a + 1} {b + 1}/{b + 1} {c + 1}/{c + 1}" for a, b, c in faces]
+def _require_all():
+    return os.environ.get(REQUIRE_ALL, "") not in ("", "0")
+
+
+def _skip_reason(report):
+    """The reason of a skipped report ('Skipped: ' prefix removed), and where it was raised."""
+    longrepr = report.longrepr
+    if isinstance(longrepr, tuple) and len(longrepr) == 3:
+        path, line, message = longrepr
+        where = f" ({path}:{line})" if line is not None else f" ({path})"
     else:
-        lines += [f"f {a + 1} {b + 1} {c + 1}" for a, b, c in faces]
-    Path(path).write_text("\n".join(lines) + "\n")
-    return Path(path)
+        message, where = str(longrepr), ""
+    return message.removeprefix("Skipped: ") + where
 
 
-def grid(n=8, size=1.0):
-    """A flat n x n quad grid in the XY plane (normal +Z) with planar UVs u = x/size, v = y/size.
+def _fail_the_skip(report):
+    report.outcome = "failed"
+    report.baker_require_all = True
+    report.longrepr = (f"skipped: {_skip_reason(report)}\n"
+                       f"{REQUIRE_ALL}={os.environ[REQUIRE_ALL]} is set, so a skipped test is a failure "
+                       f"(install what it needs, or unset {REQUIRE_ALL} to allow skips)")
 
-    Returns positions (V, 3), faces (F, 3), uv (V, 2).
-    """
-    ticks = np.linspace(0.0, size, n + 1)
-    x, y = np.meshgrid(ticks, ticks, indexing="xy")
-    positions = np.stack([x.ravel(), y.ravel(), np.zeros(x.size)], axis=1)
-    index = np.arange((n + 1) ** 2).reshape(n + 1, n + 1)
-    a, b, c, d = index[:-1, :-1].ravel(), index[:-1, 1:].ravel(), index[1:, 1:].ravel(), index[1:, :-1].ravel()
-    faces = np.concatenate([np.stack([a, b, c], 1), np.stack([a, c, d], 1)])
-    return positions, faces, positions[:, :2] / size
+
+@pytest.hookimpl(wrapper=True, tryfirst=True)  # outermost: sees the report as pytest's skipping plugin left it
+def pytest_runtest_makereport(item, call):
+    report = yield
+    if _require_all() and report.skipped and not hasattr(report, "wasxfail"):  # xfail is not a skip
+        _fail_the_skip(report)
+    return report
+
+
+@pytest.hookimpl(tryfirst=True)
+def pytest_report_teststatus(report, config):
+    """A skip in setup (skipif marks, skipping fixtures) counts as FAILED, not as a setup ERROR."""
+    if getattr(report, "baker_require_all", False) and report.when != "call":
+        return "failed", "F", "FAILED"
+    return None
+
+
+@pytest.hookimpl(wrapper=True, tryfirst=True)
+def pytest_make_collect_report(collector):
+    report = yield
+    if _require_all() and report.skipped:  # a module-level skip / importorskip
+        _fail_the_skip(report)
+    return report
 
 
 @pytest.fixture
 def grid_obj(tmp_path):
-    positions, faces, uv = grid()
-    return write_obj(tmp_path / "grid.obj", positions, faces, uv)
+    return write_obj(tmp_path / "grid.obj", *arrays(grid()))
