@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from baker.bakes.ao import (METHODS, bake_ao, bake_ao_map, cosine_hemisphere_pdf,
+from baker.occlusion import (METHODS, bake_ao, bake_ao_map, cosine_hemisphere_pdf,
                             invert_cosine_hemisphere, jitter_grid, orthonormal_basis, owen_scramble,
                             point_keys, reverse_bits, sample_cosine_hemisphere, sample_unit_square,
                             self_intersection_offset, sobol_2d)
@@ -426,8 +426,8 @@ def test_ao_at_projection_hits_beside_a_wall_matches_the_closed_form_per_texel()
     """The same scene through the pipeline's path: the low floor floats 1e-3 above a high-poly floor,
     project(..., hits=True) ('nearest', 0.01 each way) puts every texel on the high floor, and
     bake_ao_at_hits takes AO there; the map matches the closed form as above."""
-    from baker.bakes.ao import bake_ao_at_hits
-    from baker.bakes.normal import project
+    from baker.occlusion import bake_ao_at_hits
+    from baker.projection import project
 
     wall = quad([[WALL_X, -100, 0], [WALL_X, 100, 0], [WALL_X, 100, WALL_H], [WALL_X, -100, WALL_H]])
     floor = quad([[-100, -100, 0], [100, -100, 0], [100, 100, 0], [-100, 100, 0]])
@@ -440,11 +440,11 @@ def test_ao_at_projection_hits_beside_a_wall_matches_the_closed_form_per_texel()
                    hits=True, caster=caster)
     ao, metrics = bake_ao_at_hits(hits, caster, samples=SAMPLES, distance=np.inf, seed=3)
     caster.close()
-    assert hits["covered"].all() and hits["hit_valid"].all() and metrics["missed_texels"] == 0
+    assert hits.covered.all() and hits.hit_valid.all() and metrics["missed_texels"] == 0
     assert metrics["ao_points"] == SIZE * SIZE
     # on the high floor (z = 0), not the low one 1e-3 above, with its +z normal
-    assert np.abs(hits["hit_position"][..., 2]).max() <= 1e-6
-    assert np.allclose(hits["hit_normal"], [0.0, 0.0, 1.0])
+    assert np.abs(hits.hit_position[..., 2]).max() <= 1e-6
+    assert np.allclose(hits.hit_normal, [0.0, 0.0, 1.0])
     assert_matches_the_wall_closed_form(ao)
 
 
@@ -464,8 +464,8 @@ def test_ao_at_projection_hits_open_plane_and_box_floor():
     texel; the same plane under a lid at height 0.01 (rays up to 10) is exactly 0."""
     import trimesh as _trimesh
 
-    from baker.bakes.ao import bake_ao_at_hits
-    from baker.bakes.normal import project
+    from baker.occlusion import bake_ao_at_hits
+    from baker.projection import project
     from baker.raycast import EmbreeCaster
 
     low = grid(4, up_normals=True)  # the unit square z = 0, uv = (x, y), normals +z, tangents +x
@@ -482,5 +482,5 @@ def test_ao_at_projection_hits_open_plane_and_box_floor():
                        front=0.005, back=0.005, padding=0, hits=True, caster=caster)
         ao, metrics = bake_ao_at_hits(hits, caster, samples=16, distance=10.0, seed=3, padding=0)
         caster.close()
-        assert metrics["missed_texels"] == 0 and metrics["ao_points"] == hits["covered"].sum() == 32 * 32
-        assert np.all(ao[hits["covered"]] == expected)
+        assert metrics["missed_texels"] == 0 and metrics["ao_points"] == hits.covered.sum() == 32 * 32
+        assert np.all(ao[hits.covered] == expected)

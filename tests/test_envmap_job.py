@@ -9,7 +9,7 @@ from pydantic import ValidationError
 
 from baker.envmap import ktx2
 from baker.envmap import projections as proj
-from baker.envmap.job import EnvmapJob, run_envmap_job
+from baker.jobs.envmap import EnvmapJob, run_envmap_job
 from baker.envmap.resample import EquirectMap
 from baker.errors import ImageError
 from baker.io.images import read_image, read_metadata, write_image

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from baker.bakes.height import encode_height
-from baker.bakes.normal import bake_normal_map, project
+from baker.projection import bake_normal_map, project
 from baker.texels import sample_offsets
 from fixtures import grid, sines
 
@@ -41,12 +41,12 @@ def test_distance_matches_the_height_field(pair, rule):
     size = 256
     result = project(low, high, height=size, width=size, supersample=2, front=0.1, back=0.1,
                      rule=rule, distance=True)
-    assert result["normal"] is None and result["hit_position"] is None
-    assert result["covered"].all() and result["metrics"]["miss_fraction"] == 0
-    err = np.abs(result["distance"] - reference_heights(size, 2))[INNER]
+    assert result.normal is None and result.hit_position is None
+    assert result.covered.all() and result.metrics["miss_fraction"] == 0
+    err = np.abs(result.distance - reference_heights(size, 2))[INNER]
     assert err.max() <= BUDGET, err.max() / AMPLITUDE
-    m = result["metrics"]
-    assert m["distance_min"] == result["distance"].min() and m["distance_max"] == result["distance"].max()
+    m = result.metrics
+    assert m["distance_min"] == result.distance.min() and m["distance_max"] == result.distance.max()
 
 
 def test_cage_distance_is_measured_from_the_low_surface(pair):
@@ -56,7 +56,7 @@ def test_cage_distance_is_measured_from_the_low_surface(pair):
     cage = low["positions"] + [0.0, 0.0, 0.1]
     result = project(low, high, height=size, width=size, supersample=1, front=0.0, back=0.1,
                      cage_positions=cage, distance=True)
-    err = np.abs(result["distance"] - reference_heights(size, 1))[INNER]
+    err = np.abs(result.distance - reference_heights(size, 1))[INNER]
     assert err.max() <= BUDGET, err.max() / AMPLITUDE
 
 
@@ -65,7 +65,7 @@ def test_height_map_range_and_user_range(pair):
     size = 128
     result = project(low, high, height=size, width=size, supersample=2, front=0.1, back=0.1,
                      distance=True)
-    distance, covered = result["distance"], result["covered"]
+    distance, covered = result.distance, result.covered
     # default range: the covered texels' own, decoding gives the displacement back
     pixels, (lo, hi), clipped = encode_height(distance, covered)
     assert pixels.dtype == np.float32 and pixels.min() == 0.0 and pixels.max() == 1.0 and clipped == 0
@@ -93,8 +93,8 @@ def test_displacement_is_in_mesh_units(pair):
     big_low, big_high = dict(low), dict(high)
     big_low["positions"], big_high["positions"] = low["positions"] * 10, high["positions"] * 10
     kwargs = dict(height=64, width=64, supersample=1, distance=True)
-    small = project(low, high, front=0.1, back=0.1, **kwargs)["distance"]
-    big = project(big_low, big_high, front=1.0, back=1.0, **kwargs)["distance"]
+    small = project(low, high, front=0.1, back=0.1, **kwargs).distance
+    big = project(big_low, big_high, front=1.0, back=1.0, **kwargs).distance
     assert np.allclose(big, 10 * small, rtol=1e-4, atol=1e-6)
 
 
@@ -103,8 +103,8 @@ def test_hit_maps_lie_on_the_high_poly(pair):
     size = 128
     result = project(low, high, height=size, width=size, supersample=2, front=0.1, back=0.1,
                      hits=True)
-    assert result["hit_valid"].all()
-    position, normal = result["hit_position"], result["hit_normal"]
+    assert result.hit_valid.all()
+    position, normal = result.hit_position, result.hit_normal
     # the mean hit of a texel's sub-samples: its (x, y) is the texel centre, z the mean height
     u = (np.arange(size) + 0.5) / size
     v = 1.0 - (np.arange(size) + 0.5) / size
@@ -128,11 +128,11 @@ def test_misses_are_filled_and_hits_masked():
     high["positions"] = high["positions"] + [0.0, 0.0, 0.03]
     result = project(low, high, height=32, width=32, supersample=2, front=0.05, back=0.05,
                      distance=True, hits=True, padding=0)
-    valid = result["hit_valid"]
+    valid = result.hit_valid
     assert valid[:, :15].all() and not valid[:, 17:].any()
-    assert np.allclose(result["distance"], 0.03, atol=1e-6)  # everywhere, filled or not
-    assert np.all(result["hit_position"][~valid] == 0) and np.all(result["hit_normal"][~valid] == 0)
-    assert abs(result["metrics"]["missed_texel_fraction"] - 0.5) < 0.07
+    assert np.allclose(result.distance, 0.03, atol=1e-6)  # everywhere, filled or not
+    assert np.all(result.hit_position[~valid] == 0) and np.all(result.hit_normal[~valid] == 0)
+    assert abs(result.metrics["missed_texel_fraction"] - 0.5) < 0.07
 
 
 def test_same_results_whatever_threads_and_tiles(pair):
@@ -153,10 +153,10 @@ def test_normal_map_is_the_same_with_or_without_distances_and_hits(pair, rule):
     kwargs = dict(height=64, width=64, supersample=2, front=0.1, back=0.1, rule=rule)
     alone, _, _ = bake_normal_map(low, high, **kwargs)
     both = project(low, high, normal=dict(space="tangent"), distance=True, hits=True, **kwargs)
-    assert np.array_equal(alone, both["normal"])
+    assert np.array_equal(alone, both.normal)
     object_alone, _, _ = bake_normal_map(low, high, space="object", **kwargs)
     object_both = project(low, high, normal=dict(space="object"), distance=True, **kwargs)
-    assert np.array_equal(object_alone, object_both["normal"])
+    assert np.array_equal(object_alone, object_both.normal)
 
 
 def test_options_are_checked(pair):
@@ -168,4 +168,4 @@ def test_options_are_checked(pair):
         project(low, high, normal=dict(space="tangent", green="up"), **kwargs)
     # distance alone needs no tangents
     no_tangents = {k: v for k, v in low.items() if k != "tangents"}
-    assert project(no_tangents, high, distance=True, **kwargs)["distance"].shape == (8, 8)
+    assert project(no_tangents, high, distance=True, **kwargs).distance.shape == (8, 8)

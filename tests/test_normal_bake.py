@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from baker.bakes.normal import bake_normal_map
+from baker.projection import bake_normal_map
 from baker.conventions import decode_normals
 from baker.texels import interpolate, rasterize_uv
 from fixtures import angles_deg, grid, sines
@@ -230,7 +230,7 @@ def test_nearest_from_one_side_matches_the_two_ray_rule():
     """'nearest' casts one ray over the whole segment from the side a face's samples usually hit
     (and the two-ray rule where that ray met the other side): whatever the side, the hits are
     the two-ray rule's. Layers on both sides of the samples, random normals and segments."""
-    from baker.bakes.normal import _cast, _nearest_two_rays
+    from baker.projection import _cast, _nearest_two_rays
     from baker.raycast import EmbreeCaster
 
     layers = [grid(6, None) for _ in range(3)]
@@ -248,7 +248,7 @@ def test_nearest_from_one_side_matches_the_two_ray_rule():
     for front, back in ((0.06, 0.06), (0.02, 0.08), (0.1, 0.01), (0.0, 0.05), (0.05, 0.0)):
         expected = _nearest_two_rays(attributes, np.arange(n), caster, front, back)
         for side in (np.ones(n, np.float32), -np.ones(n, np.float32), np.where(rng.random(n) < 0.5, 1, -1).astype(np.float32)):
-            # the one-ray cast as baker.bakes.normal._low_samples builds it: P + start n, side n
+            # the one-ray cast as baker.projection._low_samples builds it: P + start n, side n
             start = np.where(side > 0, -back, front).astype(np.float32)
             origin = np.ascontiguousarray((position + start * normal).T)
             direction = np.ascontiguousarray((side * normal).T)

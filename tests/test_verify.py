@@ -12,8 +12,8 @@ import pytest
 from baker.config import Config
 from baker.io.gltf import read_glb, write_glb
 from baker.io.images import read_image, read_metadata, write_image
-from baker.pipeline import run_job
-from baker.verify import sample_bilinear, verify_job
+from baker.pipeline import run_job, verify_job
+from baker.shading import sample_bilinear
 from fixtures import SAMPLES
 
 SPOT = {"name": "spot", "type": "bake", "low": str(SAMPLES / "spot" / "spot_triangulated.obj"),

@@ -7,8 +7,7 @@ import pytest
 
 from baker.config import Config
 from baker.io.images import read_image, write_image
-from baker.pipeline import run_job
-from baker.verify import verify_job
+from baker.pipeline import run_job, verify_job
 from fixtures import DATA
 
 JOB = {"name": "sky", "type": "envmap", "source": str(DATA / "hdri" / "potsdamer_platz_1k.hdr"),
