@@ -1,0 +1,58 @@
+"""The one thread-pool loop of the package: ``map_chunks``.
+
+Every parallel loop in baker maps a function over independent chunks of work (tiles, ray chunks,
+row chunks, blocks of orders) whose results are written to disjoint places or combined in item
+order, so outputs never depend on the thread count. The chunks run on Python threads: the work
+releases the GIL (numpy, BLAS, Embree, numba nogil kernels).
+"""
+
+import itertools
+import os
+from collections import deque
+from concurrent.futures import ThreadPoolExecutor
+
+__all__ = ["map_chunks"]
+
+_END = object()  # marks an exhausted iterator
+
+
+def map_chunks(work, items, *, threads=None):
+    """Yield work(item) for each item, in item order, computed by `threads` worker threads
+    (default: one per core, os.cpu_count()); at most 2 * threads items in flight, so memory stays
+    bounded; with threads == 1 or a single item, in the calling thread, no pool.
+
+    An exception in work is raised from the iteration (items not yet started are cancelled and the
+    pool is shut down first). items is any iterable, consumed lazily in the calling thread.
+    Closing the generator early (``close()``, ``break`` out of a for loop that then drops it)
+    cancels the items not yet started and waits for the running ones, so no worker outlives it.
+    A generator: wrap it in list() for a list of the results.
+    """
+    threads = max(1, int(threads or os.cpu_count() or 1))
+    items = iter(items)
+    if threads == 1:
+        for item in items:
+            yield work(item)
+        return
+    first = next(items, _END)
+    if first is _END:
+        return
+    second = next(items, _END)
+    if second is _END:  # a single item: no pool
+        yield work(first)
+        return
+    pool = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="map_chunks")
+    pending = deque()
+    items = itertools.chain((first, second), items)
+    try:
+        while True:
+            if len(pending) == 2 * threads:  # draw the next item only once one is handed out
+                yield pending.popleft().result()
+            item = next(items, _END)
+            if item is _END:
+                break
+            pending.append(pool.submit(work, item))
+        while pending:
+            yield pending.popleft().result()
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
