@@ -18,8 +18,8 @@ Embree specifics (embreex 4.4, read from its Cython source and checked here):
   tfar from ``dists``, which it overwrites in place with the hit distance. tnear is therefore applied
   by moving the origin to origin + tnear * direction (in float64) and casting up to tfar - tnear.
 - ``run`` releases the GIL while tracing and one call is single-threaded, so rays go in chunks of
-  ``chunk`` rays to a thread pool with one worker per core. Every ray is traced independently, so
-  results are bit-identical whatever the chunk size or thread count.
+  ``chunk`` rays to ``baker.parallel.map_chunks`` (one thread per core). Every ray is traced
+  independently, so results are bit-identical whatever the chunk size or thread count.
 - ``query='OCCLUDED'`` returns geomID 0 for an occluded ray and -1 otherwise.
 - Embree's triangle test is watertight on shared edges (unlike trimesh's Embree wrapper, which
   re-casts from offset points and loses edge hits); tests/test_raycast.py checks rays through shared
@@ -29,9 +29,10 @@ Embree specifics (embreex 4.4, read from its Cython source and checked here):
 import os
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
+
+from baker.parallel import map_chunks
 
 DEFAULT_CHUNK = 100_000  # rays per Embree call
 
@@ -58,10 +59,10 @@ def _empty_hits(n):
 
 
 class EmbreeCaster:
-    """Embree BVH over one triangle mesh, built once, traced in chunks from a thread pool.
+    """Embree BVH over one triangle mesh, built once, traced in chunks on a thread pool.
 
     vertices : (V, 3) float, faces : (F, 3) int.
-    threads  : pool workers (default: one per core, os.cpu_count()).
+    threads  : threads per call (default: one per core, os.cpu_count()).
     chunk    : rays per Embree call (results do not depend on it).
     After each call, ``embree_seconds`` (summed over workers: wall time inside Embree calls) and
     ``rays_cast`` accumulate, and ``intersect_raw`` also adds the CPU time of its calls to
@@ -88,7 +89,6 @@ class EmbreeCaster:
         self._scene.run(np.zeros((1, 3), np.float32), np.array([[0, 0, 1]], np.float32),
                         dists=np.zeros(1, np.float32))
         self.build_seconds = time.perf_counter() - began
-        self._pool = None
         self._lock = threading.Lock()
         self.reset_counters()
 
@@ -99,15 +99,12 @@ class EmbreeCaster:
         self.rays_cast = 0
 
     def close(self):
-        """Shut the thread pool down (the caster still works afterwards, single-threaded)."""
-        if self._pool is not None:
-            self._pool.shutdown()
-            self._pool = None
+        """Nothing to release (each call runs its own ``map_chunks`` pool); the caster keeps working."""
 
     def intersect(self, origins, directions, tnear=0.0, tfar=np.inf, *, threads=None):
         """Closest hits. origins, directions : (R, 3); tnear, tfar : scalar or (R,).
 
-        threads : workers for this call (default: the caster's; 1 traces in the calling thread).
+        threads : threads for this call (default: the caster's; 1 traces in the calling thread).
         Returns hit (R,) bool, t (R,) float64, face (R,) int64, bary (R, 2) float64 (see module doc).
         """
         origins, directions, tnear, tfar = _ray_arrays(origins, directions, tnear, tfar)
@@ -157,19 +154,13 @@ class EmbreeCaster:
         return out[0]
 
     def _map(self, work, rays, out, threads):
-        """Run work(rays[chunk], out[chunk]) over chunks, in the pool or inline."""
+        """Run work(rays[chunk], out[chunk]) over chunks of ``chunk`` rays with ``map_chunks`` on
+        ``threads`` threads (None: the caster's); each chunk writes its own slice of out."""
         n = len(rays[0])
         slices = [slice(a, min(a + self.chunk, n)) for a in range(0, n, self.chunk)]
         threads = self.threads if threads is None else max(1, int(threads))
-        if threads == 1 or len(slices) == 1:
-            seconds = sum(work([r[s] for r in rays], [o[s] for o in out]) for s in slices)
-        else:
-            if self._pool is None:
-                self._pool = ThreadPoolExecutor(max_workers=self.threads,
-                                                thread_name_prefix="embree")
-            futures = [self._pool.submit(work, [r[s] for r in rays], [o[s] for o in out])
-                       for s in slices]
-            seconds = sum(f.result() for f in futures)
+        seconds = sum(map_chunks(lambda s: work([r[s] for r in rays], [o[s] for o in out]), slices,
+                                 threads=threads))
         with self._lock:
             self.embree_seconds += seconds
             self.rays_cast += n
@@ -217,12 +208,6 @@ class EmbreeCaster:
         seconds = time.perf_counter() - began
         out[0][:] = (result != -1) & (tfar >= tnear)
         return seconds
-
-    def __del__(self):
-        try:
-            self.close()
-        except Exception:
-            pass
 
 
 class ReferenceCaster:

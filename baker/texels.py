@@ -22,12 +22,13 @@ Overlap. ``claims[texel]`` is the largest number of faces claiming any one sub-s
 lowest face index (deterministic).
 """
 
-from concurrent.futures import ThreadPoolExecutor
+import contextlib
 
 import numba
 import numpy as np
 
 from baker.conventions import uv_to_pixel
+from baker.parallel import map_chunks
 
 # the 8 neighbour offsets (row, col) used by `dilate`, in its order of preference
 _NEIGHBOURS = [(-1, 0), (0, -1), (0, 1), (1, 0), (-1, -1), (-1, 1), (1, -1), (1, 1)]
@@ -448,31 +449,21 @@ def tile_grid(height, width, tile):
 
 
 def run_tiles(work, tiles, context, store, *, threads, progress=None, name="tiles"):
-    """Run ``work(tile, context)`` for every tile and hand each result to ``store(result)`` in
-    tile order (so outputs never depend on the thread count).
+    """Run ``work(tile, context)`` for every tile (``baker.parallel.map_chunks`` on ``threads``
+    threads, at most 2 * threads tiles in flight, so memory stays at a few tiles whatever the map
+    size) and hand each result to ``store(result)`` in tile order, from this thread (so outputs
+    never depend on the thread count).
 
-    threads : 1 runs in this thread; more runs a pool with a bounded look-ahead of 2 * threads
-    tiles, so memory stays at a few tiles whatever the map size.
-    progress : optional callable(done_tiles, total_tiles), called from this thread.
+    threads : worker threads (None: one per core; 1, or a single tile: all in this thread).
+    progress : optional callable(done_tiles, total_tiles), called from this thread after each store.
+    name : a label of the run, unused (the pool's threads are named by map_chunks).
     """
-    if threads == 1:
-        for k, t in enumerate(tiles):
-            store(work(t, context))
+    total = len(tiles)
+    with contextlib.closing(map_chunks(lambda tile: work(tile, context), tiles, threads=threads)) as results:
+        for done, result in enumerate(results, 1):  # closing: a failing store stops the pool too
+            store(result)
             if progress:
-                progress(k + 1, len(tiles))
-        return
-    with ThreadPoolExecutor(max_workers=threads, thread_name_prefix=name) as pool:
-        pending = []
-        for k, t in enumerate(tiles):
-            pending.append(pool.submit(work, t, context))
-            if len(pending) > 2 * threads:
-                store(pending.pop(0).result())
-                if progress:
-                    progress(k + 1 - len(pending), len(tiles))
-        for f in pending:
-            store(f.result())
-        if progress:
-            progress(len(tiles), len(tiles))
+                progress(done, total)
 
 
 class UVRasterizer:

@@ -22,9 +22,9 @@ with D (n.h) sampling (which overshoots 1 by 1% at n.v = 0.004 with 1024 samples
 Samples are a Hammersley set (deterministic).
 """
 
-from concurrent.futures import ThreadPoolExecutor
-
 import numpy as np
+
+from baker.parallel import map_chunks
 
 
 def ggx_d(n_dot_h, alpha):
@@ -132,12 +132,14 @@ def vndf_pdf(half, view, alpha):
     return g1 * v_dot_h * ggx_d(half[..., 2], alpha) / n_dot_v
 
 
-def split_sum_lut(size=128, *, samples=1024, chunk_rows=8, workers=2):
+def split_sum_lut(size=128, *, samples=1024, chunk_rows=8, threads=None):
     """Split-sum scale/bias table: (size, size, 2) float32, R = scale A, G = bias B.
 
     Texel (row i, column j) holds n.v = (j + 0.5)/size and roughness r = 1 - (i + 0.5)/size
     (bottom-left UV origin: look it up at uv = (n.v, r)), so the last row is the smoothest.
     samples : Hammersley samples per texel (deterministic; 1024 gives ~1e-3 error at r >= 0.1).
+    chunk_rows : table rows per task; threads : threads over the row chunks (default: one per
+    core). The table does not depend on either.
     """
     n_dot_v = (np.arange(size) + 0.5) / size
     roughness = 1.0 - (np.arange(size) + 0.5) / size
@@ -148,8 +150,8 @@ def split_sum_lut(size=128, *, samples=1024, chunk_rows=8, workers=2):
         rows = slice(first, min(size, first + chunk_rows))
         table[rows] = integrate_split_sum(n_dot_v[None, :], roughness[rows, None], xi).astype(np.float32)
 
-    with ThreadPoolExecutor(max_workers=workers) as pool:  # row chunks are independent
-        list(pool.map(fill, range(0, size, chunk_rows)))
+    # row chunks are independent and write disjoint rows
+    list(map_chunks(fill, range(0, size, chunk_rows), threads=threads))
     return table
 
 

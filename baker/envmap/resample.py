@@ -14,11 +14,11 @@ samples a finer source, and faces and the equirect wrap see the same source at t
 """
 
 import math
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
 from baker.envmap import projections as proj
+from baker.parallel import map_chunks
 
 CHUNK = 1 << 18  # sub-samples per resampling chunk: bounds memory at a few tens of MB
 
@@ -331,14 +331,14 @@ def _projection_dirs(projection, s, t_down, layer):
     raise ValueError(f"unknown projection {projection!r} (one of cube, equirect, sphere, paraboloid)")
 
 
-def resample(env, projection, height, width=None, *, supersample=None, layers=None, workers=2):
+def resample(env, projection, height, width=None, *, supersample=None, layers=None, threads=None):
     """Area-weighted resampling of ``env`` onto a projection's texel grid.
 
     projection : 'cube' (6 layers, N x N), 'equirect' (1 layer, H x W), 'sphere' (1 layer, N x N),
         'paraboloid' (2 layers: front, back; N x N).
     supersample : ss, sub-texels per axis (1 = one bilinear sample at the texel centre); None =
         ``auto_supersample``: enough that sub-texels are no wider than the source's texels.
-    workers : threads over row chunks (results do not depend on it).
+    threads : threads over row chunks (default: one per core; results do not depend on it).
     Returns (layers, H, W, C) float32; texels wholly outside a sphere/paraboloid disc are 0, rim
     texels average only their inside part.
     """
@@ -367,14 +367,9 @@ def resample(env, projection, height, width=None, *, supersample=None, layers=No
         total = weight.sum(axis=2)
         out[layer, rows] = ((values * weight).sum(axis=2) / np.maximum(total, 1e-300)).astype(np.float32)
 
-    # chunks write disjoint rows, so they run on two threads (numpy releases the GIL)
+    # chunks write disjoint rows, so they run on `threads` threads (numpy releases the GIL)
     tasks = [(layer, first) for layer in range(layers) for first in range(0, height, rows_per_chunk)]
-    if workers > 1 and len(tasks) > 1:
-        with ThreadPoolExecutor(max_workers=workers) as pool:
-            list(pool.map(resample_rows, tasks))
-    else:
-        for task in tasks:
-            resample_rows(task)
+    list(map_chunks(resample_rows, tasks, threads=threads))
     return out
 
 

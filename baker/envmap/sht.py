@@ -25,9 +25,10 @@ import contextlib
 import ctypes
 import glob
 import os
-from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
+
+from baker.parallel import map_chunks
 
 M_BLOCK = 32  # orders m per Legendre block: memory ~ M_BLOCK * (L + 1) * H * 8 bytes
 
@@ -133,7 +134,7 @@ def _legendre_block(cos_theta, sin_theta, m_first, m_last, band_limit):
     return table
 
 
-def zonal_convolve(image, row_solid_angles, kernel_coefficients, *, workers=2):
+def zonal_convolve(image, row_solid_angles, kernel_coefficients, *, threads=None):
     """Texel-sum convolution of an equirect image with several zonal kernels, each band-limited.
 
     image : (H, W, C) float, H even, rows at the texel centres theta_i = pi (i + 0.5)/H (symmetric
@@ -142,7 +143,8 @@ def zonal_convolve(image, row_solid_angles, kernel_coefficients, *, workers=2):
         symmetric about the equator.
     kernel_coefficients : list of K arrays, (L_k + 1,) float each: k_l of each kernel
         (``legendre_coefficients``), cut at its own band limit L_k < W/2.
-    workers : threads for the blocks of orders m (the machine has 2 cores).
+    threads : threads over the blocks of orders m (default: one per core; the result does not
+        depend on it).
     Returns (K, H, W, C) float64: f_k(n_ik) = sum_j w_k,L_k(n_ik . l_j) L_j dw_j on the same grid.
 
     Rows come in mirror pairs (theta, pi - theta) and P_lm(-x) = (-1)^(l+m) P_lm(x), so the tables
@@ -203,16 +205,10 @@ def zonal_convolve(image, row_solid_angles, kernel_coefficients, *, workers=2):
                 synthesis[members, :half, m, :] = northern
                 synthesis[members, half:, m, :] = southern[:, ::-1]
 
-    # blocks of m are independent and write disjoint slices: run them on `workers` threads (numpy
+    # blocks of m are independent and write disjoint slices: run them on `threads` threads (numpy
     # and BLAS release the GIL); the result does not depend on the order
-    blocks = list(range(0, band_limit + 1, M_BLOCK))
     with single_threaded_blas():
-        if workers > 1 and len(blocks) > 1:
-            with ThreadPoolExecutor(max_workers=workers) as pool:
-                list(pool.map(transform_block, blocks))
-        else:
-            for m_first in blocks:
-                transform_block(m_first)
+        list(map_chunks(transform_block, range(0, band_limit + 1, M_BLOCK), threads=threads))
     # 3. back to the grid, one kernel at a time (bounds memory): f = G_0 + 2 Re sum_m G_m e^{i m phi};
     #    irfft(X)_k = (1/W)(X_0 + 2 Re sum_m X_m e^{2 pi i m k / W}), so X_m = W G_m e^{i m phi_0}
     out = np.empty((len(kernels), height, width, channels))
