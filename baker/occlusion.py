@@ -49,12 +49,12 @@ look-ahead. Memory is a few chunks or tiles, whatever the map size and sample co
 
 import os
 import time
-from concurrent.futures import ThreadPoolExecutor
 from functools import lru_cache
 
 import numpy as np
 
 from baker.conventions import orthonormal_basis
+from baker.parallel import map_chunks
 from baker.raycast import EmbreeCaster
 from baker.texels import UVRasterizer, dilate, interpolate, run_tiles, tile_grid
 
@@ -288,15 +288,8 @@ def bake_ao(points, normals, caster, *, samples=64, distance=np.inf, seed=0, tex
     points, normals, ids = _check_points(points, normals, texel_ids, samples, distance, method)
     if offset is None:
         offset = self_intersection_offset(caster.vertices, points)
-    threads = max(1, int(threads or os.cpu_count() or 1))
-    pool = ThreadPoolExecutor(max_workers=threads, thread_name_prefix="ao") if threads > 1 else None
-    try:
-        visible = _visible_counts(points, normals, ids, caster, samples=int(samples),
-                                  distance=float(distance), seed=seed, method=method,
-                                  offset=float(offset), chunk=chunk, pool=pool)
-    finally:
-        if pool is not None:
-            pool.shutdown()
+    visible = _visible_counts(points, normals, ids, caster, samples=int(samples), distance=float(distance),
+                              seed=seed, method=method, offset=float(offset), chunk=chunk, threads=threads)
     return visible / float(samples)
 
 
@@ -327,7 +320,7 @@ def _check_points(points, normals, texel_ids, samples, distance, method):
 
 
 def _visible_counts(points, normals, ids, caster, *, samples, distance, seed, method, offset,
-                    chunk, pool):
+                    chunk, threads):
     """Unoccluded rays per point: (T,) int64. Inputs checked (unit normals), see bake_ao."""
     keys = point_keys(seed, ids)
     visible = np.zeros(len(points), dtype=np.int64)
@@ -338,12 +331,8 @@ def _visible_counts(points, normals, ids, caster, *, samples, distance, seed, me
     def run(s):
         visible[s] = _chunk_visible(points[s], normals[s], keys[s], **work)
 
-    if pool is None or len(slices) == 1:
-        for s in slices:
-            run(s)
-    else:
-        for f in [pool.submit(run, s) for s in slices]:
-            f.result()
+    for _ in map_chunks(run, slices, threads=threads):
+        pass
     return visible
 
 
@@ -451,7 +440,7 @@ def bake_ao_map(low, high=None, *, height, width, supersample=1, samples=64, dis
         for key, value in tile_tally.items():
             tally[key] += value
 
-    run_tiles(_bake_tile, tiles, context, store, threads=threads, progress=progress, name="ao")
+    run_tiles(_bake_tile, tiles, context, store, threads=threads, progress=progress)
 
     # 3. texel means; unbaked texels filled from neighbours inside the islands; then padding outside
     covered = coverage > 0
@@ -506,7 +495,7 @@ def _bake_tile(window, ctx):
     visible = _visible_counts(points[valid], normals[valid], ids[valid], ctx["caster"],
                               samples=ctx["samples"], distance=ctx["distance"], seed=ctx["seed"],
                               method=ctx["method"], offset=ctx["offset"], chunk=RAYS_PER_CHUNK,
-                              pool=None)
+                              threads=1)
     t = texel[valid]
     sums = np.bincount(t, weights=visible / float(ctx["samples"]), minlength=h * w).reshape(h, w)
     counts = np.bincount(t, minlength=h * w).astype(np.int32).reshape(h, w)

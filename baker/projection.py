@@ -71,7 +71,7 @@ or not distances and hits are asked for.
 import os
 import threading
 import time
-from concurrent.futures import Future, ThreadPoolExecutor
+from concurrent.futures import Future
 from dataclasses import dataclass
 
 import numba
@@ -79,6 +79,7 @@ import numpy as np
 
 from baker.conventions import encode_normals
 from baker.mesh import SHARP_ANGLE, corner_normals, face_normals
+from baker.parallel import map_chunks
 from baker.raycast import EmbreeCaster
 from baker.texels import Dilation, UVRasterizer, copy_texels, run_tiles, tile_grid
 
@@ -348,7 +349,7 @@ def _bake_pass(low, cage_positions, s, shared, *, distance, hits, progress, side
         for key in totals:
             totals[key] += result[key]
 
-    run_tiles(_project_tile, tiles, context, store, threads=threads, progress=progress, name="bake")
+    run_tiles(_project_tile, tiles, context, store, threads=threads, progress=progress)
     return dict(out=out, count=count, covered=covered, totals=totals, sides=sides)
 
 
@@ -381,12 +382,8 @@ def _smooth_texels(centre, tolerance, distance, threads, band=128):
                      F32(np.tan(np.radians(tolerance)) / 2), smooth)
 
     starts = range(1, height - 1, band)
-    if threads > 1 and len(starts) > 1:
-        with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="smooth") as pool:
-            list(pool.map(rows, starts))
-    else:
-        for r0 in starts:
-            rows(r0)
+    for _ in map_chunks(rows, starts, threads=threads):
+        pass
     return smooth
 
 
@@ -724,11 +721,7 @@ def _nearest_side_map(low, caster, front, back, height, width, supersample, thre
         return index[hit], np.where(signed[hit] >= 0, F32(1.0), F32(-1.0))
 
     windows = tile_grid(rows, cols, 256)
-    if threads > 1 and len(windows) > 1:
-        with ThreadPoolExecutor(max_workers=threads, thread_name_prefix="sides") as pool:
-            found = list(pool.map(cells, windows))
-    else:
-        found = [cells(window) for window in windows]
+    found = list(map_chunks(cells, windows, threads=threads))
     known = np.zeros(rows * cols, bool)
     for item in found:
         if item is not None:

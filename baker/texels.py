@@ -448,7 +448,7 @@ def tile_grid(height, width, tile):
             for r in range(0, height, tile) for c in range(0, width, tile)]
 
 
-def run_tiles(work, tiles, context, store, *, threads, progress=None, name="tiles"):
+def run_tiles(work, tiles, context, store, *, threads, progress=None):
     """Run ``work(tile, context)`` for every tile (``baker.parallel.map_chunks`` on ``threads``
     threads, at most 2 * threads tiles in flight, so memory stays at a few tiles whatever the map
     size) and hand each result to ``store(result)`` in tile order, from this thread (so outputs
@@ -456,7 +456,6 @@ def run_tiles(work, tiles, context, store, *, threads, progress=None, name="tile
 
     threads : worker threads (None: one per core; 1, or a single tile: all in this thread).
     progress : optional callable(done_tiles, total_tiles), called from this thread after each store.
-    name : a label of the run, unused (the pool's threads are named by map_chunks).
     """
     total = len(tiles)
     with contextlib.closing(map_chunks(lambda tile: work(tile, context), tiles, threads=threads)) as results:

@@ -40,8 +40,8 @@ def sources(adaptive, full, centre, keys):
     """Per texel: which bake the adaptive one took its values from, bit for bit (all ``keys``
     together). Returns (from_full, from_centre) (H, W) bool."""
     def same(a, b):
-        return np.all([np.all((a[k] == b[k]).reshape(a[k].shape[0], a[k].shape[1], -1), axis=-1)
-                       for k in keys], axis=0)
+        pairs = [(getattr(a, k), getattr(b, k)) for k in keys]
+        return np.all([np.all((x == y).reshape(x.shape[0], x.shape[1], -1), axis=-1) for x, y in pairs], axis=0)
     return same(adaptive, full), same(adaptive, centre)
 
 

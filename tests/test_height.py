@@ -144,7 +144,7 @@ def test_same_results_whatever_threads_and_tiles(pair):
             project(low, high, threads=2, tile=5, **kwargs)]
     for key in ("normal", "distance", "hit_position", "hit_normal", "hit_valid", "covered"):
         for other in runs[1:]:
-            assert np.array_equal(runs[0][key], other[key]), key
+            assert np.array_equal(getattr(runs[0], key), getattr(other, key)), key
 
 
 @pytest.mark.parametrize("rule", ["nearest", "first"])

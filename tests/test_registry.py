@@ -9,7 +9,7 @@ import textwrap
 
 import numpy as np
 
-from baker.io.images import read_image, write_image
+from baker.io.images import read_image, read_metadata, write_image
 
 # An object-space position map: the shared projection's hit points, normalised to the high-poly's
 # bounding box (the range in the file's metadata). Its verify decodes the stored map and compares it
@@ -106,8 +106,9 @@ def test_a_map_type_registered_from_outside_bakes_and_verifies(tmp_path):
 
     # the check can fail: a map shifted by 1% of the box is over budget, and `baker verify` says so
     path = tmp_path / "out" / "pos" / "position.png"
-    pixels = read_image(path)
-    write_image(path, np.clip(pixels + 0.01, 0, 1), fmt="png16")
+    pixels, metadata = read_image(path), read_metadata(path)
+    write_image(path, np.clip(pixels + 0.01, 0, 1), fmt="png16",
+                metadata={k: v for k, v in metadata.items() if k.startswith("baker:")})
     done = baker("verify", str(tmp_path / "bake.yaml"), env=env)
     assert done.returncode == 1
     assert "position.position_max_error" in done.stderr
