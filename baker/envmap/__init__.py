@@ -1,4 +1,4 @@
 """Environment maps: projections, area-weighted resampling, irradiance, GGX specular mips, BRDF LUT, KTX2.
 
-The job entry point is ``baker.envmap.job.run_envmap_job``; every other module is functions on arrays.
+The job type is ``baker.jobs.envmap`` (its config, ``run_envmap_job`` and verify); every module here is functions on arrays.
 """
