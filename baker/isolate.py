@@ -29,7 +29,7 @@ def run_isolated(function, *args, timeout_s: float = 0, on_event=None, trace_pat
         is then called as function(*args, events=send) and calls send(*event) (unbuffered: events
         sent before a crash still arrive).
     trace_path : where the child's faulthandler writes its native stack trace (read into
-        ChildFailed.trace, then removed); None: a temporary name beside nothing, no trace kept.
+        ChildFailed.trace, then removed); None: no trace.
     Raises ChildFailed when the child crashes, exits or times out without returning; an exception
     raised by ``function`` itself is re-raised here.
     """

@@ -98,9 +98,6 @@ class EmbreeCaster:
         self.embree_cpu_seconds = 0.0
         self.rays_cast = 0
 
-    def close(self):
-        """Nothing to release (each call runs its own ``map_chunks`` pool); the caster keeps working."""
-
     def intersect(self, origins, directions, tnear=0.0, tfar=np.inf, *, threads=None):
         """Closest hits. origins, directions : (R, 3); tnear, tfar : scalar or (R,).
 

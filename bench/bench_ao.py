@@ -75,13 +75,10 @@ def bake(low, high, diagonal, res, samples, method, seed):
     reach = PROJECT * diagonal
     cpu0, wall0 = time.process_time(), time.perf_counter()
     caster = EmbreeCaster(high["positions"], high["faces"])
-    try:
-        hits = project(low, high, height=res, width=res, supersample=1, front=reach, back=reach, padding=0,
-                       hits=True, caster=caster)
-        ao, metrics = bake_ao_at_hits(hits, caster, samples=samples, distance=DISTANCE * diagonal, seed=seed,
-                                      method=method, padding=16)
-    finally:
-        caster.close()
+    hits = project(low, high, height=res, width=res, supersample=1, front=reach, back=reach, padding=0,
+                   hits=True, caster=caster)
+    ao, metrics = bake_ao_at_hits(hits, caster, samples=samples, distance=DISTANCE * diagonal, seed=seed,
+                                  method=method, padding=16)
     wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     keep = ("ao_rays", "covered_texels", "missed_texels", "occluded_fraction")
     return ao, hits.covered, dict(wall_s=wall, cpu_s=cpu, rays=caster.rays_cast,

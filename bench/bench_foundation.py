@@ -14,7 +14,6 @@ import statistics
 import time
 from pathlib import Path
 
-import numpy as np
 import trimesh
 
 from baker.errors import UnwrapError

@@ -439,7 +439,6 @@ def test_ao_at_projection_hits_beside_a_wall_matches_the_closed_form_per_texel()
     hits = project(low, high, height=SIZE, width=SIZE, supersample=1, front=0.01, back=0.01, padding=0,
                    hits=True, caster=caster)
     ao, metrics = bake_ao_at_hits(hits, caster, samples=SAMPLES, distance=np.inf, seed=3)
-    caster.close()
     assert hits.covered.all() and hits.hit_valid.all() and metrics["missed_texels"] == 0
     assert metrics["ao_points"] == SIZE * SIZE
     # on the high floor (z = 0), not the low one 1e-3 above, with its +z normal
@@ -481,6 +480,5 @@ def test_ao_at_projection_hits_open_plane_and_box_floor():
         hits = project(low, {"positions": high_positions, "faces": high_faces}, height=32, width=32, supersample=1,
                        front=0.005, back=0.005, padding=0, hits=True, caster=caster)
         ao, metrics = bake_ao_at_hits(hits, caster, samples=16, distance=10.0, seed=3, padding=0)
-        caster.close()
         assert metrics["missed_texels"] == 0 and metrics["ao_points"] == hits.covered.sum() == 32 * 32
         assert np.all(ao[hits.covered] == expected)

@@ -7,7 +7,7 @@ import pytest
 from baker.envmap import brdf, sht, specular
 from baker.envmap import projections as proj
 from baker.envmap.budgets import TOLERANCES, mean_relative_error
-from baker.envmap.resample import CubeMap, EquirectMap, resample
+from baker.envmap.resample import CubeMap, EquirectMap
 from baker.io.images import read_image
 from fixtures import HDRI
 

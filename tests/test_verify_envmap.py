@@ -1,5 +1,6 @@
 """Verify on envmap jobs: a correct job passes; a seam, a firefly, lost energy or negative irradiance fail."""
 
+import json
 import shutil
 from pathlib import Path
 
@@ -59,3 +60,16 @@ def test_lost_energy_fails(baked, tmp_path):
 
 def test_negative_irradiance_fails(baked, tmp_path):
     assert "irradiance_negative_fraction" in broken(baked, tmp_path, "irradiance/ny.exr", lambda p: p - 2.0 * p.max())
+
+
+def test_a_cube_missing_from_the_outputs_is_a_verify_error_naming_it(baked, tmp_path):
+    """report.json lists no irradiance faces: verify fails with an error naming the cube, not a crash."""
+    job, out = baked
+    shutil.copytree(out, tmp_path / "sky")
+    report_path = tmp_path / "sky" / "report.json"
+    report = json.loads(report_path.read_text())
+    report["outputs"]["irradiance"] = [f for f in report["outputs"]["irradiance"] if not f.endswith("px.exr")]
+    report_path.write_text(json.dumps(report))
+    result = verify_job(job, base_dir=Path("/"), out_dir=tmp_path / "sky")
+    assert not result["passed"]
+    assert any("no cube faces or cross for 'irradiance/'" in error for error in result["errors"]), result["errors"]

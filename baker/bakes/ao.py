@@ -90,15 +90,10 @@ def verify(options, budgets, ctx):
     positions, faces = (high.positions, high.faces) if high is not None else (low["positions"], low["faces"])
     if ctx.job.cage:  # the GLB does not keep the map back to the cage's vertices
         ctx.note("ao noise: the seed + 1 re-bake projects by ray.rule, not the cage")
-    bake_report = ctx.report
-    caster = EmbreeCaster(positions, faces)
-    try:
-        other, _ = ao_texels(options, ctx.job, low=low, high=high, cage=None, front=bake_report["counts"]["ray_front"],
-                             back=bake_report["counts"]["ray_back"], caster=caster,
-                             distance=bake_report["metrics"]["ao"]["distance"], shading=ctx.shading,
-                             seed=ctx.job.seed + 1)
-    finally:
-        caster.close()
+    baked = ctx.report
+    other, _ = ao_texels(options, ctx.job, low=low, high=high, cage=None, front=baked["counts"]["ray_front"],
+                         back=baked["counts"]["ray_back"], caster=EmbreeCaster(positions, faces),
+                         distance=baked["metrics"]["ao"]["distance"], shading=ctx.shading, seed=ctx.job.seed + 1)
     step = 1.0 / (255.0 if options.format == "png8" else 65535.0)
     difference = (ao - np.round(other / step) * step)[covered]
     metrics["noise_rmse"] = float(np.sqrt(np.mean(difference ** 2) / 2.0)) if len(difference) else 0.0

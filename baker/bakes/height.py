@@ -54,8 +54,8 @@ def projection(options):
 
 def bake(options, state):
     """height.<ext>: the normalised distances; metrics min, max (mesh units), clipped_texels."""
-    distance = state.projection
-    pixels, (lo, hi), clipped = encode_height(distance.distance, distance.covered, range=options.range)
+    projection = state.projection
+    pixels, (lo, hi), clipped = encode_height(projection.distance, projection.covered, range=options.range)
     metadata = {"baker:map": "height", "baker:height_min": lo, "baker:height_max": hi,
                 "baker:encoding": "d = min + pixel * (max - min), mesh units, positive outward along the low-poly normal"}
     warnings = (f"height: {clipped} covered texels fall outside maps.height.range {[lo, hi]} and were clipped",) if clipped else ()

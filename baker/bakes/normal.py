@@ -129,40 +129,36 @@ def rerender_normal_check(low, high, normal_map, *, space, convention, max_gap, 
     high_caster = EmbreeCaster(high["positions"], high["faces"])
     ticks = ((np.arange(resolution) + 0.5) / resolution * 2.0 - 1.0) * radius
     errors, views, compared, pixels_on_mesh = [], {}, 0, 0
-    try:
-        for name, direction in zip(VIEW_NAMES, VIEW_DIRECTIONS):
-            # an orthographic camera on the +direction side looking along -direction; image row 0 at the top
-            look = -direction
-            up = np.array([0.0, 0.0, -1.0]) if abs(direction[1]) == 1 else np.array([0.0, 1.0, 0.0])
-            right = np.cross(look, up)
-            x, y = np.meshgrid(ticks, ticks[::-1])
-            origins = center - 2.0 * radius * look + x.reshape(-1, 1) * right + y.reshape(-1, 1) * up
-            directions = np.broadcast_to(look, origins.shape)
-            low_hit, low_t, low_face, low_bary = low_caster.intersect(origins, directions, 0.0, 4.0 * radius)
-            high_hit, high_t, high_face, high_bary = high_caster.intersect(origins, directions, 0.0, 4.0 * radius)
+    for name, direction in zip(VIEW_NAMES, VIEW_DIRECTIONS):
+        # an orthographic camera on the +direction side looking along -direction; image row 0 at the top
+        look = -direction
+        up = np.array([0.0, 0.0, -1.0]) if abs(direction[1]) == 1 else np.array([0.0, 1.0, 0.0])
+        right = np.cross(look, up)
+        x, y = np.meshgrid(ticks, ticks[::-1])
+        origins = center - 2.0 * radius * look + x.reshape(-1, 1) * right + y.reshape(-1, 1) * up
+        directions = np.broadcast_to(look, origins.shape)
+        low_hit, low_t, low_face, low_bary = low_caster.intersect(origins, directions, 0.0, 4.0 * radius)
+        high_hit, high_t, high_face, high_bary = high_caster.intersect(origins, directions, 0.0, 4.0 * radius)
 
-            n_high = np.zeros(origins.shape)
-            n_high[high_hit] = unit(lerp(high["normals"], high["faces"], high_face[high_hit], high_bary[high_hit]))
-            n_low = np.zeros(origins.shape)
-            n_low[low_hit] = shading_normals(low, low_face[low_hit], low_bary[low_hit], normal_map,
-                                             space=space, convention=convention)
-            # the same surface: both hit, at nearly the same depth, not at a grazing angle
-            both = low_hit & high_hit
-            gap = np.full(len(origins), np.inf)
-            gap[both] = np.abs(low_t[both] - high_t[both])
-            same_surface = (gap <= max_gap) & ((n_high @ look) < -GRAZING_COS)
-            angle = np.full(len(origins), np.nan)
-            angle[same_surface] = np.degrees(np.arccos(np.clip((n_low[same_surface] * n_high[same_surface]).sum(1), -1, 1)))
-            errors.append(angle[same_surface])
-            compared += int(same_surface.sum())
-            pixels_on_mesh += int((low_hit | high_hit).sum())
-            shape = (resolution, resolution)
-            views[name] = {"high": (0.5 + 0.5 * n_high).reshape(shape + (3,)) * high_hit.reshape(shape + (1,)),
-                           "low": (0.5 + 0.5 * n_low).reshape(shape + (3,)) * low_hit.reshape(shape + (1,)),
-                           "error": angle.reshape(shape)}
-    finally:
-        low_caster.close()
-        high_caster.close()
+        n_high = np.zeros(origins.shape)
+        n_high[high_hit] = unit(lerp(high["normals"], high["faces"], high_face[high_hit], high_bary[high_hit]))
+        n_low = np.zeros(origins.shape)
+        n_low[low_hit] = shading_normals(low, low_face[low_hit], low_bary[low_hit], normal_map,
+                                         space=space, convention=convention)
+        # the same surface: both hit, at nearly the same depth, not at a grazing angle
+        both = low_hit & high_hit
+        gap = np.full(len(origins), np.inf)
+        gap[both] = np.abs(low_t[both] - high_t[both])
+        same_surface = (gap <= max_gap) & ((n_high @ look) < -GRAZING_COS)
+        angle = np.full(len(origins), np.nan)
+        angle[same_surface] = np.degrees(np.arccos(np.clip((n_low[same_surface] * n_high[same_surface]).sum(1), -1, 1)))
+        errors.append(angle[same_surface])
+        compared += int(same_surface.sum())
+        pixels_on_mesh += int((low_hit | high_hit).sum())
+        shape = (resolution, resolution)
+        views[name] = {"high": (0.5 + 0.5 * n_high).reshape(shape + (3,)) * high_hit.reshape(shape + (1,)),
+                       "low": (0.5 + 0.5 * n_low).reshape(shape + (3,)) * low_hit.reshape(shape + (1,)),
+                       "error": angle.reshape(shape)}
     error = np.concatenate(errors)
     if not len(error):
         raise BakerError("re-render check: the low- and high-poly never show the same surface from any camera "

@@ -115,12 +115,14 @@ def present_maps(job):
 def shared_projection(job) -> dict:
     """What the maps ask of the one shared projection (baker.projection.project keywords: normal,
     distance, hits) merged, and the high-poly shading every projection of the job uses
-    (high_normals, sharp_angle: a map's request, else smooth split at SHARP_ANGLE). Empty of
-    channels when no map asks."""
-    request = {"high_normals": "smooth", "sharp_angle": SHARP_ANGLE}
+    (high_normals, sharp_angle: a map's request, else smooth split at SHARP_ANGLE). No normal and
+    distance = hits = False when no map asks."""
+    request = {"distance": False, "hits": False, "high_normals": "smooth", "sharp_angle": SHARP_ANGLE}
     for _, map_type, options in present_maps(job):
-        for key, value in (map_type.projection(options) if map_type.projection else {}).items():
-            request[key] = request.get(key) or value if key in ("distance", "hits") else value
+        asked = map_type.projection(options) if map_type.projection else {}
+        for flag in ("distance", "hits"):  # one map asking is enough
+            asked[flag] = request[flag] or asked.get(flag, False)
+        request.update(asked)
     return request
 
 
@@ -170,7 +172,7 @@ class BakeState:
 
     @cached_property
     def caster(self):
-        """The Embree scene over the target, shared by every map's rays (closed by ``close``)."""
+        """The Embree scene over the target, shared by every map's rays."""
         return EmbreeCaster(self.target.positions, self.target.faces)
 
     @cached_property
@@ -183,55 +185,46 @@ class BakeState:
     def progress(self, done, total):
         self.run.progress(done, total)
 
-    def close(self):
-        if "caster" in self.__dict__:
-            self.caster.close()
-
 
 def run(job, run):
     """The stages of a bake job, in order, recorded in ``run`` (baker.pipeline.JobRun)."""
-    # the compiled (numba) kernels: loaded here, off the `baker schema` / `baker --help` path
-    from baker.lowpoly import prepare_low
-    from baker.projection import project
+    from baker.lowpoly import prepare_low  # numba kernels: off the `baker schema` / `baker --help` path
 
     state = BakeState(job, run)
-    try:
-        with run.stage("load"):
-            _load(state)
-        low = prepare_low(state.low_mesh, uv=job.uv, size=job.width_height, stage=run.stage)
-        state.low, state.vertex_map = low.arrays(), low.vertex_map
-        run.counts.update(low.counts)
-        run.metrics.update(low.metrics)
-        run.timings.update(low.timings)
-        for warning in low.warnings:
-            run.warn(warning)
+    with run.stage("load"):
+        _load(state)
+    low = prepare_low(state.low_mesh, uv=job.uv, size=job.width_height, stage=run.stage)
+    state.low, state.vertex_map = low.arrays(), low.vertex_map
+    run.counts.update(low.counts)
+    run.metrics.update(low.metrics)
+    run.timings.update(low.timings)
+    for warning in low.warnings:
+        run.warn(warning)
 
-        maps = present_maps(job)
-        if maps:
-            run.counts.update(ray_front=state.front, ray_back=state.back)
-        request = shared_projection(job)
-        if any(key in request for key in ("normal", "distance", "hits")):
-            with run.stage("project"):
-                state.projection = _project(state, request, project)
-        for name, map_type, options in maps:
-            with run.stage(name):
-                result = map_type.bake(options, state)
-                image = result.image
-                file = image.stem + EXTENSIONS[image.fmt]
-                write_image(run.out_dir / file, image.pixels, fmt=image.fmt, metadata=image.metadata)
-                run.outputs[name] = file
-                if result.metrics is not None:
-                    run.metrics[name] = result.metrics
-                for warning in result.warnings:
-                    run.warn(warning)
-                if result.slot and file.endswith(".png"):
-                    state.textures[result.slot] = run.out_dir / file
+    maps = present_maps(job)
+    if maps:
+        run.counts.update(ray_front=state.front, ray_back=state.back)
+    request = shared_projection(job)
+    if request.get("normal") or request["distance"] or request["hits"]:
+        with run.stage("project"):
+            state.projection = _project(state, request)
+    for name, map_type, options in maps:
+        with run.stage(name):
+            result = map_type.bake(options, state)
+            image = result.image
+            file = image.stem + EXTENSIONS[image.fmt]
+            write_image(run.out_dir / file, image.pixels, fmt=image.fmt, metadata=image.metadata)
+            run.outputs[name] = file
+            if result.metrics is not None:
+                run.metrics[name] = result.metrics
+            for warning in result.warnings:
+                run.warn(warning)
+            if result.slot and file.endswith(".png"):
+                state.textures[result.slot] = run.out_dir / file
 
-        with run.stage("write_mesh"):
-            write_glb(run.out_dir / "mesh.glb", **state.low, textures=state.textures, name=job.name)
-            run.outputs["mesh"] = "mesh.glb"
-    finally:
-        state.close()
+    with run.stage("write_mesh"):
+        write_glb(run.out_dir / "mesh.glb", **state.low, textures=state.textures, name=job.name)
+        run.outputs["mesh"] = "mesh.glb"
 
 
 def _load(state):
@@ -250,16 +243,17 @@ def _load(state):
                      f"{mesh.counts['duplicate_faces']} duplicate faces")
 
 
-def _project(state, request, project):
+def _project(state, request):
     """The shared projection at the job's size and supersampling; its metrics and miss warning."""
+    from baker.projection import project  # numba kernels: off the `baker schema` / `baker --help` path
+
     job, run = state.job, state.run
     width, height = job.width_height
     result = project(state.low, {"positions": state.target.positions, "faces": state.target.faces},
                      height=height, width=width, supersample=job.supersample, adaptive=job.adaptive,
                      front=state.front, back=state.back, cage_positions=state.cage,
                      rule=None if state.cage is not None else job.ray.rule, padding=job.padding,
-                     normal=request.get("normal"), distance=bool(request.get("distance")),
-                     hits=bool(request.get("hits")), caster=state.caster, progress=state.progress, **state.shading)
+                     normal=request.get("normal"), distance=request["distance"], hits=request["hits"], caster=state.caster, progress=state.progress, **state.shading)
     metrics = result.metrics
     run.metrics["projection"] = metrics
     if metrics["miss_fraction"] > 0:

@@ -27,7 +27,7 @@ from baker.envmap import brdf, budgets, irradiance, ktx2, specular
 from baker.envmap import projections as proj
 from baker.envmap.irradiance import LUMINANCE
 from baker.envmap.resample import CubeMap, EquirectMap, cube_energy, energy, reduce_cube, resample
-from baker.errors import ImageError
+from baker.errors import BakerError, ImageError
 from baker.io.images import EXTENSIONS, read_image, write_image
 from baker.registry import JobType
 
@@ -576,7 +576,7 @@ def count_fireflies(faces, *, factor=4.0):
 
 def verify(job, ctx):
     """Energy, edge, negative-irradiance and firefly checks of the stored outputs; the white furnace."""
-    base_dir, out_dir, report, result = ctx.base_dir, ctx.out_dir, ctx.report, ctx.result
+    out_dir, report = ctx.out_dir, ctx.report
     budgets, outputs, metrics = job.verify, report["outputs"], {}
     source_energy = float(np.asarray(report["metrics"]["source"]["energy_rgb"])[:3] @ LUMINANCE)
     mips = []
