@@ -161,3 +161,14 @@ def test_noisy_ao_fails_its_noise_budget(tmp_path):
     job = bake(tmp_path / "spot", size=128, maps={"ao": {"samples": 2}})
     result = verify_job(job, base_dir=Path("/"), out_dir=tmp_path / "spot")
     assert not result["passed"] and failed_metrics(result) == {"noise_rmse"}
+
+
+def test_height_and_displacement_are_each_checked_on_their_own_file(all_maps, tmp_path):
+    """An inverted height.png fails the height map's check while displacement.exr still passes its own."""
+    job, out = copy_of(all_maps, tmp_path)
+    metadata = {k: v for k, v in read_metadata(out / "height.png").items() if k.startswith("baker:")}
+    write_image(out / "height.png", 1.0 - read_image(out / "height.png"), fmt="png16", metadata=metadata)
+    result = verify_job(job, base_dir=Path("/"), out_dir=out)
+    failed = {(c["map"], c["metric"]) for c in result["checks"] if not c["passed"]}
+    assert ("height", "height_normal_median_deg") in failed
+    assert not any(name == "displacement" for name, _ in failed)
