@@ -57,7 +57,8 @@ def session(tmp_path, files, require_all):
     shutil.copy(TESTS / "conftest.py", tmp_path / "conftest.py")
     for name, source in files.items():
         (tmp_path / name).write_text(source)
-    env = {k: v for k, v in os.environ.items() if k != "BAKER_REQUIRE_ALL"}
+    # CI and BUILD_NUMBER make pytest print whole multi-line messages in the short summary.
+    env = {k: v for k, v in os.environ.items() if k not in ("BAKER_REQUIRE_ALL", "CI", "BUILD_NUMBER")}
     env["COLUMNS"] = "1000"  # the short summary lines whole
     env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(TESTS), env.get("PYTHONPATH")]))
     if require_all is not None:
