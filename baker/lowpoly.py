@@ -10,7 +10,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from baker import tangents
-from baker.mesh import Mesh, smooth_normals
+from baker.errors import MeshError
+from baker.mesh import SHARP_ANGLE, Mesh, corner_normals, hard_edges, smooth_normals, split_by_corners
 from baker.texels import uv_overlap_stats
 from baker.unwrap import UVKeep, count_uv_charts, unwrap
 
@@ -40,26 +41,26 @@ class LowPoly:
         return dict(positions=self.positions, faces=self.faces, normals=self.normals, uv=self.uv, tangents=self.tangents)
 
 
-def prepare_low(mesh: Mesh, *, uv=UVKeep(), size=(1024, 1024), stage=None) -> LowPoly:
+def prepare_low(mesh: Mesh, *, uv=UVKeep(), size=(1024, 1024), normals=None, sharp_angle=None, stage=None) -> LowPoly:
     """Normals, UVs (``uv``: baker.unwrap's UVKeep, UVXatlas or UVSpherical), tangent frames and the
     UV layout's metrics at ``size`` (width, height) texels.
 
-    Normals: the file's when it has them (all unit length), otherwise angle-weighted smooth normals
-    welded across UV seams. stage : optional stage(name) context manager timing each step
-    ("normals", "uv", "tangents", "uv_metrics"), e.g. baker.pipeline.JobRun.stage.
+    normals : 'file' (the file's own, split where the file splits them: its hard edges), 'smooth'
+    (angle-weighted, welded across every split: no hard edge), 'auto_sharp' (smooth, split at
+    edges whose faces' normals differ by more than ``sharp_angle`` degrees, default SHARP_ANGLE);
+    None: 'file' when the mesh has normals, else 'smooth'. A hard edge must be a UV seam, since a
+    tangent-space map cannot hold a normal jump inside a chart: xatlas cuts along them, and the
+    hard edges inside a chart are counted (``hard_edges_in_charts``, a UV budget) and warned of.
+    stage : optional stage(name) context manager timing each step ("normals", "uv", "tangents",
+    "uv_metrics"), e.g. baker.pipeline.JobRun.stage.
     """
     stage = stage or (lambda name: nullcontext())
     counts, metrics, timings = {}, {}, {}
     with stage("normals"):
-        normals = mesh.normals
-        if normals is None or not np.all(np.linalg.norm(normals, axis=1) > 0.5):
-            normals = smooth_normals(mesh.positions, mesh.faces)
-            counts["normals"] = "smooth (computed)"
-        else:
-            counts["normals"] = "file"
+        mesh, normals, loaded_vertex, counts["normals"] = low_normals(mesh, normals, sharp_angle)
 
     with stage("uv"):
-        layout = unwrap(mesh, uv, size)
+        layout = unwrap(mesh.with_(normals=normals), uv, size)
         counts.update({k: v for k, v in layout.counts.items() if k != "xatlas_s"})
         if "xatlas_s" in layout.counts:
             timings["xatlas"] = layout.counts["xatlas_s"]
@@ -77,8 +78,40 @@ def prepare_low(mesh: Mesh, *, uv=UVKeep(), size=(1024, 1024), stage=None) -> Lo
     with stage("uv_metrics"):
         counts["uv_charts"] = count_uv_charts(faces, uvs)
         metrics.update(uv_layout_metrics(uvs, faces, size))
-    return LowPoly(positions, faces, normals, uvs, frames, layout.vertex_map[vertex_map], counts, metrics,
-                   _uv_warnings(metrics, counts), timings)
+        corners_a, corners_b = hard_edges(positions, faces, normals)
+        flat_uv = uvs[faces.reshape(-1)]
+        in_chart = np.isclose(flat_uv[corners_a], flat_uv[corners_b], atol=1e-7).all(axis=(1, 2))
+        counts["hard_edges"] = int(len(corners_a))
+        metrics["hard_edges_in_charts"] = int(in_chart.sum())
+    return LowPoly(positions, faces, normals, uvs, frames, loaded_vertex[layout.vertex_map[vertex_map]], counts,
+                   metrics, _uv_warnings(metrics, counts), timings)
+
+
+LOW_NORMALS = ("file", "smooth", "auto_sharp")
+
+
+def low_normals(mesh: Mesh, normals=None, sharp_angle=None):
+    """The low-poly's normals by ``normals`` (see prepare_low): (mesh, normals (V', 3), vertex_map
+    (V',) into the loaded vertices, what was used). 'auto_sharp' splits vertices at its hard edges."""
+    has_file = mesh.normals is not None and bool(np.all(np.linalg.norm(mesh.normals, axis=1) > 0.5))
+    if normals is None:
+        normals = "file" if has_file else "smooth"
+    if normals not in LOW_NORMALS:
+        raise ValueError(f"low_normals must be one of {', '.join(LOW_NORMALS)} (got {normals!r})")
+    identity = np.arange(len(mesh.positions))
+    if normals == "file":
+        if not has_file:
+            raise MeshError(f"{mesh.source}: low_normals is 'file' but the mesh has no (unit) normals "
+                            "(no vn, NORMAL or smoothing groups); use low_normals: smooth or auto_sharp")
+        source = mesh.counts.get("normals", "file")
+        return mesh, mesh.normals, identity, "file" if source == "file" else f"file ({source})"
+    if normals == "smooth":
+        return mesh, smooth_normals(mesh.positions, mesh.faces), identity, "smooth (computed)"
+    angle = SHARP_ANGLE if sharp_angle is None else sharp_angle
+    vertex_map, faces, split = split_by_corners(mesh.faces, corner_normals(mesh.positions, mesh.faces, angle))
+    mesh = mesh.with_(positions=mesh.positions[vertex_map], faces=faces,
+                      uv=None if mesh.uv is None else mesh.uv[vertex_map], normals=split)
+    return mesh, split, vertex_map, f"auto_sharp at {angle:g} deg"
 
 
 def uv_layout_metrics(uv, faces, size):
@@ -104,6 +137,9 @@ def _uv_warnings(metrics, counts):
         warnings.append(f"{metrics['degenerate_uv_faces']} faces have (near-)zero UV area (no tangent contribution)")
     if metrics["fallback_frames"]:
         warnings.append(f"{metrics['fallback_frames']} vertices got a fallback tangent frame (no usable UV derivative)")
+    if metrics["hard_edges_in_charts"]:
+        warnings.append(f"{metrics['hard_edges_in_charts']} hard edges of the low-poly lie inside UV charts: a "
+                        "tangent-space map cannot hold a normal jump there (make them UV seams, or bake with low_normals: smooth)")
     if counts.get("pole_faces"):
         warnings.append(f"{counts['pole_faces']} faces enclose a pole of the spherical projection (collapsed in u)")
     return warnings

@@ -10,9 +10,12 @@ import numpy as np
 
 from baker.errors import MeshError
 
-# degrees: edges whose two faces' normals differ by more than this split the smooth vertex normals
-# (corner_normals), the default of maps.normal.sharp_angle and of the projection's high-poly shading
+# degrees: the default split angle of auto-sharp low-poly normals (low_normals: auto_sharp): edges
+# whose two faces' normals differ by more than this become hard (corner_normals)
 SHARP_ANGLE = 60.0
+# degrees: a vertex's normals on the two faces of an edge that differ by more than this make it a hard
+# edge of the mesh (hard_edges); below it a split is quantisation, not a crease anyone can see
+HARD_EDGE_ANGLE = 1.0
 
 
 @dataclass(frozen=True)
@@ -148,6 +151,29 @@ def smooth_normals(positions, faces):
     return np.where(length > 1e-12, normals / np.maximum(length, 1e-300), np.array([0.0, 0.0, 1.0]))
 
 
+def interior_edges(faces):
+    """The edges shared by exactly two faces, as matched corners: (corners_a, corners_b), each (E, 2)
+    int64 corner ids 3 f + k (corner k of face f, into ``faces.reshape(-1)``), where corners_a[i, j]
+    and corners_b[i, j] are the two faces' corners at the same end of edge i.
+
+    faces : (F, 3) vertex ids, welded (baker.mesh.weld_index) when split vertices should count as
+    one: an edge of one face only (a boundary) or of three or more (non-manifold) is left out.
+    """
+    faces = np.asarray(faces, np.int64)
+    # half-edge 3 f + k runs from corner k to corner k + 1 of face f
+    start, end = faces.reshape(-1), faces[:, [1, 2, 0]].reshape(-1)
+    key = np.minimum(start, end) * (int(faces.max(initial=0)) + 1) + np.maximum(start, end)
+    order = np.argsort(key, kind="stable")
+    run = np.flatnonzero(np.r_[True, key[order][1:] != key[order][:-1], True])
+    pair = run[:-1][np.diff(run) == 2]
+    edge_a, edge_b = order[pair], order[pair + 1]
+    after = lambda edge: edge - edge % 3 + (edge % 3 + 1) % 3  # noqa: E731 - the half-edge's end corner
+    same = (start[edge_a] == start[edge_b])[:, None]  # both faces run the edge the same way (misoriented)
+    corners_a = np.stack([edge_a, after(edge_a)], axis=1)
+    corners_b = np.where(same, np.stack([edge_b, after(edge_b)], axis=1), np.stack([after(edge_b), edge_b], axis=1))
+    return corners_a, corners_b
+
+
 def corner_normals(positions, faces, sharp_angle=None):
     """Angle-weighted smooth normals per face corner, split at sharp edges: (F, 3, 3) unit.
 
@@ -163,29 +189,34 @@ def corner_normals(positions, faces, sharp_angle=None):
     if sharp_angle is None or sharp_angle >= 180:
         return smooth_normals(positions, faces)[faces]
     normals_of_faces = face_normals(positions, faces)
-    vertex = weld_index(positions)[faces]  # (F, 3) welded vertex of every corner
-    n_faces = len(faces)
-    # edge 3f + k runs from corner k to corner k + 1 of face f; find the edges shared by 2 faces
-    start, end = vertex.reshape(-1), vertex[:, [1, 2, 0]].reshape(-1)
-    key = np.minimum(start, end) * (int(vertex.max()) + 1) + np.maximum(start, end)
-    order = np.argsort(key, kind="stable")
-    run = np.flatnonzero(np.r_[True, key[order][1:] != key[order][:-1], True])
-    pair = run[:-1][np.diff(run) == 2]
-    edge_a, edge_b = order[pair], order[pair + 1]
-    face_a, face_b = edge_a // 3, edge_b // 3
-    cos = np.einsum("ij,ij->i", normals_of_faces[face_a], normals_of_faces[face_b])
+    corners_a, corners_b = interior_edges(weld_index(positions)[faces])
+    cos = np.einsum("ij,ij->i", normals_of_faces[corners_a[:, 0] // 3], normals_of_faces[corners_b[:, 0] // 3])
     smooth = cos >= np.cos(np.radians(sharp_angle))
-    edge_a, edge_b = edge_a[smooth], edge_b[smooth]
-    # link the corners at each end of a smooth edge: start of a with the corner of b at the
-    # same vertex (b's start if the faces run the edge the same way, else b's end), end likewise
-    next_corner = lambda edge: edge - edge % 3 + (edge % 3 + 1) % 3  # noqa: E731
-    same = start[edge_a] == start[edge_b]
-    links_from = np.concatenate([edge_a, next_corner(edge_a)])
-    links_to = np.concatenate([np.where(same, edge_b, next_corner(edge_b)), np.where(same, next_corner(edge_b), edge_b)])
+    return _group_means(positions, faces, corners_a[smooth].reshape(-1), corners_b[smooth].reshape(-1))
+
+
+def group_normals(positions, faces, groups):
+    """Corner normals (F, 3, 3) by smoothing group, as OBJ's ``s`` records mean them: smooth
+    (angle-weighted) across the edges between faces of the same group, hard between groups;
+    faces of group 0 (``s off``) faceted. groups : (F,) int."""
+    positions = np.asarray(positions, np.float64)
+    faces = np.asarray(faces, np.int64)
+    groups = np.asarray(groups)
+    corners_a, corners_b = interior_edges(weld_index(positions)[faces])
+    group_a, group_b = groups[corners_a[:, 0] // 3], groups[corners_b[:, 0] // 3]
+    smooth = (group_a == group_b) & (group_a != 0)
+    return _group_means(positions, faces, corners_a[smooth].reshape(-1), corners_b[smooth].reshape(-1))
+
+
+def _group_means(positions, faces, links_from, links_to):
+    """Corners linked (corner ids 3 f + k, pairs links_from[i] - links_to[i]) share the angle-weighted
+    mean of their faces' normals: (F, 3, 3) unit (the face normal where a mean vanishes)."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
-    graph = coo_matrix((np.ones(len(links_from), np.int8), (links_from, links_to)), shape=(3 * n_faces,) * 2)
+    normals_of_faces = face_normals(positions, faces)
+    n_corners = 3 * len(faces)
+    graph = coo_matrix((np.ones(len(links_from), np.int8), (links_from, links_to)), shape=(n_corners,) * 2)
     groups, group = connected_components(graph, directed=False)
     weighted = (normals_of_faces[:, None, :] * corner_angles(positions, faces)[:, :, None]).reshape(-1, 3)
     sums = np.stack([np.bincount(group, weights=weighted[:, c], minlength=groups) for c in range(3)], axis=1)
@@ -193,7 +224,94 @@ def corner_normals(positions, faces, sharp_angle=None):
     length = np.linalg.norm(normals, axis=1, keepdims=True)
     fallback = np.repeat(normals_of_faces, 3, axis=0)
     normals = np.where(length > 1e-12, normals / np.maximum(length, 1e-300), fallback)
-    return normals.reshape(n_faces, 3, 3)
+    return normals.reshape(len(faces), 3, 3)
+
+
+def split_by_corners(faces, corners):
+    """Per-vertex values from per-corner ones, splitting a vertex once per distinct value its corners
+    carry (hard edges become split vertices, as a glTF or OBJ file stores them).
+
+    faces : (F, 3); corners : (F, 3, C). Returns (vertex_map (V',) into the input vertices,
+    faces (F, 3) into the new vertices, values (V', C)).
+    """
+    flat = np.asarray(corners, np.float64).reshape(len(faces) * 3, -1)
+    keys = np.column_stack([np.asarray(faces, np.float64).reshape(-1), flat])
+    unique, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    return unique[:, 0].astype(np.int64), inverse.reshape(-1, 3).astype(np.int64), flat[first]
+
+
+def hard_edges(positions, faces, normals, *, angle=None):
+    """The edges where the mesh's own normals jump: (corners_a, corners_b) of baker.mesh.interior_edges
+    (over welded positions) whose two faces' normals at an end differ by more than ``angle`` degrees
+    (default HARD_EDGE_ANGLE). normals : (V, 3) per vertex (split vertices carry a hard edge)."""
+    corners_a, corners_b, hard = _hard(positions, faces, normals, HARD_EDGE_ANGLE if angle is None else angle)
+    return corners_a[hard], corners_b[hard]
+
+
+def _hard(positions, faces, normals, angle):
+    """interior_edges over welded positions, and which are hard at ``angle`` degrees."""
+    corners_a, corners_b = interior_edges(weld_index(positions)[faces])
+    flat = np.asarray(normals, np.float64)[np.asarray(faces).reshape(-1)]
+    cos = np.einsum("ejc,ejc->ej", flat[corners_a], flat[corners_b])
+    return corners_a, corners_b, (cos < np.cos(np.radians(angle))).any(axis=1)
+
+
+def smooth_patches(positions, faces, normals):
+    """The faces grouped into patches that no hard edge crosses (connected through edges that are
+    not hard, see hard_edges): (F,) int64 patch labels. A hard edge that does not close a loop
+    leaves its patch in one piece."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    corners_a, corners_b, hard = _hard(positions, faces, normals, HARD_EDGE_ANGLE)
+    a, b = corners_a[~hard, 0] // 3, corners_b[~hard, 0] // 3
+    graph = coo_matrix((np.ones(len(a), np.int8), (a, b)), shape=(len(faces),) * 2)
+    return connected_components(graph, directed=False)[1].astype(np.int64)
+
+
+def faceted_fraction(positions, faces, corners):
+    """Share of face corners whose normal (corners (F, 3, 3)) lies within HARD_EDGE_ANGLE of its
+    face's normal: 1 for a file whose normals are its face normals."""
+    cos = np.einsum("fkc,fc->fk", corners, face_normals(positions, faces))
+    return float((cos >= np.cos(np.radians(HARD_EDGE_ANGLE))).mean())
+
+
+@dataclass(frozen=True)
+class Shading:
+    """How a high-poly is shaded: ``corners`` (F, 3, 3) unit normals at its face corners, in its
+    face order (None: face normals, faceted); ``label`` says which, for the report."""
+
+    corners: np.ndarray | None
+    label: str
+
+
+SHADINGS = ("file", "smooth", "face")
+
+
+def shading(mesh: Mesh, normals=None, sharp_angle=None) -> Shading:
+    """The shading normals of a high-poly as loaded (baker.io.mesh.load_mesh, before welding).
+
+    normals : 'file' (the file's own: OBJ vn or smoothing groups, glTF NORMAL), 'smooth'
+    (angle-weighted over the welded surface, split only at edges sharper than ``sharp_angle``
+    degrees) or 'face'; None: 'smooth' when a sharp_angle is given, else 'file' when the mesh has
+    normals, else 'smooth'. This is how Blender, xNormal and Substance shade a high-poly: with the
+    author's normals, smooth when the file has none.
+    """
+    if normals is None:
+        normals = "smooth" if sharp_angle is not None else "file" if mesh.normals is not None else "smooth"
+    if normals not in SHADINGS:
+        raise ValueError(f"high-poly normals must be one of {', '.join(SHADINGS)} (got {normals!r})")
+    if normals == "face":
+        return Shading(None, "face")
+    if normals == "file":
+        if mesh.normals is None:
+            raise MeshError(f"{mesh.source}: high_normals is 'file' but the mesh has no normals "
+                            "(no vn, NORMAL or smoothing groups); use high_normals: smooth or face")
+        source = mesh.counts.get("normals", "file")
+        return Shading(mesh.normals[mesh.faces], "file" if source == "file" else f"file ({source})")
+    split = sharp_angle is not None and sharp_angle < 180
+    return Shading(corner_normals(mesh.positions, mesh.faces, sharp_angle),
+                   f"smooth, split at {sharp_angle:g} deg" if split else "smooth")
 
 
 def weld(mesh: Mesh) -> Mesh:

@@ -12,8 +12,9 @@ A bake, step by step (per tile of texels, tiles in parallel):
 3. Cast the projection rays (baker.raycast, Embree) and pick one hit per sample, see RAY RULES.
    The sample's signed distance d: the hit is P + d a along the ray axis a (a = n = N/|N| for
    'nearest' and 'first'; from P towards the cage point with a cage), positive outward.
-4. The high-poly's shading normal h at the hit: interpolated vertex normals
-   (``high_normals='smooth'``: angle-weighted, split at edges sharper than ``sharp_angle``, see
+4. The high-poly's shading normal h at the hit: its corner normals interpolated
+   (``high_normals='smooth'``: the given ``high['corner_normals']``, e.g. the file's, see
+   baker.mesh.shading; else angle-weighted, split at edges sharper than ``sharp_angle``, see
    baker.mesh.corner_normals) or the hit face's normal (``'face'``), unit length.
 5. Tangent space: per sample, n = normalize(N), t = normalize(T - (T.n) n), b = w (n x t)
    (Gram-Schmidt of the interpolated, unnormalised vertex frame: what an engine's pixel shader
@@ -78,7 +79,7 @@ import numba
 import numpy as np
 
 from baker.conventions import encode_normals
-from baker.mesh import SHARP_ANGLE, corner_normals, face_normals
+from baker.mesh import corner_normals, face_normals
 from baker.parallel import map_chunks
 from baker.raycast import EmbreeCaster
 from baker.texels import Dilation, UVRasterizer, copy_texels, run_tiles, tile_grid
@@ -104,8 +105,32 @@ class Projection:
     metrics: dict
 
 
+def project_points(caster, points, normals, *, front, back, rule="nearest"):
+    """The projection's ray rule (RAY RULES: 'nearest' or 'first') at arbitrary low-poly points:
+    points, normals (N, 3) (normals unit) -> hit (N,) bool, face (N,) int32, b1, b2, signed
+    distance (N,) float32, the same hits a bake's sample there finds. caster : EmbreeCaster over
+    the high-poly; front, back in mesh units."""
+    points, normals = np.asarray(points, F32), np.asarray(normals, F32)
+    n = len(points)
+    if rule == "first":
+        origin = np.ascontiguousarray(points + F32(front) * normals)
+        face, t, b1, b2 = caster.intersect_raw(origin, np.ascontiguousarray(-normals), np.full(n, front + back, F32))
+        return face >= 0, face, b1, b2, F32(front) - t
+    if rule != "nearest":
+        raise ValueError(f"project_points: rule must be 'nearest' or 'first' (got {rule!r})")
+    attributes = np.ascontiguousarray(np.concatenate([points, normals], axis=1).T)
+    return _nearest_two_rays(attributes, np.arange(n), caster, front, back)
+
+
+def shaded(mesh, shading):
+    """`project`'s ``high`` dict and ``high_normals`` for a welded mesh (baker.mesh.Mesh) shaded as a
+    baker.mesh.Shading of it (same face order) says."""
+    high = {"positions": mesh.positions, "faces": mesh.faces, "corner_normals": shading.corners}
+    return high, "face" if shading.corners is None else "smooth"
+
+
 def bake_normal_map(low, high, *, height, width, supersample=2, space="tangent", convention="opengl",
-                    front, back, cage_positions=None, high_normals="smooth", sharp_angle=SHARP_ANGLE,
+                    front, back, cage_positions=None, high_normals="smooth", sharp_angle=None,
                     padding=16, rule=None, adaptive=0.0, progress=None, threads=None, caster=None, tile=None):
     """Bake a normal map of ``high`` onto the UV layout of ``low`` (`project` with normal only).
 
@@ -122,21 +147,22 @@ def bake_normal_map(low, high, *, height, width, supersample=2, space="tangent",
 
 
 def project(low, high, *, height, width, supersample=2, front, back, cage_positions=None, rule=None,
-            high_normals="smooth", sharp_angle=SHARP_ANGLE, padding=16, normal=None, distance=False,
+            high_normals="smooth", sharp_angle=None, padding=16, normal=None, distance=False,
             hits=False, adaptive=0.0, progress=None, threads=None, caster=None, tile=None):
     """Project ``high`` onto the UV layout of ``low``: normal map, signed distances, hit points.
 
     low  : dict of arrays: positions (V, 3), faces (F, 3), normals (V, 3) unit, uv (V, 2) bottom-left
            origin, tangents (V, 4) (xyz unit, w = +-1, B = w N x T; needed for a tangent-space map).
-    high : dict of arrays: positions (Vh, 3), faces (Fh, 3), optional normals (Vh, 3) unit
-           (default: angle-weighted smooth normals split at sharp edges, baker.mesh.corner_normals).
+    high : dict of arrays: positions (Vh, 3), faces (Fh, 3), and optionally the shading normals:
+           corner_normals (Fh, 3, 3) or normals (Vh, 3), unit (default: angle-weighted smooth
+           normals, baker.mesh.corner_normals, split at ``sharp_angle``).
     height, width : map size in texels. supersample : S, S x S rays per texel.
     front, back : ray distances in mesh units outside / inside the low-poly surface (see RAY RULES).
     cage_positions : optional (V, 3) cage vertex positions, same topology as low.
     rule : 'nearest' (default) | 'first'; see RAY RULES.
     high_normals : 'smooth' (interpolated vertex normals) | 'face' (faceted high-polys).
-    sharp_angle : degrees; with 'smooth' and no high['normals'], edges whose faces' normals differ
-           by more than this split the vertex normals (None: never split).
+    sharp_angle : degrees; with 'smooth' and no normals in ``high``, edges whose faces' normals
+           differ by more than this split the vertex normals (None: never split).
     padding : dilation rings (texels) outside the UV islands for the normal and distance maps.
     normal : None (no normal map) or dict(space='tangent' | 'object', convention='opengl' | 'directx').
     distance : bool, bake the signed distance map. hits : bool, return the per-texel hit maps.
@@ -457,8 +483,10 @@ def _check_options(normal, distance, hits, high_normals, rule, cage_positions, s
 
 
 def _high_corner_normals(high, positions, faces, sharp_angle):
-    """The high-poly's shading normals at its face corners (Fh, 3, 3): the given vertex normals,
-    else angle-weighted smooth normals split at edges sharper than sharp_angle."""
+    """The high-poly's shading normals at its face corners (Fh, 3, 3): the given corner or vertex
+    normals, else angle-weighted smooth normals split at edges sharper than sharp_angle."""
+    if high.get("corner_normals") is not None:
+        return np.asarray(high["corner_normals"], np.float64)
     if high.get("normals") is not None:
         return np.asarray(high["normals"], np.float64)[faces]
     return corner_normals(positions, faces, sharp_angle)

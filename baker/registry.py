@@ -47,7 +47,8 @@ class MapType:
                  distances, the shared caster, and ``state.projection`` when ``projection`` asks).
     projection : projection(options) -> what the map needs from the job's one shared projection
                  (baker.projection.project keywords: ``normal={space, convention}``, ``distance=True``,
-                 ``hits=True``, and the high-poly's shading ``high_normals`` / ``sharp_angle``),
+                 ``hits=True``, and the high-poly's shading options ``high_normals`` / ``sharp_angle``
+                 of baker.mesh.shading),
                  or None when the map casts its own rays (or none).
     verify     : verify(options, budgets, ctx) -> metrics dict, compared with ``budgets``; ``ctx`` is
                  baker.verify.VerifyContext (the files on disk, the input meshes). None: no checks.

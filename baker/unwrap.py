@@ -15,6 +15,7 @@ from pydantic import Field
 
 from baker.errors import UnwrapError
 from baker.isolate import ChildFailed, run_isolated
+from baker.mesh import smooth_patches
 from baker.options import Strict
 
 # spherical projection: |direction_xz| below this (relative) is "on the axis": u is undefined there
@@ -89,7 +90,10 @@ class Unwrap:
 
 def unwrap(mesh, options, size):
     """UVs for ``mesh`` (baker.mesh.Mesh) by the method ``options`` names (UVKeep, UVXatlas or
-    UVSpherical); ``size`` (width, height) is the map size xatlas packs for by default."""
+    UVSpherical); ``size`` (width, height) is the map size xatlas packs for by default.
+
+    xatlas cuts the charts along the mesh's hard edges (its normals, baker.mesh.hard_edges), since
+    a tangent-space map cannot hold a normal jump inside a chart: see ``unwrap_xatlas``'s patches."""
     if options.method == "keep":
         return keep_uv(mesh.uv, mesh.faces, source=mesh.source)
     if options.method == "xatlas":
@@ -97,8 +101,9 @@ def unwrap(mesh, options, size):
         pack["resolution"] = pack["resolution"] or max(size)
         pack = {"blockAlign" if k == "block_align" else "bruteForce" if k == "brute_force" else k: v
                 for k, v in pack.items()}
+        patches = None if mesh.normals is None else smooth_patches(mesh.positions, mesh.faces, mesh.normals)
         return unwrap_xatlas(mesh.positions, mesh.faces, chart=options.chart.model_dump(), pack=pack,
-                             timeout_s=options.timeout_s, source=mesh.source)
+                             timeout_s=options.timeout_s, source=mesh.source, patches=patches)
     return unwrap_spherical(mesh.positions, mesh.faces, center=options.center, projection=options.projection)
 
 
@@ -113,16 +118,25 @@ def keep_uv(uv, faces, *, source="<mesh>"):
 
 
 # ---------------------------------------------------------------------------------------------- xatlas
-def unwrap_xatlas(positions, faces, *, chart, pack, timeout_s, source="<mesh>"):
+def unwrap_xatlas(positions, faces, *, chart, pack, timeout_s, source="<mesh>", patches=None):
     """Unwrap with xatlas in a child process (baker.isolate), so a native crash or a hang becomes an
     UnwrapError.
 
     chart : dict of xatlas.ChartOptions fields; pack : dict of xatlas.PackOptions fields.
     timeout_s : seconds before the child is killed (0 = no limit).
+    patches : optional (F,) labels of faces no chart may join across (baker.mesh.smooth_patches:
+    the hard edges). xatlas welds vertices by position and treats normal seams as a cost only, so
+    each patch is moved apart from the others by a lattice offset (charts are translation-invariant:
+    the same charts, packed together), in one xatlas mesh; counted as ``hard_edge_patches``.
     xatlas 0.0.11 segfaults in PackCharts on some meshes (e.g. an 82k-face icosphere); running it
     in-process would take the whole batch down.
     """
     start = time.perf_counter()
+    positions, faces = np.asarray(positions, np.float64), np.asarray(faces, np.int64)
+    counts, split = {}, None
+    if patches is not None and patches.max(initial=0) > 0:
+        positions, faces, split = _apart(positions, faces, patches)
+        counts["hard_edge_patches"] = int(patches.max()) + 1
     try:
         result = run_isolated(_xatlas_child, positions, faces, chart, pack, timeout_s=timeout_s)
     except ChildFailed as failure:
@@ -131,10 +145,25 @@ def unwrap_xatlas(positions, faces, *, chart, pack, timeout_s, source="<mesh>"):
     if isinstance(result, str):
         raise UnwrapError(_xatlas_failure(source, faces, f"failed: {result}"))
     vertex_map, new_faces, uv = result
+    vertex_map = vertex_map.astype(np.int64)
+    if split is not None:
+        vertex_map = split[vertex_map]
     uv = uv.astype(np.float64)
     uv[:, 1] = 1.0 - uv[:, 1]  # xatlas lays atlases out top-down; keep charts upright in bottom-left UVs
-    return Unwrap(uv, new_faces.astype(np.int64), vertex_map.astype(np.int64),
-                  {"xatlas_s": round(time.perf_counter() - start, 3)})
+    counts["xatlas_s"] = round(time.perf_counter() - start, 3)
+    return Unwrap(uv, new_faces.astype(np.int64), vertex_map, counts)
+
+
+def _apart(positions, faces, patches):
+    """Each patch its own vertices, moved by its own offset on a lattice spaced twice the mesh's
+    extent (no two patches come near): (positions, faces, split (V',) into the input vertices)."""
+    keys = np.stack([faces.reshape(-1), np.repeat(patches, 3)], axis=1)
+    unique, corner = np.unique(keys, axis=0, return_inverse=True)
+    split, patch = unique[:, 0], unique[:, 1]
+    side = int(np.ceil((patches.max() + 1) ** (1 / 3)))
+    lattice = np.stack([patch % side, patch // side % side, patch // (side * side)], axis=1)
+    spacing = 2.0 * max(float(np.ptp(positions, axis=0).max()), 1e-12)
+    return positions[split] + lattice * spacing, corner.reshape(-1, 3), split
 
 
 def _xatlas_failure(source, faces, how):

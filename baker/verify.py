@@ -34,7 +34,7 @@ class VerifyContext:
 
     job, base_dir (the config's folder), out_dir (the job's), report (its report.json), result
     ({passed, checks, metrics, images, errors, notes?}); shading: for bake jobs, the high-poly
-    shading of the bake's projections (set by the job type).
+    shading of the bake's projections (baker.mesh.Shading, set by the job type).
     """
 
     def __init__(self, job, *, base_dir: Path, out_dir: Path, report: dict, result: dict):
@@ -56,15 +56,21 @@ class VerifyContext:
         return read_glb(self.out_dir / self.report["outputs"].get("mesh", "mesh.glb"))
 
     @cached_property
+    def target_loaded(self):
+        """What the bake projected from, as loaded (before welding: the file's normals kept): the
+        high-poly input, else the low-poly input."""
+        files = self.job.input_files()
+        return load_mesh(self.base_dir / files.get("high", files["low"]))
+
+    @cached_property
     def high(self):
         """The high-poly input, welded as the bake welds it; None when the job has none."""
-        path = self.job.input_files().get("high")
-        return weld(load_mesh(self.base_dir / path)) if path else None
+        return weld(self.target_loaded) if "high" in self.job.input_files() else None
 
     @cached_property
     def high_mesh(self):
-        """What the bake projected from: the high-poly, else the low-poly input (welded)."""
-        return self.high if self.high is not None else weld(load_mesh(self.base_dir / self.job.input_files()["low"]))
+        """What the bake projected from, welded: the high-poly, else the low-poly input."""
+        return weld(self.target_loaded)
 
     def covered(self, shape):
         """(H, W) bool: the texels whose centre mesh.glb's UVs cover, at map size ``shape``."""

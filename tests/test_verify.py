@@ -18,7 +18,7 @@ from fixtures import SAMPLES
 
 SPOT = {"name": "spot", "type": "bake", "low": str(SAMPLES / "spot" / "spot_triangulated.obj"),
         "high": str(SAMPLES / "spot" / "spot_highres_remesh.obj"), "size": 256,
-        "ray": {"front": "4%", "back": "4%"}, "maps": {"normal": {}}}
+        "ray": {"front": "4%", "back": "4%"}, "maps": {"normal": {"high_normals": "smooth"}}}  # as configs/spot.yaml
 
 
 def bake(out_dir, **changes):

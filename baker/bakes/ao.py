@@ -38,7 +38,7 @@ class AOBudgets(Strict):
 
 def ao_texels(options, job, *, low, high, cage, front, back, caster, distance, shading, seed, progress=None):
     """The AO map (H, W) float32 and its metrics: at each texel's hit on ``high`` (one hit a texel,
-    by the job's rule or cage, shaded as ``shading`` says: high_normals, sharp_angle), or on ``low``
+    by the job's rule or cage, shaded as ``shading`` (baker.mesh.Shading) says), or on ``low``
     itself when ``high`` is None. Shared by the bake and verify's seed + 1 re-bake.
 
     low : dict positions, faces, normals, uv (tangents unused); high : baker.mesh.Mesh or None;
@@ -46,7 +46,7 @@ def ao_texels(options, job, *, low, high, cage, front, back, caster, distance, s
     """
     # the compiled (numba) kernels: loaded here, off the `baker schema` / `baker --help` path
     from baker.occlusion import bake_ao_at_hits, bake_ao_map
-    from baker.projection import project
+    from baker.projection import project, shaded
 
     width, height = job.width_height
     if high is None:
@@ -54,10 +54,10 @@ def ao_texels(options, job, *, low, high, cage, front, back, caster, distance, s
                                      distance=distance, seed=seed, padding=job.padding, method=options.method,
                                      caster=caster, progress=progress)
         return ao, metrics
-    hits = project(low, {"positions": high.positions, "faces": high.faces}, height=height, width=width,
-                   supersample=1, front=front, back=back, cage_positions=cage,
-                   rule=None if cage is not None else job.ray.rule, padding=0, hits=True, caster=caster,
-                   progress=progress, **shading)
+    high, high_normals = shaded(high, shading)
+    hits = project(low, high, height=height, width=width, supersample=1, front=front, back=back,
+                   cage_positions=cage, rule=None if cage is not None else job.ray.rule, padding=0, hits=True,
+                   high_normals=high_normals, caster=caster, progress=progress)
     ao, metrics = bake_ao_at_hits(hits, caster, samples=options.samples, distance=distance, seed=seed,
                                   method=options.method, padding=job.padding)
     metrics["projection_miss_fraction"] = hits.metrics["miss_fraction"]

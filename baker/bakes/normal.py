@@ -10,7 +10,9 @@ Verified three ways (``verify.normal``), from the files on disk:
   the high-poly's interpolated normal: mean, p95, max angle (degrees).
 - texels: NaN, non-unit after decoding (beyond the format's quantisation), negative z in tangent space.
 - seams: points along every UV seam edge (an edge whose two faces give it different UVs) are decoded
-  from both sides; the object-space angle between the two is the seam discontinuity.
+  from both sides; the jump between the two, less the high-poly's own jump there (found by the
+  bake's ray rule), is the seam error, so hard edges of the low-poly (UV seams by rule) pass
+  when the bake is right.
 """
 
 from typing import Literal
@@ -20,7 +22,7 @@ from pydantic import Field, model_validator
 
 from baker.conventions import decode_normals
 from baker.errors import BakerError
-from baker.mesh import SHARP_ANGLE, corner_normals, face_normals, weld_index
+from baker.mesh import face_normals, interior_edges, weld_index
 from baker.options import Strict
 from baker.raycast import EmbreeCaster
 from baker.registry import MapImage, MapResult, MapType
@@ -30,6 +32,8 @@ VIEW_DIRECTIONS = np.array([[1, 0, 0], [-1, 0, 0], [0, 1, 0], [0, -1, 0], [0, 0,
 VIEW_NAMES = ("px", "nx", "py", "ny", "pz", "nz")  # the camera looks along -direction, from the +direction side
 # largest |length - 1| of a decoded normal that quantisation explains, per stored format
 UNIT_TOLERANCE = {"png8": 0.02, "png16": 1e-3, "exr": 4e-3}
+# texel offsets of seam_check's reference samples: a 3 x 3 grid over the texel around each point
+FOOTPRINT = [(x, y) for y in (-1 / 3, 0.0, 1 / 3) for x in (-1 / 3, 0.0, 1 / 3)]
 # pixels seen at a grazing angle (|n.view| below this) compare different surface points: skipped
 GRAZING_COS = 0.25
 
@@ -40,17 +44,20 @@ class NormalMap(Strict):
     space: Literal["tangent", "object"] = Field("tangent", description="tangent: in the exported TANGENT frames; object: mesh axes.")
     convention: Literal["opengl", "directx"] = Field("opengl", description="Green = +v (opengl, glTF, Blender) or -v (directx).")
     format: Literal["png8", "png16", "exr"] = Field("png16", description="Stored linear; exr is half float.")
-    high_normals: Literal["smooth", "face"] = Field("smooth", description="High-poly shading normal: interpolated vertex normals, or face normals for faceted high-polys.")
-    sharp_angle: float = Field(SHARP_ANGLE, gt=0, le=180, description=(
+    high_normals: Literal["file", "smooth", "face"] | None = Field(None, description=(
+        "High-poly shading normal: file = the file's own (OBJ vn or smoothing groups, glTF NORMAL), as Blender, "
+        "xNormal and Substance shade it; smooth = angle-weighted vertex normals (split only at sharp_angle); "
+        "face = faceted. Default: file when the high-poly has normals, else smooth. The report says which was used."))
+    sharp_angle: float | None = Field(None, gt=0, le=180, description=(
         "With smooth high_normals: high-poly edges whose faces' normals differ by more than this many degrees "
-        "split the vertex normals (hard edges stay hard); 180 = never split."))
+        "split the vertex normals; default: no split. Given alone, it implies high_normals: smooth."))
 
     @model_validator(mode="after")
     def _convention_needs_tangent_space(self):
         if self.space == "object" and self.convention == "directx":
             raise ValueError("convention: 'directx' flips the tangent-space green axis; with space: object leave it out")
-        if self.high_normals == "face" and "sharp_angle" in self.model_fields_set:
-            raise ValueError("sharp_angle: splits smooth high-poly normals; with high_normals: face leave it out")
+        if self.high_normals in ("face", "file") and self.sharp_angle is not None:
+            raise ValueError(f"sharp_angle: splits smooth high-poly normals; with high_normals: {self.high_normals} leave it out")
         return self
 
 
@@ -86,11 +93,7 @@ def verify(options, budgets, ctx):
     space = stored.get("baker:space", options.space)
     convention = stored.get("baker:convention", options.convention)
     low, high_mesh = ctx.low, ctx.high_mesh
-    high = {"positions": high_mesh.positions, "faces": high_mesh.faces}
-    if options.high_normals == "face":
-        high = _split_corners(high, None)
-    else:  # the bake's shading normals: smooth, split at its sharp edges
-        high = _split_corners(high, corner_normals(high_mesh.positions, high_mesh.faces, options.sharp_angle))
+    high = _split_corners({"positions": high_mesh.positions, "faces": high_mesh.faces}, ctx.shading.corners)
 
     metrics = dict(ctx.report["metrics"]["projection"])  # bake-time: miss and overlap fractions
     rerender, views = rerender_normal_check(low, high, normal_map, space=space, convention=convention,
@@ -99,7 +102,12 @@ def verify(options, budgets, ctx):
     metrics.update(rerender)
     metrics.update(normal_texel_check(normal_map, ctx.covered(normal_map.shape[:2]), space=space,
                                       convention=convention, fmt=options.format))
-    metrics.update(seam_check(low, normal_map, space=space, convention=convention))
+    counts = ctx.report["counts"]
+    if ctx.job.cage:
+        ctx.note("normal seams: the high-poly's jump is found by ray.rule, not the cage")
+    reference = seam_reference(high_mesh, ctx.shading, front=counts["ray_front"], back=counts["ray_back"],
+                               rule=ctx.job.ray.rule)
+    metrics.update(seam_check(low, normal_map, space=space, convention=convention, reference=reference))
 
     # the views, for the HTML report: high-poly normals | baked low-poly normals | error heat map
     for view, images in views.items():
@@ -185,46 +193,101 @@ def normal_texel_check(normal_map, covered, *, space, convention, fmt):
             "covered_texels": int(len(colors))}
 
 
-def seam_check(low, normal_map, *, space, convention, points_per_edge=8):
-    """Object-space angle between the two sides of every UV seam edge (degrees): mean, p95, max."""
+def seam_check(low, normal_map, *, space, convention, reference=None, points_per_edge=8):
+    """How far the normal map's jump across every UV seam edge is from the high-poly's own jump
+    there (degrees): mean, p95, max over points along the seams.
+
+    A seam edge: two faces share it (welded positions) and give it different UVs. At each of
+    ``points_per_edge`` points along it, on each side s, the point q_s half a texel inside that
+    face's UV triangle is decoded through the mesh's tangents (d_s, what an engine shades there).
+    With ``reference`` (points, normals -> (hit (N,), high-poly normal (N, 3)): the bake's own
+    ray rule, see ``seam_reference``) the expected h_s at the same q_s (the mean over a 3 x 3 grid
+    across the texel around it, as the bake averages its samples); the error is the angle
+    whose chord is |(d_a - d_b) - (h_a - h_b)|. Across a smooth seam h_a ~ h_b and this is the
+    angle between the two sides; across a hard edge of the low-poly (a normal jump, which must be
+    a UV seam) the high-poly's jump is the right one, so a correct bake of a hard-edged asset
+    passes and a chart whose tangents disagree with the bake's (rotated, flipped) still fails.
+    Without ``reference``, h_a = h_b (the jump itself). Points where a side's ray missed are left
+    out (``seam_points_missed``).
+    """
     faces, uv = low["faces"], low["uv"]
-    welded = weld_index(low["positions"])
-    # every edge of every face, keyed by its welded endpoints (smaller first)
-    local = np.array([[0, 1], [1, 2], [2, 0]])
-    face_of = np.repeat(np.arange(len(faces)), 3)
-    corners = local[np.tile(np.arange(3), len(faces))]  # (3F, 2) corner indices within the face
-    ends = faces[face_of[:, None], corners]  # (3F, 2) vertex indices
-    keys = welded[ends]
-    swap = keys[:, 0] > keys[:, 1]
-    ends = np.where(swap[:, None], ends[:, ::-1], ends)
-    corners = np.where(swap[:, None], corners[:, ::-1], corners)
-    keys = np.sort(keys, axis=1)
-    order = np.lexsort((keys[:, 1], keys[:, 0]))
-    keys, ends, corners, face_of = keys[order], ends[order], corners[order], face_of[order]
-    # edges shared by exactly two faces, whose UVs differ across the edge: seams
-    same_as_next = (keys[1:] == keys[:-1]).all(axis=1)
-    first = np.flatnonzero(same_as_next)
-    first = first[~np.isin(first, first + 1) & ~np.isin(first + 1, first)]  # drop edges of 3+ faces
-    second = first + 1
-    seam = ~np.isclose(uv[ends[first]], uv[ends[second]], atol=1e-7).all(axis=(1, 2))
-    first, second = first[seam], second[seam]
-    if not len(first):
+    height, width = normal_map.shape[:2]
+    corners_a, corners_b = interior_edges(weld_index(low["positions"])[faces])
+    flat_uv = uv[faces.reshape(-1)]
+    seam = ~np.isclose(flat_uv[corners_a], flat_uv[corners_b], atol=1e-7).all(axis=(1, 2))
+    corners_a, corners_b = corners_a[seam], corners_b[seam]
+    if not len(corners_a):
         return {"seam_edges": 0, "seam_mean_deg": 0.0, "seam_p95_deg": 0.0, "seam_max_deg": 0.0}
     t = (np.arange(points_per_edge) + 0.5) / points_per_edge
+    pixels = np.array([width, height], np.float64)
 
-    def side(rows):
-        # barycentrics of the points along the edge within that face
-        bary3 = np.zeros((len(rows), points_per_edge, 3))
-        r = np.arange(len(rows))[:, None]
-        bary3[r, :, corners[rows, 0][:, None]] = 1.0 - t
-        bary3[r, :, corners[rows, 1][:, None]] = t
-        face = np.repeat(face_of[rows], points_per_edge)
-        bary3 = bary3.reshape(-1, 3)
-        return shading_normals(low, face, bary3[:, 1:], normal_map, space=space, convention=convention)
+    def side(corners, offset=(0.0, 0.0)):
+        """Points half a texel inside each seam face, moved by ``offset`` texels: (face (M,),
+        barycentrics (M, 3)), M = E * points."""
+        face, k0, k1 = corners[:, 0] // 3, corners[:, 0] % 3, corners[:, 1] % 3
+        k2 = 3 - k0 - k1
+        tri = uv[faces[face]] * pixels  # (E, 3, 2) in texels
+        r = np.arange(len(face))
+        p0, p1, p2 = tri[r, k0], tri[r, k1], tri[r, k2]
+        along = p1 - p0
+        inward = np.stack([-along[:, 1], along[:, 0]], axis=1)
+        inward *= np.sign(((p2 - p0) * inward).sum(1, keepdims=True)) / np.maximum(np.linalg.norm(inward, axis=1, keepdims=True), 1e-300)
+        q = p0[:, None] + t[None, :, None] * along[:, None] + 0.5 * inward[:, None] + np.asarray(offset)  # (E, T, 2)
+        # barycentrics of q in the UV triangle (clamped inside for faces under a texel wide)
+        e1, e2 = p1 - p0, p2 - p0
+        det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+        det = np.where(np.abs(det) > 1e-300, det, 1e-300)
+        d = q - p0[:, None]
+        w1 = (d[..., 0] * e2[:, None, 1] - d[..., 1] * e2[:, None, 0]) / det[:, None]
+        w2 = (e1[:, None, 0] * d[..., 1] - e1[:, None, 1] * d[..., 0]) / det[:, None]
+        local = np.zeros((len(face), 3, points_per_edge))
+        local[r, k1], local[r, k2] = np.maximum(w1, 0.0), np.maximum(w2, 0.0)
+        local[r, k0] = np.maximum(1.0 - w1 - w2, 0.0)
+        local /= local.sum(axis=1, keepdims=True)
+        return np.repeat(face, points_per_edge), local.transpose(0, 2, 1).reshape(-1, 3)
 
-    angle = np.degrees(np.arccos(np.clip((side(first) * side(second)).sum(1), -1.0, 1.0)))
-    return {"seam_edges": int(len(first)), "seam_mean_deg": float(angle.mean()),
-            "seam_p95_deg": float(np.percentile(angle, 95)), "seam_max_deg": float(angle.max())}
+    decoded, expected, valid = [], [], np.ones(len(corners_a) * points_per_edge, bool)
+    for corners in (corners_a, corners_b):
+        face, bary = side(corners)
+        decoded.append(shading_normals(low, face, bary[:, 1:], normal_map, space=space, convention=convention))
+        if reference is not None:  # the high-poly averaged over the texel around q_s, as the bake's samples are
+            total = np.zeros((len(face), 3))
+            for offset in FOOTPRINT:
+                face, bary = side(corners, offset)
+                points = lerp(low["positions"], faces, face, bary[:, 1:])
+                hit, normals = reference(points, unit(lerp(low["normals"], faces, face, bary[:, 1:])))
+                valid &= hit
+                total += normals
+            expected.append(unit(total))
+    jump = decoded[0] - decoded[1]
+    if reference is not None:
+        jump = jump - (expected[0] - expected[1])
+    angle = np.degrees(2.0 * np.arcsin(np.clip(0.5 * np.linalg.norm(jump, axis=1), 0.0, 1.0)))[valid]
+    if not len(angle):
+        angle = np.zeros(1)
+    return {"seam_edges": int(len(corners_a)), "seam_mean_deg": float(angle.mean()),
+            "seam_p95_deg": float(np.percentile(angle, 95)), "seam_max_deg": float(angle.max()),
+            "seam_points_missed": int((~valid).sum())}
+
+
+def seam_reference(high_mesh, shading, *, front, back, rule):
+    """``seam_check``'s reference: the high-poly's shading normal (baker.mesh.Shading of
+    ``high_mesh``, welded) at the hit the bake's ray rule finds from each point along its normal."""
+    from baker.projection import project_points  # numba kernels: off the `baker schema` / `baker --help` path
+
+    caster = EmbreeCaster(high_mesh.positions, high_mesh.faces)
+    corners = shading.corners
+    if corners is None:
+        corners = np.repeat(face_normals(high_mesh.positions, high_mesh.faces)[:, None], 3, axis=1)
+
+    def reference(points, normals):
+        hit, face, b1, b2, _ = project_points(caster, points, normals, front=front, back=back, rule=rule)
+        normals = np.zeros(points.shape)
+        normals[hit] = unit(lerp(corners.reshape(-1, 3), np.arange(3 * len(corners)).reshape(-1, 3), face[hit],
+                                 np.column_stack([b1[hit], b2[hit]]).astype(np.float64)))
+        return hit, normals
+
+    return reference
 
 
 def heat_map(error_deg, scale_deg):

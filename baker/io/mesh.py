@@ -3,14 +3,22 @@
 UVs come back in baker's bottom-left convention (trimesh already converts glTF's top-left UVs on load;
 tests/test_mesh_io.py proves it on NormalTangentTest.glb). Vertices keep the file's layout
 (``process=False``): seams in the file stay split, nothing is merged or reordered.
+
+Normals: the file's own (OBJ ``vn``, glTF NORMAL, PLY normals), split where the file splits them.
+An OBJ without ``vn`` but with smoothing groups (``s`` records) gets its normals from the groups
+(smooth within a group, hard between groups, faceted under ``s off``; baker.mesh.group_normals),
+its vertices split at the hard edges; ``counts['normals']`` says which: "file", "smoothing groups"
+or "none".
 """
 
+import re
+import zlib
 from pathlib import Path
 
 import numpy as np
 
 from baker.errors import MeshError
-from baker.mesh import Mesh, validate_and_clean
+from baker.mesh import Mesh, group_normals, split_by_corners, validate_and_clean
 
 FORMATS = (".obj", ".ply", ".stl", ".off", ".glb", ".gltf")
 
@@ -54,7 +62,85 @@ def load_mesh(path) -> Mesh:
         source=str(path),
         counts={"file_vertices": offset, "file_faces": int(sum(len(p.faces) for p, _ in parts)), "parts": len(parts)},
     )
+    mesh.counts["normals"] = "file" if mesh.normals is not None else "none"
+    if mesh.normals is None and path.suffix.lower() == ".obj":
+        mesh = _smoothing_group_normals(mesh, path)
     return validate_and_clean(mesh)
+
+
+def _smoothing_group_normals(mesh, path):
+    """The mesh with normals from the OBJ's smoothing groups (vertices split at hard edges), or as
+    it is when the file has no ``s`` record naming a group."""
+    groups = obj_smoothing_groups(path, mesh.positions, mesh.faces)
+    if groups is None:
+        return mesh
+    vertex_map, faces, normals = split_by_corners(mesh.faces, group_normals(mesh.positions, mesh.faces, groups))
+    counts = dict(mesh.counts, normals="smoothing groups", smoothing_groups=int(len(np.unique(groups[groups > 0]))))
+    return mesh.with_(positions=mesh.positions[vertex_map], faces=faces, normals=normals,
+                      uv=None if mesh.uv is None else mesh.uv[vertex_map], counts=counts)
+
+
+def obj_smoothing_groups(path, positions, faces):
+    """The smoothing group of each loaded triangle of an OBJ: (F,) int64, 0 for ``s off`` / ``s 0``
+    (and faces before any ``s``); None when no ``s`` record names a group.
+
+    positions, faces : the triangles as trimesh loaded them (its order and triangulation may differ
+    from the file's): each is matched to the file's polygons, fan-triangulated, by its three
+    positions. A triangle no polygon matches gets a group of its own kind (smooth, with the others
+    like it).
+    """
+    text = Path(path).read_bytes()
+    records = re.findall(rb"^(v|f|s)[ \t]+([^\r\n#]*)", text, re.M)
+    kinds = np.array([kind for kind, _ in records], dtype="S1")
+    values = [value for _, value in records]
+    is_v, is_f, is_s = kinds == b"v", kinds == b"f", kinds == b"s"
+    named = [values[i].strip() for i in np.flatnonzero(is_s)]
+    group_of_s = np.array([0 if v in (b"off", b"0", b"") else _group_number(v) for v in named], np.int64)
+    if not (group_of_s > 0).any():
+        return None
+
+    # each face record's group: that of the last s record before it
+    last_s = np.maximum.accumulate(np.where(is_s, np.arange(len(kinds)), -1))
+    s_rank = np.cumsum(is_s) - 1
+    record_group = np.where(last_s >= 0, group_of_s[np.maximum(s_rank[np.maximum(last_s, 0)], 0)], 0)
+    face_records = np.flatnonzero(is_f)
+    polygon_group = record_group[face_records]
+
+    # the polygons' position indices (v/vt/vn tokens: the first number), negative ones relative
+    face_text = [values[i] for i in face_records]
+    sizes = np.array([len(value.split()) for value in face_text], np.int64)
+    numbers = re.findall(rb"(?:^|(?<=\s))(-?\d+)", b" ".join(face_text))
+    if len(numbers) != sizes.sum() or (sizes < 3).any():
+        raise MeshError(f"{path}: cannot read the face records for its smoothing groups")
+    index = np.array(numbers, dtype="S").astype(np.int64)
+    v_before = np.repeat((np.cumsum(is_v) - is_v)[face_records], sizes)
+    index = np.where(index < 0, v_before + index, index - 1)
+    file_positions = np.array([value.split()[:3] for value in (values[i] for i in np.flatnonzero(is_v))], np.float64)
+
+    # fan triangles (0, k + 1, k + 2) of every polygon, keyed by their welded positions
+    offsets = np.cumsum(sizes) - sizes
+    triangles = sizes - 2
+    polygon = np.repeat(np.arange(len(sizes)), triangles)
+    k = np.arange(triangles.sum()) - np.repeat(np.cumsum(triangles) - triangles, triangles)
+    first = offsets[polygon]
+    fan = index[np.stack([first, first + k + 1, first + k + 2], axis=1)]
+    _, welded = np.unique(np.concatenate([file_positions, positions]), axis=0, return_inverse=True)
+    welded = welded.reshape(-1)
+    file_keys = np.sort(welded[fan], axis=1)
+    loaded_keys = np.sort(welded[len(file_positions) + np.asarray(faces)], axis=1)
+    _, key = np.unique(np.concatenate([file_keys, loaded_keys]), axis=0, return_inverse=True)
+    key = key.reshape(-1)
+    group_of_key = np.full(key.max() + 1, -1, np.int64)
+    group_of_key[key[:len(file_keys)]] = polygon_group[polygon]
+    groups = group_of_key[key[len(file_keys):]]
+    return np.where(groups < 0, group_of_s.max() + 1, groups)
+
+
+def _group_number(value):
+    try:
+        return int(value)
+    except ValueError:  # a name instead of a number: a group of its own, the same on every run
+        return (1 << 32) + zlib.crc32(value)
 
 
 def _flatten(loaded, trimesh):

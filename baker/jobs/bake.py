@@ -18,7 +18,7 @@ from baker.errors import MeshError
 from baker.io.gltf import write_glb
 from baker.io.images import EXTENSIONS, write_image
 from baker.io.mesh import load_mesh
-from baker.mesh import SHARP_ANGLE, weld
+from baker.mesh import SHARP_ANGLE, faceted_fraction, shading, weld
 from baker.options import Distance, Strict
 from baker.raycast import EmbreeCaster
 from baker.registry import JobType
@@ -43,6 +43,8 @@ class UVBudgets(Strict):
     uv_out_of_unit_fraction: float = Field(0.01, ge=0, le=1, description="Share of faces with a UV outside [0, 1].")
     degenerate_uv_faces: int = Field(0, ge=0, description="Faces with (near-)zero UV area.")
     fallback_frames: int = Field(0, ge=0, description="Vertices that got a fallback tangent frame.")
+    hard_edges_in_charts: int = Field(0, ge=0, description=(
+        "Hard edges of the low-poly (a normal jump) inside a UV chart, where a tangent-space map cannot hold the jump."))
 
 
 class _Maps(Strict):
@@ -79,6 +81,13 @@ class BakeJob(Strict):
     high: str | None = Field(None, description="High-poly mesh to project from; none = the low-poly itself.")
     cage: str | None = Field(None, description="Optional cage mesh (same topology as the low-poly) the rays start from, instead of ray.front.")
     uv: UV = Field(UVKeep(), description="How the low-poly gets its UVs.")
+    low_normals: Literal["file", "smooth", "auto_sharp"] | None = Field(None, description=(
+        "The low-poly's normals (and so its hard edges): file = the file's own, split where it splits them (OBJ vn "
+        "or smoothing groups, glTF NORMAL); smooth = angle-weighted, no hard edge; auto_sharp = smooth, split at "
+        "edges sharper than low_sharp_angle. Default: file when the mesh has normals, else smooth. xatlas cuts "
+        "charts along hard edges; a hard edge inside a chart is counted (verify.uv.hard_edges_in_charts)."))
+    low_sharp_angle: float | None = Field(None, gt=0, le=180, description=(
+        f"With low_normals: auto_sharp: the split angle in degrees (default {SHARP_ANGLE:g}). Given alone, it implies auto_sharp."))
     size: int | tuple[int, int] = Field(1024, description="Map size in texels: an int (square) or [width, height].")
     supersample: int = Field(2, ge=1, le=8, description="S: S x S stratified samples per texel.")
     adaptive: float = Field(0.25, ge=0, lt=90, description=(
@@ -98,6 +107,12 @@ class BakeJob(Strict):
                 raise ValueError(f"{side} is not between 1 and 16384")
         return size
 
+    @model_validator(mode="after")
+    def _sharp_angle_needs_auto_sharp(self):
+        if self.low_sharp_angle is not None and self.low_normals not in (None, "auto_sharp"):
+            raise ValueError(f"low_sharp_angle: splits auto_sharp normals; with low_normals: {self.low_normals} leave it out")
+        return self
+
     @property
     def width_height(self) -> tuple[int, int]:
         return (self.size, self.size) if isinstance(self.size, int) else tuple(self.size)
@@ -114,10 +129,10 @@ def present_maps(job):
 
 def shared_projection(job) -> dict:
     """What the maps ask of the one shared projection (baker.projection.project keywords: normal,
-    distance, hits) merged, and the high-poly shading every projection of the job uses
-    (high_normals, sharp_angle: a map's request, else smooth split at SHARP_ANGLE). No normal and
-    distance = hits = False when no map asks."""
-    request = {"distance": False, "hits": False, "high_normals": "smooth", "sharp_angle": SHARP_ANGLE}
+    distance, hits) merged, and the high-poly shading options every projection of the job uses
+    (high_normals, sharp_angle of baker.mesh.shading: a map's request, else None = its default).
+    No normal and distance = hits = False when no map asks."""
+    request = {"distance": False, "hits": False, "high_normals": None, "sharp_angle": None}
     for _, map_type, options in present_maps(job):
         asked = map_type.projection(options) if map_type.projection else {}
         for flag in ("distance", "hits"):  # one map asking is enough
@@ -126,10 +141,11 @@ def shared_projection(job) -> dict:
     return request
 
 
-def high_shading(job) -> dict:
-    """high_normals and sharp_angle of every projection of the job (``shared_projection``'s)."""
+def high_shading(job, mesh):
+    """The shading (baker.mesh.Shading) of every projection of the job onto ``mesh``, the target as
+    loaded (before welding): the maps' high_normals and sharp_angle (``shared_projection``'s)."""
     request = shared_projection(job)
-    return {"high_normals": request["high_normals"], "sharp_angle": request["sharp_angle"]}
+    return shading(mesh, request["high_normals"], request["sharp_angle"])
 
 
 # ------------------------------------------------------------------------------------------- the bake
@@ -138,13 +154,15 @@ class BakeState:
     """What the stages share. low_mesh / high: as loaded (high welded, None without a high-poly);
     low: the prepared low-poly's arrays (baker.lowpoly.LowPoly.arrays); target: what rays hit (the
     high-poly, else the low-poly itself), diagonal its bounding-box diagonal, front/back the ray
-    distances resolved on it; shading: the high-poly shading of every projection; projection:
-    the shared projection (baker.projection.Projection) once the project stage ran."""
+    distances resolved on it; shading: the target's shading normals (baker.mesh.Shading) in every
+    projection; projection: the shared projection (baker.projection.Projection) once the project
+    stage ran."""
 
     job: object
     run: object
     low_mesh: object = None
     high: object = None
+    shading: object = None
     low: dict | None = None
     vertex_map: np.ndarray | None = None
     projection: object = None
@@ -165,10 +183,6 @@ class BakeState:
     @cached_property
     def back(self) -> float:
         return self.job.ray.back.resolve(self.diagonal)
-
-    @cached_property
-    def shading(self) -> dict:
-        return high_shading(self.job)
 
     @cached_property
     def caster(self):
@@ -193,7 +207,9 @@ def run(job, run):
     state = BakeState(job, run)
     with run.stage("load"):
         _load(state)
-    low = prepare_low(state.low_mesh, uv=job.uv, size=job.width_height, stage=run.stage)
+    low = prepare_low(state.low_mesh, uv=job.uv, size=job.width_height, stage=run.stage,
+                      normals="auto_sharp" if job.low_sharp_angle is not None else job.low_normals,
+                      sharp_angle=job.low_sharp_angle)
     state.low, state.vertex_map = low.arrays(), low.vertex_map
     run.counts.update(low.counts)
     run.metrics.update(low.metrics)
@@ -231,7 +247,14 @@ def _load(state):
     """The low-poly and (welded) high-poly as loaded and cleaned; counts and warnings."""
     run = state.run
     low = state.low_mesh = load_mesh(run.inputs["low"])
-    high = state.high = weld(load_mesh(run.inputs["high"])) if "high" in run.inputs else None
+    high = load_mesh(run.inputs["high"]) if "high" in run.inputs else None
+    state.shading = high_shading(state.job, high if high is not None else low)
+    state.high = high = weld(high) if high is not None else None
+    run.counts["high_normals"] = state.shading.label
+    target = high if high is not None else low
+    if state.shading.label == "file" and faceted_fraction(target.positions, target.faces, state.shading.corners) > 0.99:
+        run.warn(f"{target.source}: the file's normals are its face normals (faceted), and the maps follow them; "
+                 "maps.normal.high_normals: smooth shades it smooth")
     run.counts.update(low_vertices_loaded=len(low.positions), low_faces=len(low.faces),
                       removed_degenerate_faces=low.counts["degenerate_faces"],
                       removed_duplicate_faces=low.counts["duplicate_faces"])
@@ -245,15 +268,16 @@ def _load(state):
 
 def _project(state, request):
     """The shared projection at the job's size and supersampling; its metrics and miss warning."""
-    from baker.projection import project  # numba kernels: off the `baker schema` / `baker --help` path
+    from baker.projection import project, shaded  # numba kernels: off the `baker schema` / `baker --help` path
 
     job, run = state.job, state.run
     width, height = job.width_height
-    result = project(state.low, {"positions": state.target.positions, "faces": state.target.faces},
-                     height=height, width=width, supersample=job.supersample, adaptive=job.adaptive,
+    high, high_normals = shaded(state.target, state.shading)
+    result = project(state.low, high, height=height, width=width, supersample=job.supersample, adaptive=job.adaptive,
                      front=state.front, back=state.back, cage_positions=state.cage,
                      rule=None if state.cage is not None else job.ray.rule, padding=job.padding,
-                     normal=request.get("normal"), distance=request["distance"], hits=request["hits"], caster=state.caster, progress=state.progress, **state.shading)
+                     normal=request.get("normal"), distance=request["distance"], hits=request["hits"],
+                     high_normals=high_normals, caster=state.caster, progress=state.progress)
     metrics = result.metrics
     run.metrics["projection"] = metrics
     if metrics["miss_fraction"] > 0:
@@ -275,7 +299,7 @@ def _load_cage(path, low, vertex_map):
 # ------------------------------------------------------------------------------------------- verify
 def verify(job, ctx):
     """The UV budgets from report.json, then each map type's own checks (baker.verify.VerifyContext)."""
-    ctx.shading = high_shading(job)
+    ctx.shading = high_shading(job, ctx.target_loaded)
     ctx.check("uv", ctx.report["metrics"], job.verify.uv, record=False)
     for name, map_type, options in present_maps(job):
         if map_type.verify is not None:
