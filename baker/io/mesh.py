@@ -90,6 +90,8 @@ def obj_smoothing_groups(path, positions, faces):
     like it).
     """
     text = Path(path).read_bytes()
+    if not re.search(rb"^s[ \t]+(?!(?:off|0)\s)\S", text, re.M):  # no s record names a group: one quick scan
+        return None
     records = re.findall(rb"^(v|f|s)[ \t]+([^\r\n#]*)", text, re.M)
     kinds = np.array([kind for kind, _ in records], dtype="S1")
     values = [value for _, value in records]
