@@ -122,6 +122,7 @@ def test_cli_verify_exit_codes_and_html_in_chromium(good, tmp_path):
     url = (output / "report.html").as_uri()
     dom = subprocess.run([chromium, *flags, "--dump-dom", url], capture_output=True, text=True, timeout=120).stdout
     assert "rerender_mean_deg" in dom and "spot" in dom
+    assert "<td>high_normals</td><td>smooth</td>" in dom  # the report says how the high-poly was shaded
     shot = tmp_path / "report.png"
     subprocess.run([chromium, *flags, "--window-size=1000,1400", f"--screenshot={shot}", url],
                    capture_output=True, timeout=120)

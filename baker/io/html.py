@@ -92,6 +92,12 @@ def _job_section(output_dir, entry):
     for chart in report.get("charts", []):
         out.append(f"<h3>time vs error: {_e(chart['key'])}</h3><img src='{_e(name)}/{_e(chart['png'])}' width='600'>")
 
+    # what the job found in its inputs and made of them (counts: mesh sizes, which normals, charts...)
+    counts = {key: value for key, value in report.get("counts", {}).items() if isinstance(value, (str, int, float))}
+    if counts:
+        rows = "".join(f"<tr><td>{_e(key)}</td><td>{_e(value)}</td></tr>" for key, value in counts.items())
+        out += ["<h3>counts</h3>", f"<table>{rows}</table>"]
+
     # timings and warnings
     timings = report.get("timings_s", {})
     if timings:
