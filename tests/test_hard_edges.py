@@ -146,22 +146,27 @@ def test_hard_edged_cube_matches_the_closed_form_and_passes_verify(baked):
     assert result["metrics"]["normal"]["seam_edges"] == 12
 
 
-def rotate_chart_tangents(out, face_axis):
-    """mesh.glb with the tangents of the chart whose face normal is ``face_axis`` turned 90 deg about it."""
+def break_chart_tangents(out, face_axis, how):
+    """mesh.glb with the tangents of the chart whose face normal is ``face_axis`` turned 90 deg
+    about it (``how`` 'rotate') or mirrored (handedness w negated: 'flip')."""
     low = read_glb(out / "mesh.glb")
     chart = np.abs(low["normals"] @ face_axis - 1) < 1e-6
     tangents = low["tangents"].copy()
-    tangents[chart, :3] = np.cross(low["normals"][chart], tangents[chart, :3])
+    if how == "rotate":
+        tangents[chart, :3] = np.cross(low["normals"][chart], tangents[chart, :3])
+    else:
+        tangents[chart, 3] *= -1
     textures = {"normalTexture": out / "normal.png"}
     write_glb(out / "mesh.glb", positions=low["positions"], faces=low["faces"], normals=low["normals"], uv=low["uv"],
               tangents=tangents, textures=textures)
     return int(chart.sum())
 
 
-def test_a_chart_with_rotated_tangents_fails_the_seam_check(baked, tmp_path):
+@pytest.mark.parametrize("how", ["rotate", "flip"])
+def test_a_chart_with_mismatched_tangents_fails_the_seam_check(baked, tmp_path, how):
     job, out = baked
     shutil.copytree(out, tmp_path / "cube")
-    assert rotate_chart_tangents(tmp_path / "cube", np.array([1.0, 0.0, 0.0])) == 4
+    assert break_chart_tangents(tmp_path / "cube", np.array([1.0, 0.0, 0.0]), how) == 4
     result = verify_job(job, base_dir=Path("/"), out_dir=tmp_path / "cube")
     failed = {c["metric"] for c in result["checks"] if not c["passed"]}
     assert "seam_p95_deg" in failed, result["metrics"]["normal"]
