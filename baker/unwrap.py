@@ -144,8 +144,9 @@ def unwrap_xatlas(positions, faces, *, chart, pack, timeout_s, source="<mesh>", 
         raise UnwrapError(_xatlas_failure(source, faces, how)) from None
     if isinstance(result, str):
         raise UnwrapError(_xatlas_failure(source, faces, f"failed: {result}"))
-    vertex_map, new_faces, uv = result
+    vertex_map, new_faces, uv, (width, height, atlases) = result
     vertex_map = vertex_map.astype(np.int64)
+    counts.update(atlas_width=width, atlas_height=height, atlas_count=atlases)
     if split is not None:
         vertex_map = split[vertex_map]
     uv = uv.astype(np.float64)
@@ -173,7 +174,7 @@ def _xatlas_failure(source, faces, how):
 
 
 def _xatlas_child(positions, faces, chart, pack):
-    """Runs in the child process: (vertex_map, faces, uv), or an error string."""
+    """Runs in the child process: (vertex_map, faces, uv, (atlas width, height, count)), or an error string."""
     import xatlas  # in the child only: the parent never loads xatlas
 
     try:
@@ -184,7 +185,7 @@ def _xatlas_child(positions, faces, chart, pack):
             for name, value in values.items():
                 setattr(options, name, value)
         atlas.generate(chart_options=chart_options, pack_options=pack_options)
-        return atlas[0]
+        return (*atlas[0], (int(atlas.width), int(atlas.height), int(atlas.atlas_count)))
     except Exception as exc:  # noqa: BLE001 - reported to the parent as text
         return f"{type(exc).__name__}: {exc}"
 

@@ -1,5 +1,6 @@
-"""GLB (binary glTF 2.0) writer for the baked low-poly: POSITION, NORMAL, TEXCOORD_0, TANGENT, indices,
-and one PBR material whose textures (normal, occlusion...) are PNG files embedded in the GLB.
+"""GLB (binary glTF 2.0) writers: the baked low-poly (POSITION, NORMAL, TEXCOORD_0, TANGENT, indices,
+and one PBR material whose textures (normal, occlusion...) are PNG files embedded in the GLB), and a
+light-mapped scene (one node and mesh per object, unlit materials reading one atlas PNG by TEXCOORD_1).
 
 glTF conventions applied here: UVs are stored with a top-left origin (v -> 1 - v), TANGENT is a vec4
 with w = +-1 and bitangent = w * cross(normal, tangent) (same as baker's).
@@ -19,6 +20,51 @@ FLOAT, UINT32 = 5126, 5125
 ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER = 34962, 34963
 # material slot -> how glTF names the texture reference
 TEXTURE_SLOTS = ("normalTexture", "occlusionTexture", "emissiveTexture")
+UNLIT = "KHR_materials_unlit"
+LINEAR, LINEAR_MIPMAP_LINEAR, CLAMP_TO_EDGE = 9729, 9987, 33071
+
+
+class _Binary:
+    """The GLB's one binary buffer, built view by view (every view 4-byte aligned), and its accessors."""
+
+    def __init__(self):
+        self.chunks, self.views, self.accessors = [], [], []
+
+    @property
+    def length(self):
+        return sum(len(c) for c in self.chunks)
+
+    def add_view(self, data: bytes, target=None):
+        offset = self.length
+        self.chunks.append(data + b"\0" * (-len(data) % 4))  # 4-byte alignment for every view
+        view = {"buffer": 0, "byteOffset": offset, "byteLength": len(data)}
+        if target:
+            view["target"] = target
+        self.views.append(view)
+        return len(self.views) - 1
+
+    def add_accessor(self, array, kind, component, target, bounds=False):
+        view = self.add_view(np.ascontiguousarray(array).tobytes(), target)
+        accessor = {"bufferView": view, "componentType": component, "count": int(len(array)), "type": kind}
+        if bounds:  # required for POSITION
+            accessor["min"] = array.min(axis=0).tolist()
+            accessor["max"] = array.max(axis=0).tolist()
+        self.accessors.append(accessor)
+        return len(self.accessors) - 1
+
+    def add_png(self, png):
+        """Embed a PNG file; returns the glTF image dict that references it."""
+        return {"bufferView": self.add_view(Path(png).read_bytes()), "mimeType": "image/png", "name": Path(png).stem}
+
+
+def _glb_bytes(document, binary: _Binary) -> bytes:
+    """GLB container: header, JSON chunk (space padded), BIN chunk (zero padded)."""
+    json_bytes = json.dumps(document, separators=(",", ":")).encode()
+    json_bytes += b" " * (-len(json_bytes) % 4)
+    data = b"".join(binary.chunks)
+    total = 12 + 8 + len(json_bytes) + 8 + len(data)
+    return (struct.pack("<4sII", b"glTF", 2, total) + struct.pack("<I4s", len(json_bytes), b"JSON") + json_bytes
+            + struct.pack("<I4s", len(data), b"BIN\0") + data)
 
 
 def write_glb(path, *, positions, faces, normals, uv, tangents, textures=None, name="baked"):
@@ -27,33 +73,14 @@ def write_glb(path, *, positions, faces, normals, uv, tangents, textures=None, n
     positions (V, 3), normals (V, 3) unit, uv (V, 2) bottom-left origin, tangents (V, 4),
     faces (F, 3). textures: {slot: png path} with slot in TEXTURE_SLOTS; each PNG is embedded.
     """
-    chunks, views, accessors = [], [], []
-
-    def add_view(data: bytes, target=None):
-        offset = sum(len(c) for c in chunks)
-        chunks.append(data + b"\0" * (-len(data) % 4))  # 4-byte alignment for every view
-        view = {"buffer": 0, "byteOffset": offset, "byteLength": len(data)}
-        if target:
-            view["target"] = target
-        views.append(view)
-        return len(views) - 1
-
-    def add_accessor(array, kind, component, target, bounds=False):
-        view = add_view(np.ascontiguousarray(array).tobytes(), target)
-        accessor = {"bufferView": view, "componentType": component, "count": int(len(array)), "type": kind}
-        if bounds:  # required for POSITION
-            accessor["min"] = array.min(axis=0).tolist()
-            accessor["max"] = array.max(axis=0).tolist()
-        accessors.append(accessor)
-        return len(accessors) - 1
-
+    binary = _Binary()
     attributes = {
-        "POSITION": add_accessor(np.asarray(positions, np.float32), "VEC3", FLOAT, ARRAY_BUFFER, bounds=True),
-        "NORMAL": add_accessor(np.asarray(normals, np.float32), "VEC3", FLOAT, ARRAY_BUFFER),
-        "TEXCOORD_0": add_accessor(flip_v(uv).astype(np.float32), "VEC2", FLOAT, ARRAY_BUFFER),
-        "TANGENT": add_accessor(np.asarray(tangents, np.float32), "VEC4", FLOAT, ARRAY_BUFFER),
+        "POSITION": binary.add_accessor(np.asarray(positions, np.float32), "VEC3", FLOAT, ARRAY_BUFFER, bounds=True),
+        "NORMAL": binary.add_accessor(np.asarray(normals, np.float32), "VEC3", FLOAT, ARRAY_BUFFER),
+        "TEXCOORD_0": binary.add_accessor(flip_v(uv).astype(np.float32), "VEC2", FLOAT, ARRAY_BUFFER),
+        "TANGENT": binary.add_accessor(np.asarray(tangents, np.float32), "VEC4", FLOAT, ARRAY_BUFFER),
     }
-    indices = add_accessor(np.asarray(faces, np.uint32).reshape(-1), "SCALAR", UINT32, ELEMENT_ARRAY_BUFFER)
+    indices = binary.add_accessor(np.asarray(faces, np.uint32).reshape(-1), "SCALAR", UINT32, ELEMENT_ARRAY_BUFFER)
 
     material = {"name": name, "pbrMetallicRoughness": {"baseColorFactor": [1, 1, 1, 1], "metallicFactor": 0.0,
                                                        "roughnessFactor": 0.5}}
@@ -61,7 +88,7 @@ def write_glb(path, *, positions, faces, normals, uv, tangents, textures=None, n
     for slot, png in sorted((textures or {}).items()):
         if slot not in TEXTURE_SLOTS:
             raise ValueError(f"unknown texture slot {slot!r}")
-        images.append({"bufferView": add_view(Path(png).read_bytes()), "mimeType": "image/png", "name": Path(png).stem})
+        images.append(binary.add_png(png))
         gltf_textures.append({"source": len(images) - 1, "sampler": 0})
         material[slot] = {"index": len(gltf_textures) - 1}
 
@@ -72,22 +99,81 @@ def write_glb(path, *, positions, faces, normals, uv, tangents, textures=None, n
         "nodes": [{"mesh": 0, "name": name}],
         "meshes": [{"name": name, "primitives": [{"attributes": attributes, "indices": indices, "material": 0}]}],
         "materials": [material],
-        "accessors": accessors,
-        "bufferViews": views,
-        "buffers": [{"byteLength": sum(len(c) for c in chunks)}],
+        "accessors": binary.accessors,
+        "bufferViews": binary.views,
+        "buffers": [{"byteLength": binary.length}],
     }
     if images:
         document.update(images=images, textures=gltf_textures,
                         samplers=[{"magFilter": 9729, "minFilter": 9987, "wrapS": 10497, "wrapT": 10497}])
+    write_bytes_atomic(path, _glb_bytes(document, binary))
 
-    # GLB container: header, JSON chunk (space padded), BIN chunk (zero padded)
-    json_bytes = json.dumps(document, separators=(",", ":")).encode()
-    json_bytes += b" " * (-len(json_bytes) % 4)
-    binary = b"".join(chunks)
-    total = 12 + 8 + len(json_bytes) + 8 + len(binary)
-    glb = (struct.pack("<4sII", b"glTF", 2, total) + struct.pack("<I4s", len(json_bytes), b"JSON") + json_bytes
-           + struct.pack("<I4s", len(binary), b"BIN\0") + binary)
-    write_bytes_atomic(path, glb)
+
+def write_scene_glb(path, objects, *, texture, name="scene"):
+    """Write a light-mapped scene as a GLB file atomically.
+
+    objects: list of dicts with name (str), matrix (4, 4) float64 row-major object-to-world transform,
+    positions (V, 3) in object space, faces (F, 3), normals (V, 3) object space unit,
+    uv0 (V, 2) or None (the object's own UVs), uv1 (V, 2) (the light-map atlas UVs);
+    both UV sets bottom-left origin (baker's convention; stored flipped v -> 1 - v as glTF wants).
+    texture: a PNG path, embedded once; every object gets its own material whose baseColorTexture is
+    that PNG read with texCoord 1, with KHR_materials_unlit (extensionsUsed lists it), so any glTF
+    viewer shows the baked lighting. An object without uv0 gets TEXCOORD_0 = its uv1 (the same accessor):
+    glTF requires TEXCOORD_n to start at 0, and texCoord 1 then still reads the atlas.
+    """
+    if not objects:
+        raise ValueError("write_scene_glb: no objects")
+    binary = _Binary()
+    images = [binary.add_png(texture)]  # once, whatever the object count: every material reads texture 0
+    nodes, meshes, materials = [], [], []
+    for obj in objects:
+        matrix = np.asarray(obj["matrix"], np.float64)
+        if matrix.shape != (4, 4) or not np.array_equal(matrix[3], [0.0, 0.0, 0.0, 1.0]):
+            raise ValueError(f"object {obj['name']!r}: matrix must be a (4, 4) affine transform, bottom row 0 0 0 1")
+        uv1 = binary.add_accessor(flip_v(obj["uv1"]).astype(np.float32), "VEC2", FLOAT, ARRAY_BUFFER)
+        uv0 = obj.get("uv0")
+        attributes = {
+            "POSITION": binary.add_accessor(np.asarray(obj["positions"], np.float32), "VEC3", FLOAT, ARRAY_BUFFER,
+                                            bounds=True),
+            "NORMAL": binary.add_accessor(np.asarray(obj["normals"], np.float32), "VEC3", FLOAT, ARRAY_BUFFER),
+            "TEXCOORD_0": (uv1 if uv0 is None else
+                           binary.add_accessor(flip_v(uv0).astype(np.float32), "VEC2", FLOAT, ARRAY_BUFFER)),
+            "TEXCOORD_1": uv1,
+        }
+        indices = binary.add_accessor(np.asarray(obj["faces"], np.uint32).reshape(-1), "SCALAR", UINT32,
+                                      ELEMENT_ARRAY_BUFFER)
+        # unlit: the texture already holds the lighting; the PBR block is the fallback for viewers without
+        # the extension (white, non-metallic, rough: the baked colour, barely relit). The PNG is taken as
+        # sRGB-encoded, as glTF reads every baseColorTexture.
+        materials.append({"name": obj["name"],
+                          "pbrMetallicRoughness": {"baseColorTexture": {"index": 0, "texCoord": 1},
+                                                   "metallicFactor": 0.0, "roughnessFactor": 1.0},
+                          "extensions": {UNLIT: {}}})
+        meshes.append({"name": obj["name"], "primitives": [{"attributes": attributes, "indices": indices,
+                                                            "material": len(materials) - 1}]})
+        node = {"mesh": len(meshes) - 1, "name": obj["name"]}
+        if not np.array_equal(matrix, np.eye(4)):  # the validator flags a written identity (NODE_MATRIX_DEFAULT)
+            node["matrix"] = matrix.T.ravel().tolist()  # glTF matrices are column-major
+        nodes.append(node)
+
+    document = {
+        "asset": {"version": "2.0", "generator": f"baker {baker.__version__}"},
+        "extensionsUsed": [UNLIT],
+        "scene": 0,
+        "scenes": [{"name": name, "nodes": list(range(len(nodes)))}],
+        "nodes": nodes,
+        "meshes": meshes,
+        "materials": materials,
+        "images": images,
+        "textures": [{"source": 0, "sampler": 0}],
+        # clamped: atlas UVs lie in [0, 1], and repeating would filter the opposite edge's charts in
+        "samplers": [{"magFilter": LINEAR, "minFilter": LINEAR_MIPMAP_LINEAR, "wrapS": CLAMP_TO_EDGE,
+                      "wrapT": CLAMP_TO_EDGE}],
+        "accessors": binary.accessors,
+        "bufferViews": binary.views,
+        "buffers": [{"byteLength": binary.length}],
+    }
+    write_bytes_atomic(path, _glb_bytes(document, binary))
 
 
 def read_glb(path) -> dict:

@@ -1,0 +1,270 @@
+"""Light maps: the irradiance at surface points of a static scene, from suns, point, spot and rect
+lights (Embree shadow rays), a sky, and light bounced off the scene's surfaces (path tracing with
+their albedo). The array-level core of the ``type: lightmap`` job (baker.jobs.lightmap).
+
+E (linear RGB, irradiance: W/m² per channel, not divided by pi) at a point x with unit shading
+normal n; rays leave from x moved along the geometric normal by
+baker.occlusion.self_intersection_offset (scale-aware, so large coordinates do not self-shadow):
+
+  sun   (travel direction d, irradiance E_perp on a surface facing it, colour c, apparent diameter
+        alpha): E = E_perp c mean_k (n.w_k)+ V(w_k), w_k uniform over the cone of half-angle alpha/2
+        about -d (alpha = 0: the one direction -d);
+  point (position p, intensity I per steradian, radius r): E = I c mean_k (n.w_k)+ V_k / |p_k - x|^2,
+        p_k = p (r = 0) or points of the disc of radius r about p facing x (soft shadows);
+  spot  a point light times the cone factor: 1 inside the half-angle cone (1 - blend) / 2, 0 outside
+        cone / 2, smoothstep between (of the cosine of the angle to the spot's axis);
+  rect  (centre, facing direction a, size w x h along the basis of a, radiance L): E = L c A mean_k
+        (n.w_k)+ (a.-w_k)+ V_k / r_k^2 over stratified points of the rectangle (two_sided: |a.w_k|);
+  sky and bounces: E_ind = pi mean_s L_in(w_s) over ``samples`` cosine-weighted rays; a ray that
+        escapes sees the sky's radiance, one that hits y (with bounces >= 1) the Lambertian radiance
+        rho(y) / pi (E_direct(y) + E_ind(y)), E_direct(y) by one sample of each light, E_ind(y) by one
+        cosine ray, down to ``bounces`` levels (path tracing with next-event estimation).
+
+Light samples are stratified (Owen-scrambled Sobol', baker.occlusion) and seeded per texel, a
+bounce's rays per (texel, sample), so results are bit-identical whatever the thread count or chunk.
+
+LEAKS. A texel whose sample point lies inside other geometry (a ground texel under a box resting on
+it) sees the back faces of that geometry: when more than LEAK_BACKFACE_SHARE of its hemisphere rays
+hit back faces it is marked a leak (``leaked``), left out, and filled from its neighbours by the
+job; the share of covered texels is the ``leak_fraction`` metric (Bakery's and Godot's
+backface test).
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from baker.conventions import orthonormal_basis
+from baker.occlusion import point_keys, sample_unit_square, self_intersection_offset
+from baker.parallel import map_chunks
+from baker.shading import lerp, unit
+
+LEAK_BACKFACE_SHARE = 0.5
+TEXELS_PER_CHUNK = 1024
+F32 = np.float32
+
+
+@dataclass
+class Scene:
+    """Every object in world space, concatenated.
+
+    positions (V, 3), faces (F, 3), normals (V, 3) unit shading normals; albedo (F, 3) linear RGB per
+    face, or with ``textures`` the face's object's texture sampled at its uv0 (V, 2); face_object (F,)
+    the object each face belongs to; textures {object: (H, W, 3) linear RGB}; caster an
+    EmbreeCaster over (positions, faces).
+    """
+
+    positions: np.ndarray
+    faces: np.ndarray
+    normals: np.ndarray
+    albedo: np.ndarray
+    face_object: np.ndarray
+    caster: object
+    uv0: np.ndarray | None = None
+    textures: dict | None = None
+
+    def __post_init__(self):
+        corners = self.positions[self.faces]
+        self.face_normals = unit(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]))
+        self.offset = self_intersection_offset(self.positions)
+
+    def albedo_at(self, face, bary):
+        """(N, 3) albedo at (face, barycentrics): the face's, or its object's texture at uv0."""
+        from baker.shading import sample_bilinear
+
+        albedo = self.albedo[face]
+        for index, texture in (self.textures or {}).items():
+            chosen = self.face_object[face] == index
+            if chosen.any():
+                uv = lerp(self.uv0, self.faces, face[chosen], bary[chosen])
+                albedo[chosen] = sample_bilinear(texture, uv % 1.0)[:, :3]
+        return albedo
+
+    def surface(self, face, bary, towards):
+        """Points, shading and geometric normals at hits, both normals turned to face ``towards``
+        (the side the ray came from)."""
+        points = lerp(self.positions, self.faces, face, bary)
+        geometric = self.face_normals[face]
+        flip = np.where((geometric * towards).sum(1, keepdims=True) < 0, -1.0, 1.0)
+        shading = unit(lerp(self.normals, self.faces, face, bary)) * flip
+        return points, shading, geometric * flip
+
+
+def irradiance(scene, points, normals, geometric, ids, lights, sky, *, bounces=1, samples=256, light_samples=16,
+               seed=0, threads=None, progress=None):
+    """Irradiance at T points: (E (T, 3) float64, leaked (T,) bool, rays cast).
+
+    points, normals (shading, unit), geometric (unit, on the normal's side): (T, 3); ids (T,) int >= 0
+    (a point's samples depend only on its id and ``seed``); lights: the job's light models (type,
+    colour and their parameters, see the module docstring); sky: baker.lighting.Sky or None (black).
+    """
+    chunks = [slice(a, min(a + TEXELS_PER_CHUNK, len(points))) for a in range(0, len(points), TEXELS_PER_CHUNK)]
+    energy = np.zeros((len(points), 3))
+    leaked = np.zeros(len(points), bool)
+    rays = 0
+
+    def work(chunk):
+        keys = point_keys(seed, ids[chunk])
+        counter = [0]
+        e_direct = direct(scene, points[chunk], normals[chunk], geometric[chunk], keys, lights, light_samples, counter)
+        e_indirect, leak = _indirect(scene, points[chunk], normals[chunk], geometric[chunk], keys, ids[chunk], lights,
+                                     sky, bounces, samples, seed, counter)
+        return chunk, e_direct + e_indirect, leak, counter[0]
+
+    for done, (chunk, e, leak, count) in enumerate(map_chunks(work, chunks, threads=threads), start=1):
+        energy[chunk], leaked[chunk] = e, leak
+        rays += count
+        if progress is not None:
+            progress(done, len(chunks))
+    return energy, leaked, rays
+
+
+def direct(scene, points, normals, geometric, keys, lights, light_samples, counter):
+    """(P, 3) direct irradiance of every light at P points (``light_samples`` samples of each
+    sized light, stratified by ``keys`` (P,) uint64 and the light's index)."""
+    total = np.zeros((len(points), 3))
+    origins = points + scene.offset * geometric
+    for index, light in enumerate(lights):
+        sized = (light.type == "sun" and light.angle > 0) or (light.type in ("point", "spot") and light.radius > 0) \
+            or light.type == "rect"
+        n = light_samples if sized else 1
+        u1, u2 = sample_unit_square("sobol", keys ^ np.uint64(0x9E3779B97F4A7C15 * (index + 1) % (1 << 64)), n)
+        directions, distance, weight = _light_samples(light, origins, u1.astype(np.float64), u2.astype(np.float64))
+        cosine = np.maximum(np.einsum("pc,pkc->pk", normals, directions), 0.0)
+        visible = _visible(scene, origins, directions, distance, cosine > 0, counter)
+        total += np.asarray(light.color, np.float64) * (weight * cosine * visible).mean(axis=1, keepdims=True)
+    return total
+
+
+def _light_samples(light, origins, u1, u2):
+    """Per point and sample: unit direction to the light (P, K, 3), distance (P, K) (inf for a sun)
+    and the radiometric weight (P, K) whose mean times (n.w)+ V is the irradiance (colour aside)."""
+    p, k = u1.shape
+    if light.type == "sun":
+        toward = -unit(np.asarray(light.direction, np.float64)[None])[0]
+        half = np.radians(light.angle) / 2
+        cos_theta = 1.0 - u1 * (1.0 - np.cos(half))
+        directions = _cone(toward, cos_theta, u2)
+        return directions, np.full((p, k), np.inf), np.full((p, k), float(light.irradiance))
+    if light.type in ("point", "spot"):
+        centre = np.asarray(light.position, np.float64)
+        to_centre = unit(centre - origins)
+        t, b = orthonormal_basis(to_centre)
+        radius = light.radius * np.sqrt(u1)[..., None]
+        phi = 2 * np.pi * u2[..., None]
+        target = centre + radius * (np.cos(phi) * t[:, None] + np.sin(phi) * b[:, None])
+        offset = target - origins[:, None]
+        distance = np.linalg.norm(offset, axis=2)
+        directions = offset / np.maximum(distance, 1e-300)[..., None]
+        weight = light.intensity / np.maximum(distance, 1e-300) ** 2
+        if light.type == "spot":
+            axis = unit(np.asarray(light.direction, np.float64)[None])[0]
+            outer, inner = np.cos(np.radians(light.cone) / 2), np.cos(np.radians(light.cone) * (1 - light.blend) / 2)
+            x = np.clip((np.einsum("pkc,c->pk", -directions, axis) - outer) / max(inner - outer, 1e-12), 0.0, 1.0)
+            weight = weight * x * x * (3 - 2 * x)
+        return directions, distance, weight
+    # rect: stratified points over the rectangle
+    facing = unit(np.asarray(light.direction, np.float64)[None])
+    t, b = (axis[0] for axis in orthonormal_basis(facing))
+    width, height = light.size
+    target = np.asarray(light.position, np.float64) + (u1 - 0.5)[..., None] * width * t + (u2 - 0.5)[..., None] * height * b
+    offset = target - origins[:, None]
+    distance = np.linalg.norm(offset, axis=2)
+    directions = offset / np.maximum(distance, 1e-300)[..., None]
+    emitted = -(directions @ facing[0])
+    emitted = np.abs(emitted) if light.two_sided else np.maximum(emitted, 0.0)
+    return directions, distance, light.radiance * width * height * emitted / np.maximum(distance, 1e-300) ** 2
+
+
+def _cone(axis, cos_theta, u2):
+    """Directions at polar cosine cos_theta (P, K) and azimuth 2 pi u2 about one unit axis (3,)."""
+    t, b = (v[0] for v in orthonormal_basis(axis[None]))
+    sin_theta = np.sqrt(np.maximum(1.0 - cos_theta * cos_theta, 0.0))
+    phi = 2 * np.pi * u2
+    return (cos_theta[..., None] * axis + sin_theta[..., None] * (np.cos(phi)[..., None] * t + np.sin(phi)[..., None] * b))
+
+
+def _visible(scene, origins, directions, distance, wanted, counter):
+    """(P, K) 1.0 where the segment from each origin towards its light sample is unoccluded (only
+    the ``wanted`` rays are cast; the others count 0)."""
+    p, k = wanted.shape
+    visible = np.zeros((p, k))
+    rows, cols = np.nonzero(wanted)
+    if len(rows):
+        tfar = np.where(np.isfinite(distance[rows, cols]), distance[rows, cols] * (1 - 1e-6) - scene.offset, np.inf)
+        occluded = scene.caster.occluded(origins[rows].astype(F32), directions[rows, cols].astype(F32), 0.0,
+                                         np.maximum(tfar, 0.0).astype(F32), threads=1)
+        visible[rows, cols] = ~occluded
+        counter[0] += len(rows)
+    return visible
+
+
+def _cosine_directions(normals, u1, u2):
+    """Cosine-weighted directions about unit normals (P, 3) from (P, K) uniforms: (P, K, 3)."""
+    t, b = orthonormal_basis(normals)
+    r, phi = np.sqrt(u1), 2 * np.pi * u2
+    z = np.sqrt(np.maximum(1.0 - u1, 0.0))
+    return ((r * np.cos(phi))[..., None] * t[:, None] + (r * np.sin(phi))[..., None] * b[:, None]
+            + z[..., None] * normals[:, None])
+
+
+def _indirect(scene, points, normals, geometric, keys, ids, lights, sky, bounces, samples, seed, counter):
+    """(P, 3) sky + bounced irradiance pi mean L_in over ``samples`` cosine rays, and (P,) leak flags."""
+    u1, u2 = sample_unit_square("sobol", keys, samples)
+    directions = _cosine_directions(normals, u1.astype(np.float64), u2.astype(np.float64))
+    origins = np.repeat(points + scene.offset * geometric, samples, axis=0)
+    flat = directions.reshape(-1, 3)
+    hit, t, face, bary = scene.caster.intersect(origins.astype(F32), flat.astype(F32), 0.0, np.inf, threads=1)
+    counter[0] += len(flat)
+    backface = np.zeros(len(flat), bool)
+    backface[hit] = (scene.face_normals[face[hit]] * flat[hit]).sum(1) > 0
+    leaked = backface.reshape(len(points), samples).mean(axis=1) > LEAK_BACKFACE_SHARE
+    ray_ids = np.repeat(ids.astype(np.int64) * samples, samples) + np.tile(np.arange(samples), len(points))
+    radiance = _incoming(scene, origins, flat, hit, t, face, bary, ray_ids, lights, sky, bounces, seed, counter)
+    return np.pi * radiance.reshape(len(points), samples, 3).mean(axis=1), leaked
+
+
+def _incoming(scene, origins, directions, hit, t, face, bary, ray_ids, lights, sky, depth, seed, counter):
+    """(R, 3) radiance arriving along R cast rays: the sky's where they escaped, rho/pi (E_direct +
+    E_ind) of the surface hit, to ``depth`` bounces (0: black)."""
+    radiance = np.zeros((len(directions), 3))
+    if sky is not None and (~hit).any():
+        radiance[~hit] = sky.radiance(directions[~hit])
+    if depth <= 0 or not hit.any():
+        return radiance
+    rows = np.flatnonzero(hit)
+    points, shading, geometric = scene.surface(face[rows], bary[rows], -directions[rows])
+    keys = point_keys(seed * 7919 + depth, ray_ids[rows])
+    e = direct(scene, points, shading, geometric, keys, lights, 1, counter)
+    u1, u2 = sample_unit_square("random", keys, 1)
+    onward = _cosine_directions(shading, u1.astype(np.float64), u2.astype(np.float64))[:, 0]
+    start = points + scene.offset * geometric
+    hit2, t2, face2, bary2 = scene.caster.intersect(start.astype(F32), onward.astype(F32), 0.0, np.inf, threads=1)
+    counter[0] += len(rows)
+    e += np.pi * _incoming(scene, start, onward, hit2, t2, face2, bary2, ray_ids[rows], lights, sky, depth - 1, seed,
+                           counter)
+    radiance[rows] = scene.albedo_at(face[rows], bary[rows]) / np.pi * e
+    return radiance
+
+
+@dataclass
+class Sky:
+    """The sky's radiance L(w): a constant ``color``, or an equirect HDRI (baker's envmap convention:
+    +Y up, +Z at the image centre) times ``intensity``, turned ``rotate`` degrees about +Y."""
+
+    color: tuple | None = None
+    image: np.ndarray | None = None
+    intensity: float = 1.0
+    rotate: float = 0.0
+
+    def radiance(self, directions):
+        if self.image is None:
+            return np.broadcast_to(np.asarray(self.color, np.float64), (len(directions), 3))
+        from baker.envmap.projections import equirect_dir_to_uv
+        from baker.shading import sample_bilinear
+
+        angle = np.radians(self.rotate)
+        c, s = np.cos(angle), np.sin(angle)
+        turned = directions @ np.array([[c, 0, -s], [0, 1, 0], [s, 0, c]])
+        u, v = equirect_dir_to_uv(turned)
+        return self.intensity * sample_bilinear(self.image, np.stack([u % 1.0, 1.0 - v], axis=1))[:, :3]

@@ -1,0 +1,181 @@
+"""Light maps against closed forms (real Embree, real xatlas): a sun's cosine law, a point light's
+inverse square, a box's shadow and its penumbra, a constant sky, a closed room, the bounce series
+in a furnace sphere, leaks under a box, and bit-identical reruns."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+from baker.config import Config
+from baker.io.images import read_image
+from baker.pipeline import run_job, verify_job
+from fixtures import write_obj
+
+
+def plane(path, half=2.0, n=4):
+    """A square in the XZ plane (y = 0) facing +Y, side 2 half."""
+    x, z = np.meshgrid(np.linspace(-half, half, n + 1), np.linspace(-half, half, n + 1))
+    positions = np.stack([x.ravel(), np.zeros(x.size), z.ravel()], axis=1)
+    a = (np.arange(n)[None, :] + (n + 1) * np.arange(n)[:, None]).ravel()
+    faces = np.concatenate([np.stack([a, a + n + 1, a + 1], 1), np.stack([a + 1, a + n + 1, a + n + 2], 1)])
+    assert (np.cross(*(positions[faces[0, 1:]] - positions[faces[0, 0]]))[1]) > 0  # faces +Y
+    return write_obj(path, positions, faces)
+
+
+def box(path, extents, centre=(0, 0, 0), inward=False, open_bottom=False):
+    mesh = trimesh.creation.box(extents=extents)
+    faces = mesh.faces[:, ::-1] if inward else mesh.faces
+    if open_bottom:
+        faces = faces[mesh.face_normals[:, 1] > -0.5]
+    return write_obj(path, mesh.vertices + np.asarray(centre), faces)
+
+
+def bake(tmp_path, name="job", folder=None, **job):
+    spec = {"name": name, "type": "lightmap", "size": 64, "samples": 16, "light_samples": 4, "bounces": 0, **job}
+    config = Config.model_validate({"jobs": [spec]}).jobs[0]
+    out = tmp_path / (folder or "out") / name
+    run_job(config, base_dir=tmp_path, out_dir=out)
+    lightmap, position = read_image(out / "lightmap.exr"), read_image(out / "position.exr")
+    covered = lightmap[..., 3] > 0.5
+    return config, out, lightmap[..., :3][covered].astype(np.float64), position[..., :3][covered].astype(np.float64)
+
+
+def test_sun_follows_the_cosine_law(tmp_path):
+    """E = E_perp cos theta on an open plane; a sun of apparent diameter alpha: E_perp cos theta (1 + cos(alpha/2)) / 2."""
+    plane(tmp_path / "plane.obj")
+    theta = np.radians(35)
+    direction = [np.sin(theta), -np.cos(theta), 0.0]
+    _, _, e, _ = bake(tmp_path, objects=[{"mesh": "plane.obj"}],
+                      lights=[{"type": "sun", "direction": direction, "irradiance": 3.0, "angle": 0, "color": [1, 0.5, 0.25]}])
+    np.testing.assert_allclose(e, np.tile(3.0 * np.cos(theta) * np.array([1, 0.5, 0.25]), (len(e), 1)), rtol=1e-6)
+    _, _, e, _ = bake(tmp_path, "soft", objects=[{"mesh": "plane.obj"}], light_samples=64,
+                      lights=[{"type": "sun", "direction": direction, "irradiance": 3.0, "angle": 20}])
+    expected = 3.0 * np.cos(theta) * (1 + np.cos(np.radians(10))) / 2
+    np.testing.assert_allclose(e, expected, rtol=4e-3)  # 64 stratified samples a texel
+    np.testing.assert_allclose(e.mean(), expected, rtol=2e-4)
+
+
+def test_point_light_inverse_square(tmp_path):
+    """A point light of intensity I at height h: E = I h / (h^2 + x^2)^(3/2) at horizontal distance x."""
+    plane(tmp_path / "plane.obj")
+    h, intensity = 1.5, 10.0
+    _, _, e, position = bake(tmp_path, objects=[{"mesh": "plane.obj"}],
+                             lights=[{"type": "point", "position": [0.3, h, -0.2], "intensity": intensity}])
+    x2 = (position[:, 0] - 0.3) ** 2 + (position[:, 2] + 0.2) ** 2
+    np.testing.assert_allclose(e[:, 0], intensity * h / (h * h + x2) ** 1.5, rtol=1e-5)
+
+
+def test_box_shadow_area_and_penumbra(tmp_path):
+    """A 1 x 1 box floating 1 unit over the plane under a sun straight down: the shadow is the box's
+    square within a texel along its outline; with a sun of diameter alpha the 10-90% penumbra is the
+    width a disc takes to pass an edge, radius d tan(alpha / 2)."""
+    plane(tmp_path / "plane.obj")
+    box(tmp_path / "box.obj", [1, 0.2, 1], centre=[0, 1.1, 0])
+    objects = [{"mesh": "plane.obj"}, {"mesh": "box.obj"}]
+    _, _, e, position = bake(tmp_path, objects=objects, size=256,
+                             lights=[{"type": "sun", "direction": [0, -1, 0], "irradiance": 1.0, "angle": 0}])
+    ground = np.abs(position[:, 1]) < 1e-6
+    texel = np.sqrt(16.0 / ground.sum() * 0.999)  # the plane's 16 units^2 over its texels (charts fill it nearly whole)
+    shadow = ground & (e[:, 0] < 0.5)
+    assert abs(shadow.sum() * texel**2 - 1.0) < 4 * 1.0 * texel  # the outline (4 units) a texel wide
+    inside = ground & (np.abs(position[:, 0]) < 0.5 - texel) & (np.abs(position[:, 2]) < 0.5 - texel)
+    assert (e[inside, 0] == 0).all() and (e[ground & ~shadow & (np.abs(position[:, 0]) > 0.5 + texel), 0] == 1).all()
+
+    alpha, d = np.radians(12), 1.0  # the box's bottom face (y = 1) is 1 above the plane
+    _, _, e, position = bake(tmp_path, "soft", objects=objects, size=256, light_samples=256,
+                             lights=[{"type": "sun", "direction": [0, -1, 0], "irradiance": 1.0, "angle": 12}])
+    ground = np.abs(position[:, 1]) < 1e-6
+    strip = ground & (np.abs(position[:, 2]) < 0.2) & (position[:, 0] > 0)
+    x, lit = position[strip, 0], e[strip, 0]
+    order = np.argsort(x)
+    x, lit = x[order], np.maximum.accumulate(lit[order])  # monotone across the edge at x = 0.5
+    width = np.interp(0.9, lit, x) - np.interp(0.1, lit, x)
+    h = np.linspace(0, 2, 20001)  # the share of a unit disc past a chord at distance 1 - h from its centre
+    share = (np.arccos(1 - h) - (1 - h) * np.sqrt(np.maximum(2 * h - h * h, 0))) / np.pi
+    expected = (np.interp(0.9, share, h) - np.interp(0.1, share, h)) * d * np.tan(alpha / 2)
+    assert abs(width - expected) < 0.15 * expected + texel, (width, expected)
+
+
+def test_constant_sky_over_an_open_plane_and_nothing_in_a_closed_room(tmp_path):
+    """E = pi L under a constant sky (every cosine ray escapes); in a closed room (walls facing in)
+    under the same sky and a sun: 0, with and without a bounce."""
+    plane(tmp_path / "plane.obj")
+    _, _, e, _ = bake(tmp_path, objects=[{"mesh": "plane.obj"}], sky={"color": [0.2, 0.3, 0.5]}, bounces=1)
+    np.testing.assert_allclose(e, np.tile(np.pi * np.array([0.2, 0.3, 0.5]), (len(e), 1)), rtol=1e-6)
+    box(tmp_path / "room.obj", [6, 3, 6], centre=[0, 1.4, 0], inward=True)
+    for bounces in (0, 1):
+        config, out, e, position = bake(tmp_path, f"room{bounces}", objects=[{"mesh": "room.obj"}],
+                                        sky={"color": [1, 1, 1]}, bounces=bounces,
+                                        lights=[{"type": "sun", "direction": [0.3, -1, 0.2], "irradiance": 5.0}])
+        assert e.max() == 0.0
+        assert json.loads((out / "report.json").read_text())["metrics"]["lightmap"]["leak_fraction"] == 0.0
+
+
+def test_furnace_sphere_sums_the_bounce_series(tmp_path):
+    """Inside a sphere of albedo rho lit by a point light at its centre every wall point sees the
+    mean of the walls' radiance, so the mean irradiance after N bounces is E0 (1 - rho^(N+1)) / (1 - rho)."""
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=2.0)
+    write_obj(tmp_path / "sphere.obj", sphere.vertices, sphere.faces[:, ::-1])  # facing in
+    rho = 0.6
+    means = {}
+    for bounces in (0, 1, 3):
+        _, _, e, _ = bake(tmp_path, f"b{bounces}", objects=[{"mesh": "sphere.obj", "albedo": [rho] * 3}], bounces=bounces,
+                          samples=64, size=96, lights=[{"type": "point", "position": [0, 0, 0], "intensity": 4.0}])
+        means[bounces] = e[:, 0].mean()
+    for bounces in (1, 3):
+        expected = (1 - rho ** (bounces + 1)) / (1 - rho)
+        assert abs(means[bounces] / means[0] - expected) < 0.02 * expected, (bounces, means)
+
+
+def test_texels_under_a_box_resting_on_the_plane_are_leaks(tmp_path):
+    """The ground under a box that rests on it (open at the bottom) sees the box's back faces: those
+    texels are leaks (their share of the covered texels is the metric), filled from their neighbours."""
+    plane(tmp_path / "plane.obj")
+    box(tmp_path / "box.obj", [1, 1, 1], centre=[0, 0.5, 0], open_bottom=True)
+    config, out, e, position = bake(tmp_path, objects=[{"mesh": "plane.obj"}, {"mesh": "box.obj"}], size=128,
+                                    sky={"color": [1, 1, 1]}, samples=32)
+    report = json.loads((out / "report.json").read_text())
+    under = (np.abs(position[:, 1]) < 1e-6) & (np.abs(position[:, 0]) < 0.5) & (np.abs(position[:, 2]) < 0.5)
+    assert abs(report["metrics"]["lightmap"]["leak_fraction"] - under.sum() / len(position)) < 0.01
+    assert any("inside other geometry" in w for w in report["warnings"])
+    result = verify_job(config, base_dir=tmp_path, out_dir=out)
+    assert {c["metric"] for c in result["checks"] if not c["passed"]} == {"leak_fraction"}
+
+
+def test_reruns_and_thread_counts_are_bit_identical(tmp_path):
+    from baker.lighting import Scene, Sky, irradiance
+    from baker.raycast import EmbreeCaster
+
+    plane(tmp_path / "plane.obj")
+    box(tmp_path / "box.obj", [1, 0.5, 1], centre=[0, 0.6, 0])
+    job = dict(objects=[{"mesh": "plane.obj"}, {"mesh": "box.obj", "albedo": [0.5, 0.7, 0.9]}], bounces=2,
+               sky={"color": [0.2, 0.3, 0.5]}, lights=[{"type": "sun", "direction": [0.2, -1, 0.1], "angle": 5},
+                                                       {"type": "rect", "position": [0, 2, 0], "size": [0.5, 0.5]}])
+    bake(tmp_path, "a", "first", **job)
+    bake(tmp_path, "a", "second", **job)
+    for name in ("lightmap.exr", "display.png", "scene.glb"):
+        assert (tmp_path / "first" / "a" / name).read_bytes() == (tmp_path / "second" / "a" / name).read_bytes(), name
+    # the core with one and two threads
+    sphere = trimesh.creation.icosphere(subdivisions=2)
+    scene = Scene(sphere.vertices, sphere.faces, sphere.vertex_normals, np.full((len(sphere.faces), 3), 0.5),
+                  np.zeros(len(sphere.faces), int), EmbreeCaster(sphere.vertices, sphere.faces))
+    points = sphere.vertices * 1.0
+    config = Config.model_validate({"jobs": [{"name": "x", "type": "lightmap", **job}]}).jobs[0]
+    args = (scene, points, sphere.vertex_normals, sphere.vertex_normals, np.arange(len(points)), config.lights, Sky(color=(0.2, 0.3, 0.5)))
+    one = irradiance(*args, bounces=2, samples=8, threads=1)[0]
+    two = irradiance(*args, bounces=2, samples=8, threads=2)[0]
+    assert np.array_equal(one, two) and one.max() > 0
+
+
+@pytest.mark.parametrize("job, message", [
+    ({"objects": [{"mesh": "plane.obj", "matrix": [[1, 0, 0, 0]] * 4, "scale": 2}]}, "matrix: replaces translate"),
+    ({"objects": [{"mesh": "plane.obj"}], "lights": [{"type": "laser"}]}, "laser"),
+    ({"objects": [{"mesh": "plane.obj", "albedo": [2, 0, 0]}]}, "albedo: a reflectance above 1"),
+    ({"objects": []}, "at least 1"),
+])
+def test_config_errors(job, message):
+    with pytest.raises(Exception, match=message):
+        Config.model_validate({"jobs": [{"name": "x", "type": "lightmap", **job}]})
