@@ -141,14 +141,32 @@ def glbs(tmp_path_factory):
 
     broken = _repack(folder / "scene.glb", folder / "broken.glb", drop_floor_texcoord_0)
     return {"mesh": folder / "mesh.glb", "scene": folder / "scene.glb", "broken": broken,
-            "objects": objects, "texture": texture}
+            "lightmap": _lightmap_scene(folder), "objects": objects, "texture": texture}
+
+
+def _lightmap_scene(folder):
+    """scene.glb of a small light-map job: a grid and a rotated, scaled copy of it, one textured."""
+    from baker.config import Config
+    from baker.pipeline import run_job
+    from fixtures import write_obj
+
+    mesh = grid(4)
+    write_obj(folder / "grid.obj", mesh["positions"], mesh["faces"], mesh["uv"])
+    write_image(folder / "albedo.png", np.full((4, 4, 3), 0.5), fmt="png8")
+    job = Config.model_validate({"jobs": [{
+        "name": "lm", "type": "lightmap", "size": 32, "samples": 4, "light_samples": 2,
+        "objects": [{"mesh": "grid.obj", "albedo": "albedo.png"},
+                    {"mesh": "grid.obj", "translate": [0, 0, 0.5], "rotate": [90, 0, 30], "scale": [1, 2, 1]}],
+        "lights": [{"type": "sun", "direction": [0, 0, -1]}], "sky": {"color": [0.1, 0.1, 0.1]}}]}).jobs[0]
+    run_job(job, base_dir=folder, out_dir=folder / "lm")
+    return folder / "lm" / "scene.glb"
 
 
 @pytest.fixture(scope="module")
 def reports(glbs):
     """{name: the validator's report} for the three GLBs, from one node run."""
     package = _validator_package()
-    names = ["mesh", "scene", "broken"]
+    names = ["mesh", "scene", "broken", "lightmap"]
     script = glbs["mesh"].with_name("validate.js")
     script.write_text(SCRIPT)
     run = subprocess.run(["node", str(script), str(package)] + [str(glbs[n]) for n in names],
@@ -162,14 +180,14 @@ def reports(glbs):
 # ----------------------------------------------------------------------------------------------
 # the tests
 
-@pytest.mark.parametrize("name", ["mesh", "scene"])
+@pytest.mark.parametrize("name", ["mesh", "scene", "lightmap"])
 def test_validator_finds_no_errors(reports, name):
     report = reports[name]
     _print_issues(name, report)
     assert report["issues"]["numErrors"] == 0, json.dumps(_errors(report), indent=1)
     # the validator read the whole file: every mesh, and the embedded PNG decoded
     info = report["info"]
-    assert info["drawCallCount"] == (1 if name == "mesh" else 2)
+    assert info["drawCallCount"] == {"mesh": 1, "scene": 2, "lightmap": 2}[name]
     images = [r for r in info["resources"] if r["pointer"].startswith("/images/")]
     assert len(images) == 1 and images[0]["mimeType"] == "image/png" and images[0]["image"]["width"] > 0
 
