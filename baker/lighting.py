@@ -247,6 +247,16 @@ def _incoming(scene, origins, directions, hit, t, face, bary, ray_ids, lights, s
     return radiance
 
 
+def denoise(energy, covered):
+    """Intel Open Image Denoise's light-map filter (RTLightmap: HDR irradiance, no guides) over the
+    atlas: (H, W, 3) -> (H, W, 3) with only the covered texels changed. The atlas should be
+    dilated first, so the filter sees each chart's own values across its border."""
+    import pyoidn  # 90 MB of native code: only loaded when asked for
+
+    out = pyoidn.denoise(np.ascontiguousarray(energy, np.float32), filter_type="RTLightmap", quality="high")
+    return np.where(covered[..., None], np.asarray(out, np.float64), energy)
+
+
 @dataclass
 class Sky:
     """The sky's radiance L(w): a constant ``color``, or an equirect HDRI (baker's envmap convention:

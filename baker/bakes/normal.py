@@ -22,7 +22,7 @@ from pydantic import Field, model_validator
 
 from baker.conventions import decode_normals
 from baker.errors import BakerError
-from baker.mesh import face_normals, interior_edges, weld_index
+from baker.mesh import face_normals
 from baker.options import Strict
 from baker.raycast import EmbreeCaster
 from baker.registry import MapImage, MapResult, MapType
@@ -210,50 +210,23 @@ def seam_check(low, normal_map, *, space, convention, reference=None, points_per
     Without ``reference``, h_a = h_b (the jump itself). Points where a side's ray missed are left
     out (``seam_points_missed``).
     """
-    faces, uv = low["faces"], low["uv"]
+    from baker.texels import seam_samples  # numba: off the `baker schema` / `baker --help` path
+
     height, width = normal_map.shape[:2]
-    corners_a, corners_b = interior_edges(weld_index(low["positions"])[faces])
-    flat_uv = uv[faces.reshape(-1)]
-    seam = ~np.isclose(flat_uv[corners_a], flat_uv[corners_b], atol=1e-7).all(axis=(1, 2))
-    corners_a, corners_b = corners_a[seam], corners_b[seam]
-    if not len(corners_a):
+    seams, centre_a, centre_b = seam_samples(low["positions"], low["faces"], low["uv"], height, width,
+                                             points_per_edge=points_per_edge)
+    if not seams:
         return {"seam_edges": 0, "seam_mean_deg": 0.0, "seam_p95_deg": 0.0, "seam_max_deg": 0.0}
-    t = (np.arange(points_per_edge) + 0.5) / points_per_edge
-    pixels = np.array([width, height], np.float64)
+    faces = low["faces"]
 
-    def side(corners, offset=(0.0, 0.0)):
-        """Points half a texel inside each seam face, moved by ``offset`` texels: (face (M,),
-        barycentrics (M, 3)), M = E * points."""
-        face, k0, k1 = corners[:, 0] // 3, corners[:, 0] % 3, corners[:, 1] % 3
-        k2 = 3 - k0 - k1
-        tri = uv[faces[face]] * pixels  # (E, 3, 2) in texels
-        r = np.arange(len(face))
-        p0, p1, p2 = tri[r, k0], tri[r, k1], tri[r, k2]
-        along = p1 - p0
-        inward = np.stack([-along[:, 1], along[:, 0]], axis=1)
-        inward *= np.sign(((p2 - p0) * inward).sum(1, keepdims=True)) / np.maximum(np.linalg.norm(inward, axis=1, keepdims=True), 1e-300)
-        q = p0[:, None] + t[None, :, None] * along[:, None] + 0.5 * inward[:, None] + np.asarray(offset)  # (E, T, 2)
-        # barycentrics of q in the UV triangle (clamped inside for faces under a texel wide)
-        e1, e2 = p1 - p0, p2 - p0
-        det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
-        det = np.where(np.abs(det) > 1e-300, det, 1e-300)
-        d = q - p0[:, None]
-        w1 = (d[..., 0] * e2[:, None, 1] - d[..., 1] * e2[:, None, 0]) / det[:, None]
-        w2 = (e1[:, None, 0] * d[..., 1] - e1[:, None, 1] * d[..., 0]) / det[:, None]
-        local = np.zeros((len(face), 3, points_per_edge))
-        local[r, k1], local[r, k2] = np.maximum(w1, 0.0), np.maximum(w2, 0.0)
-        local[r, k0] = np.maximum(1.0 - w1 - w2, 0.0)
-        local /= local.sum(axis=1, keepdims=True)
-        return np.repeat(face, points_per_edge), local.transpose(0, 2, 1).reshape(-1, 3)
-
-    decoded, expected, valid = [], [], np.ones(len(corners_a) * points_per_edge, bool)
-    for corners in (corners_a, corners_b):
-        face, bary = side(corners)
+    decoded, expected, valid = [], [], np.ones(seams * points_per_edge, bool)
+    for k, (face, bary) in enumerate((centre_a, centre_b)):
         decoded.append(shading_normals(low, face, bary[:, 1:], normal_map, space=space, convention=convention))
         if reference is not None:  # the high-poly averaged over the texel around q_s, as the bake's samples are
             total = np.zeros((len(face), 3))
             for offset in FOOTPRINT:
-                face, bary = side(corners, offset)
+                face, bary = seam_samples(low["positions"], faces, low["uv"], height, width,
+                                          points_per_edge=points_per_edge, offset=offset)[1 + k]
                 points = lerp(low["positions"], faces, face, bary[:, 1:])
                 hit, normals = reference(points, unit(lerp(low["normals"], faces, face, bary[:, 1:])))
                 valid &= hit
@@ -265,7 +238,7 @@ def seam_check(low, normal_map, *, space, convention, reference=None, points_per
     angle = np.degrees(2.0 * np.arcsin(np.clip(0.5 * np.linalg.norm(jump, axis=1), 0.0, 1.0)))[valid]
     if not len(angle):
         angle = np.zeros(1)
-    return {"seam_edges": int(len(corners_a)), "seam_mean_deg": float(angle.mean()),
+    return {"seam_edges": int(seams), "seam_mean_deg": float(angle.mean()),
             "seam_p95_deg": float(np.percentile(angle, 95)), "seam_max_deg": float(angle.max()),
             "seam_points_missed": int((~valid).sum())}
 

@@ -157,6 +157,7 @@ class LightmapJob(Strict):
     bounces: int = Field(1, ge=0, le=16, description="Indirect bounces; 0 = direct light and sky only.")
     samples: int = Field(256, ge=1, le=65536, description="Hemisphere rays per texel (sky and indirect light).")
     light_samples: int = Field(16, ge=1, le=4096, description="Shadow rays per texel per sized light (a sun with an angle, a point or spot with a radius, a rect).")
+    denoise: bool = Field(False, description="Intel Open Image Denoise's light-map filter over the dilated atlas (measure it: bench/bench_lightmap.py).")
     verify: LightmapBudgets = LightmapBudgets()
 
     @field_validator("size")
@@ -307,6 +308,11 @@ def _light(job, parts, atlas, *, seed, stage=None, progress=None):
         albedo[covered] = scene.albedo_at(face_index, bary_at)
         fill = Dilation(valid).grow(None, within=covered).grow(job.padding)
         image = fill.apply(image)
+    if job.denoise:
+        from baker.lighting import denoise
+
+        with stage("denoise"):
+            image = fill.apply(denoise(image, covered))
         albedo = Dilation(covered).grow(job.padding).apply(albedo)
     covered_count = int(covered.sum())
     return {"E": image, "position": position, "covered": covered, "valid": valid, "albedo": albedo, "rays": rays,
