@@ -23,6 +23,10 @@ baker.occlusion.self_intersection_offset (scale-aware, so large coordinates do n
 Light samples are stratified (Owen-scrambled Sobol', baker.occlusion) and seeded per texel, a
 bounce's rays per (texel, sample), so results are bit-identical whatever the thread count or chunk.
 
+SEAMS. Two charts that meet in 3D should agree where they meet: ``seam_jumps`` measures the jump
+across every atlas seam against the jump between neighbouring texels inside the charts, and
+``blend_seams`` pulls both sides to their mean where the job's budget is exceeded.
+
 LEAKS. A texel whose sample point lies inside other geometry (a ground texel under a box resting on
 it) sees the back faces of that geometry: when more than LEAK_BACKFACE_SHARE of its hemisphere rays
 hit back faces it is marked a leak (``leaked``), left out, and filled from its neighbours by the
@@ -245,6 +249,53 @@ def _incoming(scene, origins, directions, hit, t, face, bary, ray_ids, lights, s
                            counter)
     radiance[rows] = scene.albedo_at(face[rows], bary[rows]) / np.pi * e
     return radiance
+
+
+def seam_jumps(image, positions, faces, uv, *, points_per_edge=8):
+    """How much a light map jumps across its atlas seams (edges two charts share in 3D), relative
+    to how much it changes between neighbouring texels inside the charts: {seam_p95 = p95 of the
+    luminance jump across the seams (half a texel inside each side) / p95 of the jump between
+    points half and one and a half texels inside, seam_edges}, and the seam points' texels on each
+    side (rows, cols) for ``blend_seams``. ~1 for a seamless map; a seam shows from ~2."""
+    from baker.envmap.irradiance import LUMINANCE
+    from baker.shading import sample_bilinear
+    from baker.texels import seam_samples
+
+    height, width = image.shape[:2]
+    seams, near_a, near_b = seam_samples(positions, faces, uv, height, width, points_per_edge=points_per_edge)
+    if not seams:
+        return {"seam_p95": 0.0, "seam_edges": 0}, None
+    _, far_a, far_b = seam_samples(positions, faces, uv, height, width, points_per_edge=points_per_edge, inset=1.5)
+
+    def at(side):
+        face, bary = side
+        where = lerp(uv, faces, face, bary[:, 1:])
+        return sample_bilinear(image, where) @ np.asarray(LUMINANCE), where
+
+    (ya, uva), (yb, uvb) = at(near_a), at(near_b)
+    inside = np.concatenate([np.abs(ya - at(far_a)[0]), np.abs(yb - at(far_b)[0])])
+    across = np.abs(ya - yb)
+    scale = max(float(np.percentile(inside, 95)), 1e-6 * float(np.abs(image).mean()), 1e-30)
+    texels = [(np.clip(((1 - q[:, 1]) * height).astype(np.int64), 0, height - 1),
+               np.clip((q[:, 0] * width).astype(np.int64), 0, width - 1)) for q in (uva, uvb)]
+    return {"seam_p95": float(np.percentile(across, 95) / scale), "seam_edges": int(seams)}, texels
+
+
+def blend_seams(image, covered, texels):
+    """Both sides' texels at every seam point set to the mean of the two sides (each texel the
+    mean over its seam points): (H, W, 3) -> (H, W, 3); ``texels`` from ``seam_jumps``."""
+    (rows_a, cols_a), (rows_b, cols_b) = texels
+    values = 0.5 * (image[rows_a, cols_a] + image[rows_b, cols_b])
+    rows, cols = np.concatenate([rows_a, rows_b]), np.concatenate([cols_a, cols_b])
+    keep = covered[rows, cols]
+    flat = rows[keep] * image.shape[1] + cols[keep]
+    values = np.concatenate([values, values])[keep]
+    count = np.bincount(flat, minlength=covered.size)
+    total = np.stack([np.bincount(flat, weights=values[:, c], minlength=covered.size) for c in range(3)], axis=1)
+    out = image.reshape(-1, 3).copy()
+    touched = count > 0
+    out[touched] = total[touched] / count[touched, None]
+    return out.reshape(image.shape)
 
 
 def denoise(energy, covered):

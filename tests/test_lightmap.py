@@ -179,3 +179,58 @@ def test_reruns_and_thread_counts_are_bit_identical(tmp_path):
 def test_config_errors(job, message):
     with pytest.raises(Exception, match=message):
         Config.model_validate({"jobs": [{"name": "x", "type": "lightmap", **job}]})
+
+
+def test_seams_are_measured_blended_and_a_broken_seam_fails_verify(tmp_path):
+    """A cube on a plane under a sun and a sky: its charts meet at its edges. The bake blends seams
+    over budget (seam_p95 falls to it or below); scaling one chart of the stored map makes a seam
+    verify sees."""
+    from baker.io.images import write_image
+
+    plane(tmp_path / "plane.obj")
+    box(tmp_path / "cube.obj", [1, 1, 1], centre=[0, 0.8, 0])
+    job = dict(objects=[{"mesh": "plane.obj"}, {"mesh": "cube.obj"}], size=128, samples=32, bounces=1,
+               sky={"color": [0.3, 0.3, 0.3]}, lights=[{"type": "sun", "direction": [0.3, -1, 0.5]}])
+    config, out, e, position = bake(tmp_path, **job)
+    metrics = json.loads((out / "report.json").read_text())["metrics"]["lightmap"]
+    assert metrics["seam_edges"] > 0 and metrics["seam_p95"] <= config.verify.seam_p95
+    result = verify_job(config, base_dir=tmp_path, out_dir=out)
+    assert result["passed"], result["checks"]
+    stored = read_image(out / "lightmap.exr")
+    cube_top = (np.abs(read_image(out / "position.exr")[..., 1] - 1.3) < 1e-4) & (stored[..., 3] > 0.5)
+    stored[cube_top, :3] *= 3.0
+    write_image(out / "lightmap.exr", stored, fmt="exr32")
+    result = verify_job(config, base_dir=tmp_path, out_dir=out)
+    assert "seam_p95" in {c["metric"] for c in result["checks"] if not c["passed"]}
+
+
+def test_charts_thinner_than_a_texel_still_get_texels(tmp_path):
+    """A long thin strip (a 4 x 0.01 sliver beside the plane) packs into a chart under a texel
+    wide at 64^2: no texel centre lies in it, yet conservative coverage gives it lit texels."""
+    plane(tmp_path / "plane.obj")
+    write_obj(tmp_path / "strip.obj", np.array([[-2, 0.5, 3], [2, 0.5, 3], [2, 0.5, 3.01], [-2, 0.5, 3.01]]),
+              np.array([[0, 2, 1], [0, 3, 2]]))
+    config, out, e, position = bake(tmp_path, objects=[{"mesh": "plane.obj"}, {"mesh": "strip.obj"}],
+                                    lights=[{"type": "sun", "direction": [0, -1, 0], "irradiance": 2.0, "angle": 0}])
+    metrics = json.loads((out / "report.json").read_text())["metrics"]["lightmap"]
+    strip = np.abs(position[:, 1] - 0.5) < 1e-6
+    assert strip.sum() > 0 and metrics["conservative_texels"] >= strip.sum() * 0.5
+    np.testing.assert_allclose(e[strip], 2.0, rtol=1e-6)
+
+
+def test_denoising_brings_a_noisy_bake_closer_to_the_reference(tmp_path):
+    """A box shadowing a plane under a sky at 8 rays a texel, denoised, is nearer (RMSE) a
+    1024-ray bake than the noisy one is; uncovered texels stay 0."""
+    plane(tmp_path / "plane.obj")
+    box(tmp_path / "box.obj", [1, 1, 1], centre=[0, 0.9, 0])
+    job = dict(objects=[{"mesh": "plane.obj"}, {"mesh": "box.obj"}], size=96, sky={"color": [1, 1, 1]})
+    _, _, reference, _ = bake(tmp_path, "reference", samples=1024, **job)
+    _, _, noisy, _ = bake(tmp_path, "noisy", samples=8, **job)
+    _, out, denoised, _ = bake(tmp_path, "denoised", samples=8, denoise=True, **job)
+    rmse = lambda e: float(np.sqrt(np.mean((e - reference) ** 2)))  # noqa: E731
+    assert rmse(denoised) < 0.7 * rmse(noisy), (rmse(denoised), rmse(noisy))
+    stored = read_image(out / "lightmap.exr")
+    padding = 4
+    from baker.texels import Dilation
+    reach = Dilation(stored[..., 3] > 0.5).grow(padding).filled
+    assert (stored[~reach, :3] == 0).all()

@@ -138,6 +138,9 @@ class LightmapBudgets(Strict):
 
     nan_fraction: float = Field(0.0, ge=0, le=1, description="Share of covered texels that are NaN or infinite.")
     leak_fraction: float = Field(0.02, ge=0, le=1, description="Share of covered texels inside other geometry (filled from neighbours).")
+    seam_p95: float = Field(2.0, ge=0, description=(
+        "p95 luminance jump across atlas seams over the p95 jump between neighbouring texels inside charts (~1 seamless); "
+        "above it the bake blends the seams."))
     noise_rmse: float = Field(0.05, ge=0, description=(
         "RMS difference to a bake with seed + 1, divided by sqrt 2 and by the mean irradiance (relative per-texel noise)."))
 
@@ -278,16 +281,17 @@ def map_size(job, atlas):
 def _light(job, parts, atlas, *, seed, stage=None, progress=None):
     """The texels and their light: {E (H, W, 3), position (H, W, 3), covered, valid, albedo (H, W, 3)};
     stage(name): an optional context manager timing each step (baker.pipeline.JobRun.stage)."""
-    from baker.lighting import Scene, irradiance  # numba kernels: off the `baker schema` / `baker --help` path
+    # numba kernels: off the `baker schema` / `baker --help` path
+    from baker.lighting import Scene, blend_seams, irradiance, seam_jumps
     from baker.raycast import EmbreeCaster
-    from baker.texels import Dilation, texel_faces
+    from baker.texels import Dilation, texel_samples
 
     stage = stage or (lambda name: nullcontext())
     width, height = map_size(job, atlas)
     scene = Scene(parts["positions"], parts["faces"], parts["normals"], parts["albedo"], parts["face_object"],
                   EmbreeCaster(parts["positions"], parts["faces"]), uv0=parts["uv0"], textures=parts["textures"])
     with stage("texels"):
-        face, bary = texel_faces(atlas.uv, atlas.faces, height, width)
+        face, bary, at_centre = texel_samples(atlas.uv, atlas.faces, height, width)
         covered = face >= 0
         face_index, bary_at = face[covered], bary[covered]
         # the atlas faces are the scene's faces, in order, on split vertices
@@ -308,15 +312,23 @@ def _light(job, parts, atlas, *, seed, stage=None, progress=None):
         albedo[covered] = scene.albedo_at(face_index, bary_at)
         fill = Dilation(valid).grow(None, within=covered).grow(job.padding)
         image = fill.apply(image)
+        albedo = Dilation(covered).grow(job.padding).apply(albedo)
     if job.denoise:
         from baker.lighting import denoise
 
         with stage("denoise"):
             image = fill.apply(denoise(image, covered))
-        albedo = Dilation(covered).grow(job.padding).apply(albedo)
+    with stage("seams"):
+        seam_positions = parts["positions"][atlas.vertex_map]
+        seams, texels = seam_jumps(image, seam_positions, atlas.faces, atlas.uv)
+        seams["seam_p95_unblended"] = seams["seam_p95"]
+        if seams["seam_p95"] > job.verify.seam_p95:
+            image = fill.apply(blend_seams(image, covered, texels))
+            seams["seam_p95"] = seam_jumps(image, seam_positions, atlas.faces, atlas.uv)[0]["seam_p95"]
     covered_count = int(covered.sum())
     return {"E": image, "position": position, "covered": covered, "valid": valid, "albedo": albedo, "rays": rays,
-            "leak_fraction": float(leaked.sum() / max(covered_count, 1)), "covered_texels": covered_count}
+            "leak_fraction": float(leaked.sum() / max(covered_count, 1)), "covered_texels": covered_count,
+            "conservative_texels": int((covered & ~at_centre).sum()), **seams}
 
 
 def _write(job, run, parts, atlas, baked):
@@ -338,7 +350,9 @@ def _write(job, run, parts, atlas, baked):
     run.metrics["lightmap"] = {
         "covered_texels": baked["covered_texels"], "leak_fraction": baked["leak_fraction"], "rays": baked["rays"],
         "rays_per_s": baked["rays"] / max(run.timings.get("light", 0.0), 1e-9),
-        "mean_irradiance": float(energy.mean()) if len(energy) else 0.0,
+        "mean_irradiance": float(energy.mean()) if len(energy) else 0.0, "seam_p95": baked["seam_p95"],
+        "seam_p95_unblended": baked["seam_p95_unblended"], "seam_edges": baked["seam_edges"],
+        "conservative_texels": baked["conservative_texels"],
         "nan_fraction": float((~np.isfinite(energy)).any(axis=1).mean()) if len(energy) else 0.0,
         "valid_texels": int(valid.sum())}
     if baked["leak_fraction"] > 0:
@@ -374,8 +388,13 @@ def verify(job, ctx):
     energy = stored[..., :3][covered].astype(np.float64)
     metrics = {"nan_fraction": float((~np.isfinite(energy)).any(axis=1).mean()) if len(energy) else 0.0,
                "leak_fraction": ctx.report["metrics"]["lightmap"]["leak_fraction"]}
+    from baker.lighting import seam_jumps
+
     parts = _load(job, {key: ctx.base_dir / path for key, path in job.input_files().items()})
-    other = _light(job, parts, _atlas(job, parts), seed=job.seed + 1)["E"]
+    atlas = _atlas(job, parts)
+    metrics["seam_p95"] = seam_jumps(stored[..., :3].astype(np.float64), parts["positions"][atlas.vertex_map],
+                                     atlas.faces, atlas.uv)[0]["seam_p95"]
+    other = _light(job, parts, atlas, seed=job.seed + 1)["E"]
     difference = (stored[..., :3].astype(np.float64) - other)[covered]
     mean = float(np.abs(energy).mean()) if len(energy) else 0.0
     metrics["noise_rmse"] = float(np.sqrt(np.mean(difference ** 2) / 2.0) / mean) if mean > 0 else 0.0
