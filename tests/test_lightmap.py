@@ -234,3 +234,53 @@ def test_denoising_brings_a_noisy_bake_closer_to_the_reference(tmp_path):
     from baker.texels import Dilation
     reach = Dilation(stored[..., 3] > 0.5).grow(padding).filled
     assert (stored[~reach, :3] == 0).all()
+
+
+def test_spot_cone_and_rect_light_closed_forms(tmp_path):
+    """A spot (cone 60, blend 0.5) over the plane: the point light's inverse square inside its inner
+    cone (half-angle 15), nothing outside its cone (30). A rect of radiance L above the plane, facing
+    down: E below its centre = 4 pi L F(a/2h, b/2h) (the view factor to a parallel rectangle from a
+    point under its corner, F = (A atan(B / sqrt(1 + A^2)) / sqrt(1 + A^2) + B atan(A / sqrt(1 + B^2)) /
+    sqrt(1 + B^2)) / (2 pi); off the centre, the four corner rectangles with signs)."""
+    plane(tmp_path / "plane.obj")
+    h = 1.0
+    _, _, e, position = bake(tmp_path, "spot", objects=[{"mesh": "plane.obj"}],
+                             lights=[{"type": "spot", "position": [0, h, 0], "intensity": 5.0, "cone": 60, "blend": 0.5}])
+    r = np.hypot(position[:, 0], position[:, 2])
+    angle = np.degrees(np.arctan2(r, h))
+    inner, outer = angle < 14.5, angle > 30.5
+    np.testing.assert_allclose(e[inner, 0], 5.0 * h / (h * h + r[inner] ** 2) ** 1.5, rtol=3e-5)  # float32 positions
+    assert (e[outer] == 0).all() and (e[~inner & ~outer, 0] > 0).any()
+
+    a, b, radiance = 0.6, 0.4, 2.0
+    _, _, e, position = bake(tmp_path, "rect", objects=[{"mesh": "plane.obj"}], light_samples=1024, size=32,
+                             lights=[{"type": "rect", "position": [0, h, 0], "direction": [0, -1, 0], "size": [a, b],
+                                      "radiance": radiance}])
+    def corner(x, z):  # view factor to the rectangle [0, x] x [0, z] at height h (odd in x and z)
+        A, B = x / h, z / h
+        return (A * np.arctan(B / np.sqrt(1 + A * A)) / np.sqrt(1 + A * A)
+                + B * np.arctan(A / np.sqrt(1 + B * B)) / np.sqrt(1 + B * B)) / (2 * np.pi)
+
+    near = np.hypot(position[:, 0], position[:, 2]) < 0.5
+    x1, x2 = -a / 2 - position[near, 0], a / 2 - position[near, 0]  # the rect spans x (size[0]) and z here
+    z1, z2 = -b / 2 - position[near, 2], b / 2 - position[near, 2]
+    view = corner(x2, z2) - corner(x1, z2) - corner(x2, z1) + corner(x1, z1)
+    np.testing.assert_allclose(e[near, 0], np.pi * radiance * view, rtol=0.01)
+
+
+def test_hdri_sky_of_constant_radiance_gives_pi_l(tmp_path):
+    """An equirect HDRI of constant radiance L (times intensity) over the open plane: E = pi L; a sky
+    bright only in its lower half lights an upward plane not at all."""
+    from baker.io.images import write_image
+
+    plane(tmp_path / "plane.obj")
+    write_image(tmp_path / "flat.exr", np.full((16, 32, 3), [0.5, 1.0, 2.0]), fmt="exr32")
+    _, _, e, _ = bake(tmp_path, objects=[{"mesh": "plane.obj"}], sky={"hdri": "flat.exr", "intensity": 2.0})
+    np.testing.assert_allclose(e, np.tile(2 * np.pi * np.array([0.5, 1.0, 2.0]), (len(e), 1)), rtol=1e-5)
+    lower = np.zeros((256, 512, 3))
+    lower[128:] = 1.0  # rows 128.. = below the horizon (row 0 is the zenith)
+    write_image(tmp_path / "lower.exr", lower, fmt="exr32")
+    _, _, e, _ = bake(tmp_path, "lower", objects=[{"mesh": "plane.obj"}], sky={"hdri": "lower.exr", "rotate": 40})
+    # only rays within half a row (0.35 deg) of the horizon see it, through the bilinear lookup: a share
+    # sin^2(0.35 deg) = 4e-5 of the cosine-weighted rays
+    assert e.mean() < 2e-4
