@@ -36,6 +36,7 @@ backface test).
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from baker.conventions import orthonormal_basis
@@ -203,50 +204,71 @@ def _visible(scene, origins, directions, distance, wanted, counter):
     return visible
 
 
-def _cosine_directions(normals, u1, u2):
-    """Cosine-weighted directions about unit normals (P, 3) from (P, K) uniforms: (P, K, 3)."""
-    t, b = orthonormal_basis(normals)
-    r, phi = np.sqrt(u1), 2 * np.pi * u2
-    z = np.sqrt(np.maximum(1.0 - u1, 0.0))
-    return ((r * np.cos(phi))[..., None] * t[:, None] + (r * np.sin(phi))[..., None] * b[:, None]
-            + z[..., None] * normals[:, None])
+@numba.njit(nogil=True, cache=True)
+def _cosine_rays(points, normals, geometric, offset, u1, u2):
+    """Cosine-weighted rays about unit normals (P, 3) from (P, K) uniforms, from the points moved
+    ``offset`` along their geometric normals: origins, directions (P * K, 3) float32 (Embree's type).
+    The frame is baker.conventions.orthonormal_basis's (Duff et al.)."""
+    p, k = u1.shape
+    origins = np.empty((p * k, 3), np.float32)
+    directions = np.empty((p * k, 3), np.float32)
+    for i in range(p):
+        nx, ny, nz = normals[i, 0], normals[i, 1], normals[i, 2]
+        sign = 1.0 if nz >= 0 else -1.0
+        a = -1.0 / (sign + nz)
+        c = nx * ny * a
+        tx, ty, tz = 1.0 + sign * nx * nx * a, sign * c, -sign * nx
+        bx, by, bz = c, sign + ny * ny * a, -ny
+        ox, oy, oz = (points[i, 0] + offset * geometric[i, 0], points[i, 1] + offset * geometric[i, 1],
+                      points[i, 2] + offset * geometric[i, 2])
+        for j in range(k):
+            r = np.sqrt(u1[i, j])
+            phi = 2.0 * np.pi * u2[i, j]
+            x, y, z = r * np.cos(phi), r * np.sin(phi), np.sqrt(max(1.0 - u1[i, j], 0.0))
+            row = i * k + j
+            directions[row, 0] = x * tx + y * bx + z * nx
+            directions[row, 1] = x * ty + y * by + z * ny
+            directions[row, 2] = x * tz + y * bz + z * nz
+            origins[row, 0], origins[row, 1], origins[row, 2] = ox, oy, oz
+    return origins, directions
+
+
+def _cast(scene, origins, directions, counter):
+    """Closest hits of float32 rays: hit (R,) bool, face (R,) int32, barycentrics (R, 2) float64."""
+    face, _, b1, b2 = scene.caster.intersect_raw(origins, directions, np.full(len(origins), np.inf, F32))
+    counter[0] += len(origins)
+    return face >= 0, face, np.column_stack([b1, b2]).astype(np.float64)
 
 
 def _indirect(scene, points, normals, geometric, keys, ids, lights, sky, bounces, samples, seed, counter):
     """(P, 3) sky + bounced irradiance pi mean L_in over ``samples`` cosine rays, and (P,) leak flags."""
     u1, u2 = sample_unit_square("sobol", keys, samples)
-    directions = _cosine_directions(normals, u1.astype(np.float64), u2.astype(np.float64))
-    origins = np.repeat(points + scene.offset * geometric, samples, axis=0)
-    flat = directions.reshape(-1, 3)
-    hit, t, face, bary = scene.caster.intersect(origins.astype(F32), flat.astype(F32), 0.0, np.inf, threads=1)
-    counter[0] += len(flat)
-    backface = np.zeros(len(flat), bool)
-    backface[hit] = (scene.face_normals[face[hit]] * flat[hit]).sum(1) > 0
+    origins, directions = _cosine_rays(points, normals, geometric, scene.offset, u1, u2)
+    hit, face, bary = _cast(scene, origins, directions, counter)
+    backface = np.zeros(len(directions), bool)
+    backface[hit] = (scene.face_normals[face[hit]] * directions[hit]).sum(1) > 0
     leaked = backface.reshape(len(points), samples).mean(axis=1) > LEAK_BACKFACE_SHARE
     ray_ids = np.repeat(ids.astype(np.int64) * samples, samples) + np.tile(np.arange(samples), len(points))
-    radiance = _incoming(scene, origins, flat, hit, t, face, bary, ray_ids, lights, sky, bounces, seed, counter)
+    radiance = _incoming(scene, directions, hit, face, bary, ray_ids, lights, sky, bounces, seed, counter)
     return np.pi * radiance.reshape(len(points), samples, 3).mean(axis=1), leaked
 
 
-def _incoming(scene, origins, directions, hit, t, face, bary, ray_ids, lights, sky, depth, seed, counter):
-    """(R, 3) radiance arriving along R cast rays: the sky's where they escaped, rho/pi (E_direct +
-    E_ind) of the surface hit, to ``depth`` bounces (0: black)."""
+def _incoming(scene, directions, hit, face, bary, ray_ids, lights, sky, depth, seed, counter):
+    """(R, 3) radiance arriving along R cast rays (float32 directions): the sky's where they
+    escaped, rho/pi (E_direct + E_ind) of the surface hit, to ``depth`` bounces (0: black)."""
     radiance = np.zeros((len(directions), 3))
     if sky is not None and (~hit).any():
-        radiance[~hit] = sky.radiance(directions[~hit])
+        radiance[~hit] = sky.radiance(directions[~hit].astype(np.float64))
     if depth <= 0 or not hit.any():
         return radiance
     rows = np.flatnonzero(hit)
-    points, shading, geometric = scene.surface(face[rows], bary[rows], -directions[rows])
+    points, shading, geometric = scene.surface(face[rows], bary[rows], -directions[rows].astype(np.float64))
     keys = point_keys(seed * 7919 + depth, ray_ids[rows])
     e = direct(scene, points, shading, geometric, keys, lights, 1, counter)
     u1, u2 = sample_unit_square("random", keys, 1)
-    onward = _cosine_directions(shading, u1.astype(np.float64), u2.astype(np.float64))[:, 0]
-    start = points + scene.offset * geometric
-    hit2, t2, face2, bary2 = scene.caster.intersect(start.astype(F32), onward.astype(F32), 0.0, np.inf, threads=1)
-    counter[0] += len(rows)
-    e += np.pi * _incoming(scene, start, onward, hit2, t2, face2, bary2, ray_ids[rows], lights, sky, depth - 1, seed,
-                           counter)
+    origins, onward = _cosine_rays(points, shading, geometric, scene.offset, u1, u2)
+    hit2, face2, bary2 = _cast(scene, origins, onward, counter)
+    e += np.pi * _incoming(scene, onward, hit2, face2, bary2, ray_ids[rows], lights, sky, depth - 1, seed, counter)
     radiance[rows] = scene.albedo_at(face[rows], bary[rows]) / np.pi * e
     return radiance
 
