@@ -86,13 +86,36 @@ class Scene:
         return albedo
 
     def surface(self, face, bary, towards):
-        """Points, shading and geometric normals at hits, both normals turned to face ``towards``
-        (the side the ray came from)."""
-        points = lerp(self.positions, self.faces, face, bary)
-        geometric = self.face_normals[face]
-        flip = np.where((geometric * towards).sum(1, keepdims=True) < 0, -1.0, 1.0)
-        shading = unit(lerp(self.normals, self.faces, face, bary)) * flip
-        return points, shading, geometric * flip
+        """Points, shading and geometric normals at (face, barycentrics (N, 2)), both normals
+        turned to face ``towards`` (N, 3) (the side the ray came from)."""
+        return _surface(self.positions, self.faces, self.normals, self.face_normals, np.asarray(face, np.int64),
+                        np.asarray(bary, np.float64), np.asarray(towards, np.float64))
+
+
+@numba.njit(nogil=True, cache=True)
+def _surface(positions, faces, normals, face_normals, face, bary, towards):
+    """Scene.surface's loop: interpolated point and unit shading normal, the face normal, both
+    flipped to the ``towards`` side."""
+    n = len(face)
+    points, shading, geometric = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
+    for i in range(n):
+        f = face[i]
+        b1, b2 = bary[i, 0], bary[i, 1]
+        v0, v1, v2 = faces[f, 0], faces[f, 1], faces[f, 2]
+        flip = 1.0
+        if (face_normals[f, 0] * towards[i, 0] + face_normals[f, 1] * towards[i, 1]
+                + face_normals[f, 2] * towards[i, 2]) < 0:
+            flip = -1.0
+        length = 0.0
+        for c in range(3):
+            points[i, c] = positions[v0, c] + b1 * (positions[v1, c] - positions[v0, c]) + b2 * (positions[v2, c] - positions[v0, c])
+            shading[i, c] = normals[v0, c] + b1 * (normals[v1, c] - normals[v0, c]) + b2 * (normals[v2, c] - normals[v0, c])
+            length += shading[i, c] * shading[i, c]
+            geometric[i, c] = face_normals[f, c] * flip
+        length = flip / max(np.sqrt(length), 1e-300)
+        for c in range(3):
+            shading[i, c] *= length
+    return points, shading, geometric
 
 
 def irradiance(scene, points, normals, geometric, ids, lights, sky, *, bounces=1, samples=256, light_samples=16,
@@ -128,80 +151,110 @@ def direct(scene, points, normals, geometric, keys, lights, light_samples, count
     """(P, 3) direct irradiance of every light at P points (``light_samples`` samples of each
     sized light, stratified by ``keys`` (P,) uint64 and the light's index)."""
     total = np.zeros((len(points), 3))
-    origins = points + scene.offset * geometric
     for index, light in enumerate(lights):
-        sized = (light.type == "sun" and light.angle > 0) or (light.type in ("point", "spot") and light.radius > 0) \
-            or light.type == "rect"
+        kind, params, sized = _light_params(light)
         n = light_samples if sized else 1
         u1, u2 = sample_unit_square("sobol", keys ^ np.uint64(0x9E3779B97F4A7C15 * (index + 1) % (1 << 64)), n)
-        directions, distance, weight = _light_samples(light, origins, u1.astype(np.float64), u2.astype(np.float64))
-        cosine = np.maximum(np.einsum("pc,pkc->pk", normals, directions), 0.0)
-        visible = _visible(scene, origins, directions, distance, cosine > 0, counter)
-        total += np.asarray(light.color, np.float64) * (weight * cosine * visible).mean(axis=1, keepdims=True)
+        origins, directions, tfar, weight, owner = _shadow_rays(kind, params, points, normals, geometric,
+                                                                scene.offset, u1, u2)
+        if len(origins):
+            weight = weight * ~scene.caster.occluded_raw(origins, directions, tfar)
+            counter[0] += len(origins)
+        total += np.asarray(light.color, np.float64) * (np.bincount(owner, weights=weight, minlength=len(points)) / n)[:, None]
     return total
 
 
-def _light_samples(light, origins, u1, u2):
-    """Per point and sample: unit direction to the light (P, K, 3), distance (P, K) (inf for a sun)
-    and the radiometric weight (P, K) whose mean times (n.w)+ V is the irradiance (colour aside)."""
-    p, k = u1.shape
+SUN, POINT, SPOT, RECT = 0, 1, 2, 3
+
+
+def _light_params(light):
+    """A light as (kind, params (16,) float64, sized) for ``_shadow_rays`` (see the module docstring)."""
+    p = np.zeros(16)
     if light.type == "sun":
-        toward = -unit(np.asarray(light.direction, np.float64)[None])[0]
-        half = np.radians(light.angle) / 2
-        cos_theta = 1.0 - u1 * (1.0 - np.cos(half))
-        directions = _cone(toward, cos_theta, u2)
-        return directions, np.full((p, k), np.inf), np.full((p, k), float(light.irradiance))
+        toward = -unit(np.asarray(light.direction, np.float64)[None])
+        t, b = orthonormal_basis(toward)
+        p[0:3], p[3], p[4], p[5:8], p[8:11] = toward[0], 1.0 - np.cos(np.radians(light.angle) / 2), light.irradiance, t[0], b[0]
+        return SUN, p, light.angle > 0
     if light.type in ("point", "spot"):
-        centre = np.asarray(light.position, np.float64)
-        to_centre = unit(centre - origins)
-        t, b = orthonormal_basis(to_centre)
-        radius = light.radius * np.sqrt(u1)[..., None]
-        phi = 2 * np.pi * u2[..., None]
-        target = centre + radius * (np.cos(phi) * t[:, None] + np.sin(phi) * b[:, None])
-        offset = target - origins[:, None]
-        distance = np.linalg.norm(offset, axis=2)
-        directions = offset / np.maximum(distance, 1e-300)[..., None]
-        weight = light.intensity / np.maximum(distance, 1e-300) ** 2
+        p[0:3], p[3], p[4] = light.position, light.radius, light.intensity
         if light.type == "spot":
-            axis = unit(np.asarray(light.direction, np.float64)[None])[0]
-            outer, inner = np.cos(np.radians(light.cone) / 2), np.cos(np.radians(light.cone) * (1 - light.blend) / 2)
-            x = np.clip((np.einsum("pkc,c->pk", -directions, axis) - outer) / max(inner - outer, 1e-12), 0.0, 1.0)
-            weight = weight * x * x * (3 - 2 * x)
-        return directions, distance, weight
-    # rect: stratified points over the rectangle
+            p[5:8] = unit(np.asarray(light.direction, np.float64)[None])[0]
+            p[8], p[9] = np.cos(np.radians(light.cone) / 2), np.cos(np.radians(light.cone) * (1 - light.blend) / 2)
+        return (SPOT if light.type == "spot" else POINT), p, light.radius > 0
     facing = unit(np.asarray(light.direction, np.float64)[None])
-    t, b = (axis[0] for axis in orthonormal_basis(facing))
-    width, height = light.size
-    target = np.asarray(light.position, np.float64) + (u1 - 0.5)[..., None] * width * t + (u2 - 0.5)[..., None] * height * b
-    offset = target - origins[:, None]
-    distance = np.linalg.norm(offset, axis=2)
-    directions = offset / np.maximum(distance, 1e-300)[..., None]
-    emitted = -(directions @ facing[0])
-    emitted = np.abs(emitted) if light.two_sided else np.maximum(emitted, 0.0)
-    return directions, distance, light.radiance * width * height * emitted / np.maximum(distance, 1e-300) ** 2
+    t, b = orthonormal_basis(facing)
+    p[0:3], (p[3], p[4]), p[5:8], p[8:11], p[11:14] = light.position, light.size, t[0], b[0], facing[0]
+    p[14], p[15] = light.radiance, float(light.two_sided)
+    return RECT, p, True
 
 
-def _cone(axis, cos_theta, u2):
-    """Directions at polar cosine cos_theta (P, K) and azimuth 2 pi u2 about one unit axis (3,)."""
-    t, b = (v[0] for v in orthonormal_basis(axis[None]))
-    sin_theta = np.sqrt(np.maximum(1.0 - cos_theta * cos_theta, 0.0))
-    phi = 2 * np.pi * u2
-    return (cos_theta[..., None] * axis + sin_theta[..., None] * (np.cos(phi)[..., None] * t + np.sin(phi)[..., None] * b))
-
-
-def _visible(scene, origins, directions, distance, wanted, counter):
-    """(P, K) 1.0 where the segment from each origin towards its light sample is unoccluded (only
-    the ``wanted`` rays are cast; the others count 0)."""
-    p, k = wanted.shape
-    visible = np.zeros((p, k))
-    rows, cols = np.nonzero(wanted)
-    if len(rows):
-        tfar = np.where(np.isfinite(distance[rows, cols]), distance[rows, cols] * (1 - 1e-6) - scene.offset, np.inf)
-        occluded = scene.caster.occluded(origins[rows].astype(F32), directions[rows, cols].astype(F32), 0.0,
-                                         np.maximum(tfar, 0.0).astype(F32), threads=1)
-        visible[rows, cols] = ~occluded
-        counter[0] += len(rows)
-    return visible
+@numba.njit(nogil=True, cache=True)
+def _shadow_rays(kind, p, points, normals, geometric, offset, u1, u2):
+    """The shadow rays of one light at P points, K samples each (u1, u2 (P, K)), keeping only the
+    samples the surface faces and the light sends light to: origins, directions (M, 3), tfar (M,)
+    float32 (Embree's types; the segment ends short of the light), weight (M,) float64 = the
+    sample's radiometric weight times (n.w) (its mean over K, where visible, is the irradiance),
+    owner (M,) the point each ray belongs to."""
+    count, k = u1.shape
+    origins = np.empty((count * k, 3), np.float32)
+    directions = np.empty((count * k, 3), np.float32)
+    tfar = np.empty(count * k, np.float32)
+    weight = np.empty(count * k)
+    owner = np.empty(count * k, np.int64)
+    m = 0
+    for i in range(count):
+        ox, oy, oz = (points[i, 0] + offset * geometric[i, 0], points[i, 1] + offset * geometric[i, 1],
+                      points[i, 2] + offset * geometric[i, 2])
+        for j in range(k):
+            a, c = np.float64(u1[i, j]), np.float64(u2[i, j])
+            distance = np.inf
+            if kind == 0:  # a cone of directions about the sun
+                cos_t = 1.0 - a * p[3]
+                sin_t = np.sqrt(max(1.0 - cos_t * cos_t, 0.0))
+                cp, sp = np.cos(2.0 * np.pi * c), np.sin(2.0 * np.pi * c)
+                dx = cos_t * p[0] + sin_t * (cp * p[5] + sp * p[8])
+                dy = cos_t * p[1] + sin_t * (cp * p[6] + sp * p[9])
+                dz = cos_t * p[2] + sin_t * (cp * p[7] + sp * p[10])
+                w = p[4]
+            elif kind == 3:  # a point of the rectangle
+                tx = p[0] + (a - 0.5) * p[3] * p[5] + (c - 0.5) * p[4] * p[8]
+                ty = p[1] + (a - 0.5) * p[3] * p[6] + (c - 0.5) * p[4] * p[9]
+                tz = p[2] + (a - 0.5) * p[3] * p[7] + (c - 0.5) * p[4] * p[10]
+                dx, dy, dz = tx - ox, ty - oy, tz - oz
+                distance = np.sqrt(dx * dx + dy * dy + dz * dz)
+                dx, dy, dz = dx / distance, dy / distance, dz / distance
+                emitted = -(dx * p[11] + dy * p[12] + dz * p[13])
+                emitted = abs(emitted) if p[15] > 0 else max(emitted, 0.0)
+                w = p[14] * p[3] * p[4] * emitted / (distance * distance)
+            else:  # a point of the disc of the light's radius facing the origin
+                cx, cy, cz = p[0] - ox, p[1] - oy, p[2] - oz
+                length = np.sqrt(cx * cx + cy * cy + cz * cz)
+                nx, ny, nz = cx / length, cy / length, cz / length
+                sign = 1.0 if nz >= 0 else -1.0
+                q = -1.0 / (sign + nz)
+                e = nx * ny * q
+                r = p[3] * np.sqrt(a)
+                cp, sp = np.cos(2.0 * np.pi * c), np.sin(2.0 * np.pi * c)
+                dx = cx + r * (cp * (1.0 + sign * nx * nx * q) + sp * e)
+                dy = cy + r * (cp * sign * e + sp * (sign + ny * ny * q))
+                dz = cz + r * (cp * -sign * nx + sp * -ny)
+                distance = np.sqrt(dx * dx + dy * dy + dz * dz)
+                dx, dy, dz = dx / distance, dy / distance, dz / distance
+                w = p[4] / (distance * distance)
+                if kind == 2:
+                    x = (-(dx * p[5] + dy * p[6] + dz * p[7]) - p[8]) / max(p[9] - p[8], 1e-12)
+                    x = min(max(x, 0.0), 1.0)
+                    w *= x * x * (3.0 - 2.0 * x)
+            facing = normals[i, 0] * dx + normals[i, 1] * dy + normals[i, 2] * dz
+            if facing <= 0.0 or w <= 0.0:
+                continue
+            origins[m, 0], origins[m, 1], origins[m, 2] = ox, oy, oz
+            directions[m, 0], directions[m, 1], directions[m, 2] = dx, dy, dz
+            tfar[m] = np.inf if distance == np.inf else max(distance * (1.0 - 1e-6) - offset, 0.0)
+            weight[m] = w * facing
+            owner[m] = i
+            m += 1
+    return origins[:m], directions[:m], tfar[:m], weight[:m], owner[:m]
 
 
 @numba.njit(nogil=True, cache=True)

@@ -143,6 +143,20 @@ class EmbreeCaster:
             self.rays_cast += n
         return face, tfar, b1, b2
 
+    def occluded_raw(self, origins, directions, tfar):
+        """Any-hit test in Embree's own types, in the calling thread (see intersect_raw): origins,
+        directions (R, 3), tfar (R,) float32 C-contiguous. Returns (R,) bool."""
+        if not (origins.dtype == directions.dtype == tfar.dtype == np.float32):
+            raise TypeError("occluded_raw takes float32 origins, directions and tfar")
+        began, began_cpu = time.perf_counter(), time.thread_time()
+        result = self._scene.run(origins, directions, dists=tfar, query="OCCLUDED")
+        seconds, cpu = time.perf_counter() - began, time.thread_time() - began_cpu
+        with self._lock:
+            self.embree_seconds += seconds
+            self.embree_cpu_seconds += cpu
+            self.rays_cast += len(origins)
+        return np.asarray(result) != -1
+
     def occluded(self, origins, directions, tnear=0.0, tfar=np.inf, *, threads=None):
         """Any-hit test. Same inputs as intersect. Returns (R,) bool: something lies in [tnear, tfar]."""
         origins, directions, tnear, tfar = _ray_arrays(origins, directions, tnear, tfar)
