@@ -167,8 +167,8 @@ class CountingCaster:
 
     def __init__(self, caster):
         self.caster = caster
-        self.rays = {"intersect": 0, "intersect_raw": 0, "occluded": 0}
-        self.seconds = {"intersect": 0.0, "intersect_raw": 0.0, "occluded": 0.0}
+        self.rays = {"intersect": 0, "intersect_raw": 0, "occluded": 0, "occluded_raw": 0}
+        self.seconds = {"intersect": 0.0, "intersect_raw": 0.0, "occluded": 0.0, "occluded_raw": 0.0}
 
     def __getattr__(self, name):
         return getattr(self.caster, name)
@@ -188,6 +188,9 @@ class CountingCaster:
 
     def occluded(self, *args, **kwargs):
         return self._call("occluded", *args, **kwargs)
+
+    def occluded_raw(self, *args, **kwargs):
+        return self._call("occluded_raw", *args, **kwargs)
 
 
 def profile_light(job, scene, points, shading, geometric, ids, sky, samples):
@@ -224,7 +227,8 @@ def bare_embree(scene, points, shading, geometric, lights, total, split, raw=Fal
     cosine rays from the texels about their normals (intersect), shadow rays to the lights
     (occluded; the sun unbounded, a rect up to its centre); a pool of at most 2M rays per kind,
     cycled, in RAY_CHUNK chunks on map_chunks with os.cpu_count() threads, threads=1 per call;
-    raw: the intersect share through intersect_raw (float32 in, Embree's own outputs) instead."""
+    raw: through intersect_raw and occluded_raw (float32 in, Embree's own outputs: what the light
+    stage calls) instead."""
     rng = np.random.default_rng(3)
     pool = min(2_000_000, max(total, 1))
     pick = rng.integers(0, len(points), pool)
@@ -256,6 +260,8 @@ def bare_embree(scene, points, shading, geometric, lights, total, split, raw=Fal
             return scene.caster.intersect_raw(o32[s], c32[s], np.full(s.stop - s.start, np.inf, np.float32))[0].size
         if kind == "intersect":
             return scene.caster.intersect(o32[s], c32[s], 0.0, np.inf, threads=1)[0].size
+        if raw:
+            return scene.caster.occluded_raw(o32[s], s32[s], shadow_far[s].astype(np.float32)).size
         return scene.caster.occluded(o32[s], s32[s], 0.0, shadow_far[s], threads=1).size
 
     scene.caster.reset_counters()
@@ -354,7 +360,8 @@ def main():
     probe = profile_light(job, scene, points, shading, geometric, ids, sky, top["samples"])
     kinds = probe["rays_by_kind"]
     total = max(sum(kinds.values()), 1)
-    split = {"intersect": (kinds["intersect"] + kinds["intersect_raw"]) / total, "occluded": kinds["occluded"] / total}
+    split = {"intersect": (kinds["intersect"] + kinds["intersect_raw"]) / total,
+             "occluded": (kinds["occluded"] + kinds["occluded_raw"]) / total}
     bake_rays, bake_light = top["report"]["metrics"]["lightmap"]["rays"], top["report"]["timings_s"]["light"]
     bare = bare_embree(scene, points, shading, geometric, job.lights, bake_rays, split)
     bare_raw = bare_embree(scene, points, shading, geometric, job.lights, bake_rays, split, raw=True)
@@ -366,9 +373,9 @@ def main():
     print(f"  bare:  {bare['rays']:12d} rays in {bare['wall']:8.2f} s = {bare_rate / 1e6:6.2f} Mrays/s "
           f"(Embree calls {bare['embree'] / (bare['wall'] * threads):.0%} of the thread-seconds)")
     raw_rate = bare_raw["rays"] / bare_raw["wall"]
-    print(f"  bare, intersect share through intersect_raw: {bare_raw['rays']:12d} rays in {bare_raw['wall']:8.2f} s = "
+    print(f"  bare, through intersect_raw / occluded_raw: {bare_raw['rays']:12d} rays in {bare_raw['wall']:8.2f} s = "
           f"{raw_rate / 1e6:6.2f} Mrays/s")
-    for label, rate in (("intersect/occluded", bare_rate), ("intersect_raw/occluded", raw_rate)):
+    for label, rate in (("intersect/occluded", bare_rate), ("intersect_raw/occluded_raw", raw_rate)):
         verdict = "meets" if bake_rate / rate >= TARGET_RAYS else "misses"
         print(f"  ratio bake / bare ({label}) = {bake_rate / rate:.3f} (target >= {TARGET_RAYS}: {verdict})")
     print(f"  in-bake split (counted in the probe run): {kinds}")
