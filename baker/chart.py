@@ -4,7 +4,8 @@ against the highest-quality setting (the last value given) and the bake's wall t
     baker chart CONFIG.yaml --job NAME --sweep supersample=1,2,3,4
 
 Errors: each map type's own (baker.registry.MapType.error: the normal map's mean angle in degrees
-between decoded normals), else the RMSE of the stored values, over the texels the UVs cover.
+between decoded normals), else the RMSE of the stored values, over the texels the job type says its
+maps cover (baker.registry.JobType.covered: the UVs of a bake, a light map's alpha).
 """
 
 import time
@@ -17,10 +18,12 @@ from baker.bakes import MAP_TYPES
 from baker.config import Config
 from baker.errors import ConfigError
 from baker.io.files import atomic_path
-from baker.io.gltf import read_glb
 from baker.io.images import read_image
 from baker.io.report import read_report, write_report
+from baker.jobs import JOB_TYPES
 from baker.pipeline import run_job_isolated
+
+IMAGE_SUFFIXES = (".png", ".exr", ".hdr")
 
 
 def parse_sweep(text):
@@ -40,8 +43,9 @@ def sweep_job(job, key, values, *, base_dir: Path, out_dir: Path, on_event=None)
     Returns {"key", "values", "seconds", "errors": {map: [error per value]}, "png"} and writes the
     chart PNG into ``out_dir``. The last value is the reference (error 0 by definition).
     """
-    from baker.texels import coverage_mask  # numba: off the `baker --help` path
-
+    job_type = JOB_TYPES[job.type]
+    if job_type.covered is None:
+        raise ConfigError(f"baker chart: {job.type} jobs have no per-texel maps to chart (bake and lightmap jobs do)")
     dotted = ".".join(key)
     runs = []
     for value in values:
@@ -63,10 +67,9 @@ def sweep_job(job, key, values, *, base_dir: Path, out_dir: Path, on_event=None)
         runs.append((value, folder, report, bake_seconds, time.perf_counter() - start))
 
     reference_value, reference_folder, reference_report, *_ = runs[-1]
-    maps = [name for name in reference_report["outputs"] if name != "mesh"]
-    mesh = read_glb(reference_folder / "mesh.glb")
-    width, height = job.width_height
-    covered = coverage_mask(mesh["uv"], mesh["faces"], height, width)
+    maps = [name for name, file in reference_report["outputs"].items()
+            if isinstance(file, str) and Path(file).suffix.lower() in IMAGE_SUFFIXES]
+    covered = job_type.covered(job, reference_folder, reference_report)
     errors = {name: [map_error(folder / report["outputs"][name], reference_folder / reference_report["outputs"][name],
                                covered, error=_error_of(name)) for _, folder, report, *_ in runs] for name in maps}
     result = {"key": dotted, "values": values, "seconds": [run[3] for run in runs], "errors": errors,

@@ -78,6 +78,8 @@ class JobType:
     check_input  : check_input(key, path) -> None: the job's input ``key`` (from the config's
                    ``input_files()``) loads as the stages load it (``baker validate``); raises
                    BakerError naming the file.
+    covered      : covered(job, out_dir, report) -> (H, W) bool: the texels the job's maps cover,
+                   over which ``baker chart`` measures each map's error; None: not chartable.
     """
 
     name: str
@@ -85,3 +87,4 @@ class JobType:
     run: Callable[[Any, Any], None]
     verify: Callable[[Any, Any], None]
     check_input: Callable[[str, Any], None]
+    covered: Callable[[Any, Any, dict], np.ndarray] | None = None

@@ -12,7 +12,7 @@ import trimesh
 from baker.config import Config
 from baker.io.images import read_image
 from baker.pipeline import run_job, verify_job
-from fixtures import write_obj
+from fixtures import HDRI, write_obj
 
 
 def plane(path, half=2.0, n=4):
@@ -284,3 +284,26 @@ def test_hdri_sky_of_constant_radiance_gives_pi_l(tmp_path):
     # only rays within half a row (0.35 deg) of the horizon see it, through the bilinear lookup: a share
     # sin^2(0.35 deg) = 4e-5 of the cosine-weighted rays
     assert e.mean() < 2e-4
+
+
+def test_baker_chart_sweeps_a_light_map(tmp_path):
+    """baker chart on a light-map job: the light map's RMSE against the highest sample count falls
+    with samples, over the texels lightmap.exr's alpha covers; an envmap job cannot be charted."""
+    import subprocess
+    import sys
+
+    plane(tmp_path / "plane.obj")
+    box(tmp_path / "box.obj", [1, 1, 1], centre=[0, 0.9, 0])
+    (tmp_path / "lm.yaml").write_text(json.dumps({"output": "out", "jobs": [
+        {"name": "lm", "type": "lightmap", "size": 48, "objects": [{"mesh": "plane.obj"}, {"mesh": "box.obj"}],
+         "sky": {"color": [1, 1, 1]}, "bounces": 0, "samples": 4}]}))
+    (tmp_path / "sky.yaml").write_text(json.dumps({"output": "out", "jobs": [{"name": "sky", "type": "envmap", "source": str(HDRI / "potsdamer_platz_1k.hdr")}]}))
+    baker = lambda *args: subprocess.run([sys.executable, "-m", "baker.cli", *args], capture_output=True, text=True)  # noqa: E731
+    assert baker("run", str(tmp_path / "lm.yaml"), "--quiet").returncode == 0
+    result = baker("chart", str(tmp_path / "lm.yaml"), "--job", "lm", "--sweep", "samples=4,16,256", "--quiet")
+    assert result.returncode == 0, result.stderr
+    chart = json.loads((tmp_path / "out" / "lm" / "report.json").read_text())["charts"][0]
+    errors = chart["errors"]["lightmap"]
+    assert errors[0] > errors[1] > errors[2] == 0.0 and chart["errors"]["position"] == [0.0, 0.0, 0.0]
+    result = baker("chart", str(tmp_path / "sky.yaml"), "--job", "sky", "--sweep", "cube.size=8,16")
+    assert result.returncode == 2 and "envmap jobs have no per-texel maps to chart" in result.stderr, result.stderr

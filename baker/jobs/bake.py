@@ -312,4 +312,14 @@ def check_input(key, path):
     load_mesh(path)
 
 
-JOB_TYPE = JobType(name="bake", config=BakeJob, run=run, verify=verify, check_input=check_input)
+def covered(job, out_dir, report):
+    """The texels whose centre the baked mesh.glb's UVs cover, at the job's size (``baker chart``)."""
+    from baker.io.gltf import read_glb
+    from baker.texels import coverage_mask  # numba: off the `baker schema` / `baker --help` path
+
+    mesh = read_glb(out_dir / report["outputs"]["mesh"])
+    width, height = job.width_height
+    return coverage_mask(mesh["uv"], mesh["faces"], height, width)
+
+
+JOB_TYPE = JobType(name="bake", config=BakeJob, run=run, verify=verify, check_input=check_input, covered=covered)

@@ -430,4 +430,10 @@ def check_input(key, path):
         read_image(path)
 
 
-JOB_TYPE = JobType(name="lightmap", config=LightmapJob, run=run, verify=verify, check_input=check_input)
+def covered(job, out_dir, report):
+    """The covered texels: lightmap.exr's alpha (``baker chart``)."""
+    return read_image(out_dir / report["outputs"]["lightmap"])[..., 3] > 0.5
+
+
+JOB_TYPE = JobType(name="lightmap", config=LightmapJob, run=run, verify=verify, check_input=check_input,
+                   covered=covered)
