@@ -2,9 +2,11 @@
 
 import json
 import struct
+from pathlib import Path
 
 import numpy as np
 import pygltflib
+import pytest
 import trimesh
 
 from baker.io.gltf import write_glb
@@ -73,3 +75,50 @@ def test_container_layout_and_embedded_texture(tmp_path):
     view = gltf.bufferViews[image.bufferView]
     assert image.mimeType == "image/png" and document["asset"]["version"] == "2.0"
     assert gltf.binary_blob()[view.byteOffset:view.byteOffset + view.byteLength] == png.read_bytes()
+
+
+def _decode_png(path):
+    """An independent PNG decoder (zlib and the five PNG row filters): (H, W, C) integers."""
+    import struct
+    import zlib
+
+    blob = Path(path).read_bytes()
+    assert blob[:8] == b"\x89PNG\r\n\x1a\n"
+    chunks, at = {}, 8
+    while at < len(blob):
+        length, kind = struct.unpack(">I4s", blob[at:at + 8])
+        chunks.setdefault(kind, []).append(blob[at + 8:at + 8 + length])
+        at += 12 + length
+    width, height, depth, colour = struct.unpack(">IIBB", chunks[b"IHDR"][0][:10])
+    channels = {0: 1, 2: 3, 4: 2, 6: 4}[colour]
+    bpp = channels * depth // 8
+    raw = np.frombuffer(zlib.decompress(b"".join(chunks[b"IDAT"])), np.uint8).reshape(height, 1 + width * bpp)
+    rows, previous = [], np.zeros(width * bpp, np.int64)
+    for line in raw:  # a loop over 16 rows of a test image
+        kind, row = line[0], line[1:].astype(np.int64)
+        out = np.zeros_like(row)
+        for i in range(len(row)):
+            left = out[i - bpp] if i >= bpp else 0
+            up, corner = previous[i], previous[i - bpp] if i >= bpp else 0
+            p = left + up - corner
+            paeth = min((abs(p - left), left), (abs(p - up), up), (abs(p - corner), corner))[1]
+            out[i] = (row[i] + [0, left, up, (left + up) // 2, paeth][kind]) % 256
+        rows.append(out)
+        previous = out
+    data = np.array(rows, np.uint8).reshape(height, width * bpp)
+    if depth == 16:
+        return data.view(">u2").reshape(height, width, channels).astype(np.int64)
+    return data.reshape(height, width, channels).astype(np.int64)
+
+
+@pytest.mark.parametrize("fmt, scale", [("png16", 65535), ("png8", 255)])
+def test_png_files_decode_exactly_with_an_independent_decoder(tmp_path, fmt, scale):
+    """write_image's PNGs (zlib level 3 for 16-bit) are plain PNGs: an independent decoder reads the
+    exact rounded values."""
+    from baker.io.images import write_image
+
+    rng = np.random.default_rng(0)
+    pixels = rng.random((16, 12, 3)).astype(np.float32)
+    pixels[:4] = pixels[:1]  # repeated rows, so the filters have something to do
+    write_image(tmp_path / "x.png", pixels, fmt=fmt)
+    np.testing.assert_array_equal(_decode_png(tmp_path / "x.png"), np.rint(pixels * np.float32(scale)))  # the writer rounds in float32
