@@ -123,17 +123,31 @@ def _image_outputs(outputs, prefix=""):
 
 
 def _thumbnail(job_dir, file):
-    """A small linear PNG preview of a map (EXR/HDR tone-mapped by clamping to [0, 1])."""
-    pixels = read_image(job_dir / file)
+    """The map's preview: the one its job wrote from the pixels in memory (``write_thumbnail``),
+    else made here by reading the map back."""
+    name = thumbnail_name(file)
+    path, source = job_dir / name, job_dir / file
+    if not (path.is_file() and path.stat().st_mtime_ns >= source.stat().st_mtime_ns):
+        write_thumbnail(job_dir, file, read_image(source))
+    return name
+
+
+def thumbnail_name(file):
+    return f"thumbs/{str(Path(file).with_suffix('')).replace('/', '_')}.png"
+
+
+def write_thumbnail(job_dir, file, pixels):
+    """A small linear PNG preview of the map ``file`` (EXR/HDR tone-mapped by clamping to [0, 1]),
+    from its pixels (H, W) or (H, W, C): thumbs/<file>.png in the job folder, for report.html."""
+    pixels = np.asarray(pixels, np.float32)
+    pixels = pixels[..., None] if pixels.ndim == 2 else pixels
     height, width = pixels.shape[:2]
     step = max(1, int(np.ceil(max(height, width) / THUMBNAIL)))
     small = pixels[: height // step * step, : width // step * step]
     small = small.reshape(height // step, step, width // step, step, -1).mean(axis=(1, 3))  # box filter
     if small.shape[2] == 2:  # two-channel maps (e.g. a BRDF LUT): show as RG
         small = np.concatenate([small, np.zeros_like(small[..., :1])], axis=2)
-    name = f"thumbs/{str(Path(file).with_suffix('')).replace('/', '_')}.png"
-    write_image(job_dir / name, np.clip(small[..., :4], 0.0, 1.0), fmt="png8")
-    return name
+    write_image(job_dir / thumbnail_name(file), np.clip(small[..., :4], 0.0, 1.0), fmt="png8")
 
 
 def _e(text):

@@ -16,6 +16,7 @@ from pydantic import Field, create_model, field_validator, model_validator
 from baker.bakes import MAP_TYPES
 from baker.errors import MeshError
 from baker.io.gltf import write_glb
+from baker.io.html import write_thumbnail
 from baker.io.images import EXTENSIONS, write_image
 from baker.io.mesh import load_mesh
 from baker.mesh import SHARP_ANGLE, faceted_fraction, shading, weld
@@ -230,6 +231,7 @@ def run(job, run):
             image = result.image
             file = image.stem + EXTENSIONS[image.fmt]
             write_image(run.out_dir / file, image.pixels, fmt=image.fmt, metadata=image.metadata)
+            write_thumbnail(run.out_dir, file, image.pixels)  # from memory: the report need not read the map back
             run.outputs[name] = file
             if result.metrics is not None:
                 run.metrics[name] = result.metrics

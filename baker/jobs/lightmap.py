@@ -357,13 +357,16 @@ def _write(job, run, parts, atlas, baked):
 
     out = run.out_dir
     alpha = baked["covered"][..., None].astype(np.float32)
-    write_image(out / "lightmap.exr", np.concatenate([baked["E"], alpha], axis=2), fmt="exr32",
-                metadata={"baker:map": "lightmap", "baker:encoding": "irradiance E, linear RGB (not divided by pi), A = coverage"})
-    write_image(out / "position.exr", np.concatenate([baked["position"], alpha], axis=2), fmt="exr32",
-                metadata={"baker:map": "position", "baker:encoding": "world position of the texel's sample point, A = coverage"})
-    display = baked["albedo"] * baked["E"] / np.pi
-    write_image(out / "display.png", _srgb(display), fmt="png8",
-                metadata={"baker:map": "display", "baker:encoding": "albedo x E / pi, sRGB"})
+    from baker.io.html import write_thumbnail
+
+    maps = {"lightmap.exr": (np.concatenate([baked["E"], alpha], axis=2), "exr32",
+                             "irradiance E, linear RGB (not divided by pi), A = coverage"),
+            "position.exr": (np.concatenate([baked["position"], alpha], axis=2), "exr32",
+                             "world position of the texel's sample point, A = coverage"),
+            "display.png": (_srgb(baked["albedo"] * baked["E"] / np.pi), "png8", "albedo x E / pi, sRGB")}
+    for file, (pixels, fmt, encoding) in maps.items():
+        write_image(out / file, pixels, fmt=fmt, metadata={"baker:map": Path(file).stem, "baker:encoding": encoding})
+        write_thumbnail(out, file, pixels)  # from memory: the report need not read the map back
     write_scene_glb(out / "scene.glb", _glb_objects(parts, atlas), texture=out / "display.png", name=job.name)
     run.outputs.update(lightmap="lightmap.exr", position="position.exr", display="display.png", mesh="scene.glb")
     valid = baked["valid"]
