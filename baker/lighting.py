@@ -31,7 +31,8 @@ LEAKS. A texel whose sample point lies inside other geometry (a ground texel und
 it) sees the back faces of that geometry: when more than LEAK_BACKFACE_SHARE of its hemisphere rays
 hit back faces it is marked a leak (``leaked``), left out, and filled from its neighbours by the
 job; the share of covered texels is the ``leak_fraction`` metric (Bakery's and Godot's
-backface test).
+backface test). Where the other geometry is closed, libigl's winding number decides as well
+(``inside_closed``): a point inside a closed object is a leak whatever its rays saw.
 """
 
 from dataclasses import dataclass
@@ -324,6 +325,27 @@ def _incoming(scene, directions, hit, face, bary, ray_ids, lights, sky, depth, s
     e += np.pi * _incoming(scene, onward, hit2, face2, bary2, ray_ids[rows], lights, sky, depth - 1, seed, counter)
     radiance[rows] = scene.albedo_at(face[rows], bary[rows]) / np.pi * e
     return radiance
+
+
+def inside_closed(scene, points, geometric, owner):
+    """(P,) bool: the points (moved off their surface by the ray offset) that lie inside another
+    object of the scene that is closed (every edge shared by exactly two faces): libigl's fast
+    winding number over that object > 0.5. owner (P,): the object each point lies on."""
+    import igl  # the winding number's native code: only when a light map asks
+
+    from baker.mesh import interior_edges, weld_index
+
+    origins = points + scene.offset * geometric
+    inside = np.zeros(len(points), bool)
+    welded = weld_index(scene.positions)
+    for k in np.unique(scene.face_object):  # a loop over the scene's objects
+        faces = scene.faces[scene.face_object == k]
+        others = owner != k
+        if not others.any() or 2 * len(interior_edges(welded[faces])[0]) != 3 * len(faces):
+            continue  # open: the backface test alone decides
+        winding = igl.fast_winding_number(scene.positions, np.ascontiguousarray(faces, np.int64), origins[others])
+        inside[np.flatnonzero(others)[winding > 0.5]] = True
+    return inside
 
 
 def seam_jumps(image, positions, faces, uv, *, points_per_edge=8):

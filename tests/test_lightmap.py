@@ -307,3 +307,17 @@ def test_baker_chart_sweeps_a_light_map(tmp_path):
     assert errors[0] > errors[1] > errors[2] == 0.0 and chart["errors"]["position"] == [0.0, 0.0, 0.0]
     result = baker("chart", str(tmp_path / "sky.yaml"), "--job", "sky", "--sweep", "cube.size=8,16")
     assert result.returncode == 2 and "envmap jobs have no per-texel maps to chart" in result.stderr, result.stderr
+
+
+def test_a_plane_through_a_closed_box_leaks_where_the_winding_number_says(tmp_path):
+    """A plane cutting through a closed box: its texels inside the box are leaks (libigl's winding
+    number, and the backface test agrees), their share is the metric; the box's own texels are not."""
+    plane(tmp_path / "plane.obj")
+    box(tmp_path / "box.obj", [1, 1, 1], centre=[0, 0.2, 0])  # from y = -0.3 to 0.7: the plane cuts it
+    config, out, e, position = bake(tmp_path, objects=[{"mesh": "plane.obj"}, {"mesh": "box.obj"}], size=128,
+                                    sky={"color": [1, 1, 1]}, samples=16)
+    metrics = json.loads((out / "report.json").read_text())["metrics"]["lightmap"]
+    inside = (np.abs(position[:, 1]) < 1e-6) & (np.abs(position[:, 0]) < 0.5) & (np.abs(position[:, 2]) < 0.5)
+    assert metrics["enclosed_texels"] > 0
+    assert abs(metrics["enclosed_texels"] - inside.sum()) <= 0.05 * inside.sum() + 8  # the box's outline a texel wide
+    assert abs(metrics["leak_fraction"] - inside.sum() / len(position)) < 0.01

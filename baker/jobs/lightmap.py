@@ -303,7 +303,7 @@ def _light(job, parts, atlas, *, seed, stage=None, progress=None):
     """The texels and their light: {E (H, W, 3), position (H, W, 3), covered, valid, albedo (H, W, 3)};
     stage(name): an optional context manager timing each step (baker.pipeline.JobRun.stage)."""
     # numba kernels: off the `baker schema` / `baker --help` path
-    from baker.lighting import Scene, blend_seams, irradiance, seam_jumps
+    from baker.lighting import Scene, blend_seams, inside_closed, irradiance, seam_jumps
     from baker.raycast import EmbreeCaster
     from baker.texels import Dilation, texel_samples
 
@@ -322,6 +322,8 @@ def _light(job, parts, atlas, *, seed, stage=None, progress=None):
         energy, leaked, rays = irradiance(scene, points, shading, geometric, ids, job.lights, parts["sky"],
                                           bounces=job.bounces, samples=job.samples, light_samples=job.light_samples,
                                           seed=seed, progress=progress)
+        enclosed = inside_closed(scene, points, geometric, parts["face_object"][face_index])
+        leaked |= enclosed
     with stage("fill"):
         valid = covered.copy()
         valid[covered] = ~leaked
@@ -349,7 +351,7 @@ def _light(job, parts, atlas, *, seed, stage=None, progress=None):
     covered_count = int(covered.sum())
     return {"E": image, "position": position, "covered": covered, "valid": valid, "albedo": albedo, "rays": rays,
             "leak_fraction": float(leaked.sum() / max(covered_count, 1)), "covered_texels": covered_count,
-            "conservative_texels": int((covered & ~at_centre).sum()), **seams}
+            "conservative_texels": int((covered & ~at_centre).sum()), "enclosed_texels": int(enclosed.sum()), **seams}
 
 
 def _write(job, run, parts, atlas, baked):
@@ -376,7 +378,7 @@ def _write(job, run, parts, atlas, baked):
         "rays_per_s": baked["rays"] / max(run.timings.get("light", 0.0), 1e-9),
         "mean_irradiance": float(energy.mean()) if len(energy) else 0.0, "seam_p95": baked["seam_p95"],
         "seam_p95_unblended": baked["seam_p95_unblended"], "seam_edges": baked["seam_edges"],
-        "conservative_texels": baked["conservative_texels"],
+        "conservative_texels": baked["conservative_texels"], "enclosed_texels": baked["enclosed_texels"],
         "nan_fraction": float((~np.isfinite(energy)).any(axis=1).mean()) if len(energy) else 0.0,
         "valid_texels": int(valid.sum())}
     if baked["leak_fraction"] > 0:
