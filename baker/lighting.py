@@ -288,43 +288,69 @@ def _cosine_rays(points, normals, geometric, offset, u1, u2):
 
 
 def _cast(scene, origins, directions, counter):
-    """Closest hits of float32 rays: hit (R,) bool, face (R,) int32, barycentrics (R, 2) float64."""
+    """Closest hits of float32 rays: face (R,) int32 (-1: escaped), barycentrics b1, b2 (R,) float32."""
     face, _, b1, b2 = scene.caster.intersect_raw(origins, directions, np.full(len(origins), np.inf, F32))
     counter[0] += len(origins)
-    return face >= 0, face, np.column_stack([b1, b2]).astype(np.float64)
+    return face, b1, b2
+
+
+@numba.njit(nogil=True, cache=True)
+def _backface_shares(face, directions, face_normals, samples):
+    """(P,) share of each point's ``samples`` consecutive rays that hit a face from behind."""
+    shares = np.zeros(len(face) // samples)
+    for r in range(len(face)):
+        f = face[r]
+        if f >= 0 and (face_normals[f, 0] * directions[r, 0] + face_normals[f, 1] * directions[r, 1]
+                       + face_normals[f, 2] * directions[r, 2]) > 0:
+            shares[r // samples] += 1.0
+    return shares / samples
+
+
+def _per_point(values, rows, count):
+    """(count, 3) sums of the rows of ``values`` (N, 3) per point ``rows`` (N,)."""
+    return np.stack([np.bincount(rows, weights=values[:, c], minlength=count) for c in range(3)], axis=1)
 
 
 def _indirect(scene, points, normals, geometric, keys, ids, lights, sky, bounces, samples, seed, counter):
     """(P, 3) sky + bounced irradiance pi mean L_in over ``samples`` cosine rays, and (P,) leak flags."""
     u1, u2 = sample_unit_square("sobol", keys, samples)
     origins, directions = _cosine_rays(points, normals, geometric, scene.offset, u1, u2)
-    hit, face, bary = _cast(scene, origins, directions, counter)
-    backface = np.zeros(len(directions), bool)
-    backface[hit] = (scene.face_normals[face[hit]] * directions[hit]).sum(1) > 0
-    leaked = backface.reshape(len(points), samples).mean(axis=1) > LEAK_BACKFACE_SHARE
-    ray_ids = np.repeat(ids.astype(np.int64) * samples, samples) + np.tile(np.arange(samples), len(points))
-    radiance = _incoming(scene, directions, hit, face, bary, ray_ids, lights, sky, bounces, seed, counter)
-    return np.pi * radiance.reshape(len(points), samples, 3).mean(axis=1), leaked
+    face, b1, b2 = _cast(scene, origins, directions, counter)
+    leaked = _backface_shares(face, directions, scene.face_normals, samples) > LEAK_BACKFACE_SHARE
+    total = np.zeros((len(points), 3))
+    if sky is not None:
+        escaped = np.flatnonzero(face < 0)
+        if sky.image is None:  # constant: the count of escaped rays times L
+            total += np.bincount(escaped // samples, minlength=len(points))[:, None] * np.asarray(sky.color, np.float64)
+        else:
+            total += _per_point(sky.radiance(directions[escaped].astype(np.float64)), escaped // samples, len(points))
+    if bounces > 0:
+        rows = np.flatnonzero(face >= 0)
+        ray_ids = ids[rows // samples].astype(np.int64) * samples + rows % samples
+        radiance = _from_hits(scene, directions[rows], face[rows], b1[rows], b2[rows], ray_ids, lights, sky, bounces,
+                              seed, counter)
+        total += _per_point(radiance, rows // samples, len(points))
+    return np.pi * total / samples, leaked
 
 
-def _incoming(scene, directions, hit, face, bary, ray_ids, lights, sky, depth, seed, counter):
-    """(R, 3) radiance arriving along R cast rays (float32 directions): the sky's where they
-    escaped, rho/pi (E_direct + E_ind) of the surface hit, to ``depth`` bounces (0: black)."""
-    radiance = np.zeros((len(directions), 3))
-    if sky is not None and (~hit).any():
-        radiance[~hit] = sky.radiance(directions[~hit].astype(np.float64))
-    if depth <= 0 or not hit.any():
-        return radiance
-    rows = np.flatnonzero(hit)
-    points, shading, geometric = scene.surface(face[rows], bary[rows], -directions[rows].astype(np.float64))
-    keys = point_keys(seed * 7919 + depth, ray_ids[rows])
+def _from_hits(scene, directions, face, b1, b2, ray_ids, lights, sky, depth, seed, counter):
+    """(H, 3) Lambertian radiance rho/pi (E_direct + E_ind) leaving the surfaces H rays (float32
+    directions) hit, towards them: E_direct by one sample of each light, E_ind by one cosine ray
+    (the sky's radiance where it escapes, this again where it hits, to ``depth`` - 1 more bounces)."""
+    bary = np.column_stack([b1, b2]).astype(np.float64)
+    points, shading, geometric = scene.surface(face, bary, -directions.astype(np.float64))
+    keys = point_keys(seed * 7919 + depth, ray_ids)
     e = direct(scene, points, shading, geometric, keys, lights, 1, counter)
     u1, u2 = sample_unit_square("random", keys, 1)
     origins, onward = _cosine_rays(points, shading, geometric, scene.offset, u1, u2)
-    hit2, face2, bary2 = _cast(scene, origins, onward, counter)
-    e += np.pi * _incoming(scene, onward, hit2, face2, bary2, ray_ids[rows], lights, sky, depth - 1, seed, counter)
-    radiance[rows] = scene.albedo_at(face[rows], bary[rows]) / np.pi * e
-    return radiance
+    face2, c1, c2 = _cast(scene, origins, onward, counter)
+    escaped, hit = face2 < 0, face2 >= 0
+    if sky is not None and escaped.any():
+        e[escaped] += np.pi * sky.radiance(onward[escaped].astype(np.float64))
+    if depth > 1 and hit.any():
+        e[hit] += np.pi * _from_hits(scene, onward[hit], face2[hit], c1[hit], c2[hit], ray_ids[hit], lights, sky,
+                                     depth - 1, seed, counter)
+    return scene.albedo_at(face, bary) / np.pi * e
 
 
 def inside_closed(scene, points, geometric, owner):
