@@ -246,7 +246,7 @@ def main():
         print("(no Blender row: set BPY_PYTHON to a python with bpy, see ../shared/anchors/blender/README.md)")
 
     base = results[0][2]
-    print(f"\n| bake | mean | p95 | p99 | > 30° | baker verify: seam_p95 (old metric) | failed | whole run s | vs baker defaults |")
+    print("\n| bake | mean | p95 | p99 | > 30° | baker verify: seam_p95 (old metric) | failed | whole run s | vs baker defaults |")
     print("|---|---|---|---|---|---|---|---|---|")
     for label, error, seconds, (seam, old, failed) in results:
         print(f"| {label} | {error.mean():.2f}° | {np.percentile(error, 95):.2f}° | {np.percentile(error, 99):.2f}° | "

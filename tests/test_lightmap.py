@@ -3,7 +3,6 @@ inverse square, a box's shadow and its penumbra, a constant sky, a closed room, 
 in a furnace sphere, leaks under a box, and bit-identical reruns."""
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
