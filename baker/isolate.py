@@ -7,6 +7,7 @@ Used by every job (baker.pipeline.run_job_isolated) and by the xatlas unwrap (ba
 import faulthandler
 import multiprocessing
 import signal
+import sys
 import time
 from pathlib import Path
 
@@ -33,6 +34,10 @@ def run_isolated(function, *args, timeout_s: float = 0, on_event=None, trace_pat
     Raises ChildFailed when the child crashes, exits or times out without returning; an exception
     raised by ``function`` itself is re-raised here.
     """
+    main = getattr(sys.modules.get("__main__"), "__file__", None)
+    if main is not None and not Path(main).is_file():  # e.g. '<stdin>': spawn re-imports the main script
+        raise ChildFailed(f"could not start a child process: the main script {main!r} is not a file that the "
+                          "child can import (run the script from a file, or use the baker command)")
     context = multiprocessing.get_context("spawn")  # no fork: the parent may hold ray-casting threads
     receiver, sender = context.Pipe(duplex=False)
     child = context.Process(target=_child, args=(sender, function, args, on_event is not None, trace_path))

@@ -55,6 +55,19 @@ def test_xatlas_timeout_becomes_a_clear_error():
         unwrap_xatlas(sphere.vertices, sphere.faces, chart={}, pack={}, timeout_s=0.2, source="ico5.obj")
 
 
+def test_a_script_read_from_stdin_gets_a_clear_error():
+    """A spawned child re-imports the main script; from stdin it cannot, and the error says so
+    (before: "xatlas exited with code 1")."""
+    import subprocess
+    import sys
+
+    script = ("import numpy as np\nfrom baker.unwrap import unwrap_xatlas\n"
+              "try:\n    unwrap_xatlas(np.eye(3), np.array([[0, 1, 2]]), chart={}, pack={}, timeout_s=30)\n"
+              "except Exception as e:\n    print(e)\n")
+    result = subprocess.run([sys.executable, "-"], input=script, capture_output=True, text=True, timeout=120)
+    assert "the main script '<stdin>' is not a file that the child can import" in result.stdout, result
+
+
 @pytest.mark.parametrize("mesh, crosses_seam", [(trimesh.creation.icosphere(subdivisions=3), True),
                                                  (y_up_uv_sphere([24, 24]), False)],  # its own seam sits on ours
                          ids=["icosphere", "uv_sphere_with_poles"])
