@@ -382,13 +382,14 @@ def seam_jumps(image, positions, faces, uv, *, points_per_edge=8):
     side (rows, cols) for ``blend_seams``. ~1 for a seamless map; a seam shows from ~2."""
     from baker.envmap.irradiance import LUMINANCE
     from baker.shading import sample_bilinear
-    from baker.texels import seam_samples
+    from baker.texels import seam_edges, seam_points
 
     height, width = image.shape[:2]
-    seams, near_a, near_b = seam_samples(positions, faces, uv, height, width, points_per_edge=points_per_edge)
-    if not seams:
+    sides = seam_edges(positions, faces, uv)
+    if not len(sides[0]):
         return {"seam_p95": 0.0, "seam_edges": 0}, None
-    _, far_a, far_b = seam_samples(positions, faces, uv, height, width, points_per_edge=points_per_edge, inset=1.5)
+    near_a, near_b, far_a, far_b = (seam_points(faces, uv, corners, height, width, points_per_edge=points_per_edge,
+                                                inset=inset) for inset in (0.5, 1.5) for corners in sides)
 
     def at(side):
         face, bary = side
@@ -401,7 +402,7 @@ def seam_jumps(image, positions, faces, uv, *, points_per_edge=8):
     scale = max(float(np.percentile(inside, 95)), 1e-6 * float(np.abs(image).mean()), 1e-30)
     texels = [(np.clip(((1 - q[:, 1]) * height).astype(np.int64), 0, height - 1),
                np.clip((q[:, 0] * width).astype(np.int64), 0, width - 1)) for q in (uva, uvb)]
-    return {"seam_p95": float(np.percentile(across, 95) / scale), "seam_edges": int(seams)}, texels
+    return {"seam_p95": float(np.percentile(across, 95) / scale), "seam_edges": int(len(sides[0]))}, texels
 
 
 def blend_seams(image, covered, texels):

@@ -1,9 +1,10 @@
-"""The building blocks of every config model: ``Strict`` (unknown keys are errors) and ``Distance``
-(mesh units, or a percentage of a mesh's bounding-box diagonal)."""
+"""The building blocks of every config model: ``Strict`` (unknown keys are errors), ``Distance``
+(mesh units, or a percentage of a mesh's bounding-box diagonal) and ``MapSize`` (texels)."""
 
 import re
+from typing import Annotated
 
-from pydantic import BaseModel, ConfigDict
+from pydantic import AfterValidator, BaseModel, ConfigDict
 from pydantic_core import core_schema
 
 PERCENT = re.compile(r"[0-9]+(\.[0-9]*)?%")
@@ -13,6 +14,22 @@ class Strict(BaseModel):
     """Base of every config block: unknown keys are errors; blocks are immutable."""
 
     model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+def _sides_in_range(size):
+    for side in (size,) if isinstance(size, int) else size:
+        if not 1 <= side <= 16384:
+            raise ValueError(f"{side} is not between 1 and 16384")
+    return size
+
+
+# a map size in texels: an int (square) or [width, height], each side 1..16384
+MapSize = Annotated[int | tuple[int, int], AfterValidator(_sides_in_range)]
+
+
+def width_height(size) -> tuple[int, int]:
+    """(width, height) of a MapSize."""
+    return (size, size) if isinstance(size, int) else tuple(size)
 
 
 class Distance:

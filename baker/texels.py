@@ -761,42 +761,43 @@ def texel_samples(uv, faces, height, width, *, supersample=3):
     return face, bary, at_centre
 
 
-def seam_samples(positions, faces, uv, height, width, *, points_per_edge=8, inset=0.5, offset=(0.0, 0.0)):
-    """Points along every UV seam edge (two faces share the edge, by welded position, and give it
-    different UVs), moved ``inset`` texels into each face's UV triangle (and by ``offset`` texels):
-    (seams (E,), side_a, side_b), each side (face (E * points,), barycentrics (E * points, 3)), the
-    two sides' point k at the same place along the edge. Barycentrics are clamped into the face
-    (faces under a texel wide)."""
+def seam_edges(positions, faces, uv):
+    """Every UV seam edge: two faces share it (by welded position) and give it different UVs.
+    Returns (corners_a, corners_b), each (E, 2), as baker.mesh.interior_edges gives them."""
     from baker.mesh import interior_edges, weld_index
 
     faces = np.asarray(faces, np.int64)
     corners_a, corners_b = interior_edges(weld_index(positions)[faces])
     flat_uv = np.asarray(uv, np.float64)[faces.reshape(-1)]
     seam = ~np.isclose(flat_uv[corners_a], flat_uv[corners_b], atol=1e-7).all(axis=(1, 2))
-    corners_a, corners_b = corners_a[seam], corners_b[seam]
+    return corners_a[seam], corners_b[seam]
+
+
+def seam_points(faces, uv, corners, height, width, *, points_per_edge=8, inset=0.5, offset=(0.0, 0.0)):
+    """Points along one side of seam edges (``corners``, one of ``seam_edges``' pair), moved
+    ``inset`` texels into that side's UV triangle (and by ``offset`` texels): (face (E * points,),
+    barycentrics (E * points, 3)); point k of both sides lies at the same place along the edge.
+    Barycentrics are clamped into the face (faces under a texel wide)."""
+    faces = np.asarray(faces, np.int64)
     t = (np.arange(points_per_edge) + 0.5) / points_per_edge
     pixels = np.array([width, height], np.float64)
-
-    def side(corners):
-        face, k0, k1 = corners[:, 0] // 3, corners[:, 0] % 3, corners[:, 1] % 3
-        k2 = 3 - k0 - k1
-        tri = np.asarray(uv, np.float64)[faces[face]] * pixels  # (E, 3, 2) in texels
-        r = np.arange(len(face))
-        p0, p1, p2 = tri[r, k0], tri[r, k1], tri[r, k2]
-        along = p1 - p0
-        inward = np.stack([-along[:, 1], along[:, 0]], axis=1)
-        inward *= np.sign(((p2 - p0) * inward).sum(1, keepdims=True)) / np.maximum(np.linalg.norm(inward, axis=1, keepdims=True), 1e-300)
-        q = p0[:, None] + t[None, :, None] * along[:, None] + inset * inward[:, None] + np.asarray(offset)  # (E, T, 2)
-        e1, e2 = p1 - p0, p2 - p0
-        det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
-        det = np.where(np.abs(det) > 1e-300, det, 1e-300)
-        d = q - p0[:, None]
-        w1 = (d[..., 0] * e2[:, None, 1] - d[..., 1] * e2[:, None, 0]) / det[:, None]
-        w2 = (e1[:, None, 0] * d[..., 1] - e1[:, None, 1] * d[..., 0]) / det[:, None]
-        local = np.zeros((len(face), 3, points_per_edge))
-        local[r, k1], local[r, k2] = np.maximum(w1, 0.0), np.maximum(w2, 0.0)
-        local[r, k0] = np.maximum(1.0 - w1 - w2, 0.0)
-        local /= local.sum(axis=1, keepdims=True)
-        return np.repeat(face, points_per_edge), local.transpose(0, 2, 1).reshape(-1, 3)
-
-    return len(corners_a), side(corners_a), side(corners_b)
+    face, k0, k1 = corners[:, 0] // 3, corners[:, 0] % 3, corners[:, 1] % 3
+    k2 = 3 - k0 - k1
+    tri = np.asarray(uv, np.float64)[faces[face]] * pixels  # (E, 3, 2) in texels
+    r = np.arange(len(face))
+    p0, p1, p2 = tri[r, k0], tri[r, k1], tri[r, k2]
+    along = p1 - p0
+    inward = np.stack([-along[:, 1], along[:, 0]], axis=1)
+    inward *= np.sign(((p2 - p0) * inward).sum(1, keepdims=True)) / np.maximum(np.linalg.norm(inward, axis=1, keepdims=True), 1e-300)
+    q = p0[:, None] + t[None, :, None] * along[:, None] + inset * inward[:, None] + np.asarray(offset)  # (E, T, 2)
+    e1, e2 = p1 - p0, p2 - p0
+    det = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    det = np.where(np.abs(det) > 1e-300, det, 1e-300)
+    d = q - p0[:, None]
+    w1 = (d[..., 0] * e2[:, None, 1] - d[..., 1] * e2[:, None, 0]) / det[:, None]
+    w2 = (e1[:, None, 0] * d[..., 1] - e1[:, None, 1] * d[..., 0]) / det[:, None]
+    local = np.zeros((len(face), 3, points_per_edge))
+    local[r, k1], local[r, k2] = np.maximum(w1, 0.0), np.maximum(w2, 0.0)
+    local[r, k0] = np.maximum(1.0 - w1 - w2, 0.0)
+    local /= local.sum(axis=1, keepdims=True)
+    return np.repeat(face, points_per_edge), local.transpose(0, 2, 1).reshape(-1, 3)

@@ -210,23 +210,24 @@ def seam_check(low, normal_map, *, space, convention, reference=None, points_per
     Without ``reference``, h_a = h_b (the jump itself). Points where a side's ray missed are left
     out (``seam_points_missed``).
     """
-    from baker.texels import seam_samples  # numba: off the `baker schema` / `baker --help` path
+    from baker.texels import seam_edges, seam_points  # numba: off the `baker schema` / `baker --help` path
 
     height, width = normal_map.shape[:2]
-    seams, centre_a, centre_b = seam_samples(low["positions"], low["faces"], low["uv"], height, width,
-                                             points_per_edge=points_per_edge)
+    faces, uv = low["faces"], low["uv"]
+    sides = seam_edges(low["positions"], faces, uv)
+    seams = len(sides[0])
     if not seams:
         return {"seam_edges": 0, "seam_mean_deg": 0.0, "seam_p95_deg": 0.0, "seam_max_deg": 0.0}
-    faces = low["faces"]
 
     decoded, expected, valid = [], [], np.ones(seams * points_per_edge, bool)
-    for k, (face, bary) in enumerate((centre_a, centre_b)):
+    for corners in sides:
+        face, bary = seam_points(faces, uv, corners, height, width, points_per_edge=points_per_edge)
         decoded.append(shading_normals(low, face, bary[:, 1:], normal_map, space=space, convention=convention))
         if reference is not None:  # the high-poly averaged over the texel around q_s, as the bake's samples are
             total = np.zeros((len(face), 3))
             for offset in FOOTPRINT:
-                face, bary = seam_samples(low["positions"], faces, low["uv"], height, width,
-                                          points_per_edge=points_per_edge, offset=offset)[1 + k]
+                face, bary = seam_points(faces, uv, corners, height, width, points_per_edge=points_per_edge,
+                                         offset=offset)
                 points = lerp(low["positions"], faces, face, bary[:, 1:])
                 hit, normals = reference(points, unit(lerp(low["normals"], faces, face, bary[:, 1:])))
                 valid &= hit

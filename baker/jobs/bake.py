@@ -11,7 +11,7 @@ from functools import cached_property
 from typing import Literal
 
 import numpy as np
-from pydantic import Field, create_model, field_validator, model_validator
+from pydantic import Field, create_model, model_validator
 
 from baker.bakes import MAP_TYPES
 from baker.errors import MeshError
@@ -20,7 +20,7 @@ from baker.io.html import write_thumbnail
 from baker.io.images import EXTENSIONS, write_image
 from baker.io.mesh import load_mesh
 from baker.mesh import SHARP_ANGLE, faceted_fraction, shading, weld
-from baker.options import Distance, Strict
+from baker.options import Distance, MapSize, Strict, width_height
 from baker.raycast import EmbreeCaster
 from baker.registry import JobType
 from baker.unwrap import UV, UVKeep
@@ -89,7 +89,7 @@ class BakeJob(Strict):
         "charts along hard edges; a hard edge inside a chart is counted (verify.uv.hard_edges_in_charts)."))
     low_sharp_angle: float | None = Field(None, gt=0, le=180, description=(
         f"With low_normals: auto_sharp: the split angle in degrees (default {SHARP_ANGLE:g}). Given alone, it implies auto_sharp."))
-    size: int | tuple[int, int] = Field(1024, description="Map size in texels: an int (square) or [width, height].")
+    size: MapSize = Field(1024, description="Map size in texels: an int (square) or [width, height].")
     supersample: int = Field(2, ge=1, le=8, description="S: S x S stratified samples per texel.")
     adaptive: float = Field(0.25, ge=0, lt=90, description=(
         "Adaptive supersampling tolerance in degrees: one ray per texel first, then S x S rays only where "
@@ -100,14 +100,6 @@ class BakeJob(Strict):
     maps: BakeMaps = BakeMaps()
     verify: Verify = Verify()
 
-    @field_validator("size")
-    @classmethod
-    def _size_in_range(cls, size):
-        for side in (size,) if isinstance(size, int) else size:
-            if not 1 <= side <= 16384:
-                raise ValueError(f"{side} is not between 1 and 16384")
-        return size
-
     @model_validator(mode="after")
     def _sharp_angle_needs_auto_sharp(self):
         if self.low_sharp_angle is not None and self.low_normals not in (None, "auto_sharp"):
@@ -116,7 +108,7 @@ class BakeJob(Strict):
 
     @property
     def width_height(self) -> tuple[int, int]:
-        return (self.size, self.size) if isinstance(self.size, int) else tuple(self.size)
+        return width_height(self.size)
 
     def input_files(self) -> dict[str, str]:
         return {key: path for key, path in (("low", self.low), ("high", self.high), ("cage", self.cage)) if path}

@@ -18,12 +18,12 @@ from pathlib import Path
 from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import Field, field_validator, model_validator
+from pydantic import Field, model_validator
 
 from baker.errors import BakerError
 from baker.io.images import read_image, write_image
 from baker.io.mesh import load_mesh
-from baker.options import Strict
+from baker.options import MapSize, Strict, width_height
 from baker.registry import JobType
 
 Vec3 = tuple[float, float, float]
@@ -150,7 +150,7 @@ class LightmapJob(Strict):
 
     name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9._-]*$", description="Unique; the job's output folder.")
     type: Literal["lightmap"]
-    size: int | tuple[int, int] = Field(1024, description="Atlas size in texels: an int (square) or [width, height].")
+    size: MapSize = Field(1024, description="Atlas size in texels: an int (square) or [width, height].")
     texels_per_unit: float = Field(0.0, ge=0, description="> 0: chart scale in texels per scene unit (size is then the maximum).")
     padding: int = Field(4, ge=0, description="Texels between charts; dilation fills the gaps.")
     seed: int = Field(0, ge=0, description="Equal seeds give bit-identical outputs.")
@@ -163,17 +163,9 @@ class LightmapJob(Strict):
     denoise: bool = Field(False, description="Intel Open Image Denoise's light-map filter over the dilated atlas (measure it: bench/bench_lightmap.py).")
     verify: LightmapBudgets = LightmapBudgets()
 
-    @field_validator("size")
-    @classmethod
-    def _size_in_range(cls, size):
-        for side in (size,) if isinstance(size, int) else size:
-            if not 1 <= side <= 16384:
-                raise ValueError(f"{side} is not between 1 and 16384")
-        return size
-
     @property
     def width_height(self) -> tuple[int, int]:
-        return (self.size, self.size) if isinstance(self.size, int) else tuple(self.size)
+        return width_height(self.size)
 
     def input_files(self) -> dict[str, str]:
         files = {}
