@@ -41,7 +41,15 @@ import numba
 import numpy as np
 
 from baker.conventions import orthonormal_basis
-from baker.occlusion import point_keys, sample_unit_square, self_intersection_offset
+from baker.occlusion import (
+    _mix64,
+    _sample_table,
+    mix64,
+    point_keys,
+    random_unit,
+    self_intersection_offset,
+    sobol_unit,
+)
 from baker.parallel import map_chunks
 from baker.raycast import intersect1, occluded1, ray_buffer
 from baker.shading import lerp, unit
@@ -71,53 +79,112 @@ class Scene:
     textures: dict | None = None
 
     def __post_init__(self):
+        self.positions = np.ascontiguousarray(self.positions, np.float64)
+        self.faces = np.ascontiguousarray(self.faces, np.int64)
+        self.normals = np.ascontiguousarray(self.normals, np.float64)
+        self.albedo = np.ascontiguousarray(self.albedo, np.float64)
+        self.face_object = np.ascontiguousarray(self.face_object, np.int64)
         corners = self.positions[self.faces]
         self.face_normals = unit(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]))
         self.offset = self_intersection_offset(self.positions)
+        # the textures as one flat table for the kernels: object -> (start, height, width), start -1: none
+        self.texture_table = np.full((int(self.face_object.max(initial=0)) + 1, 3), -1, np.int64)
+        pieces, start = [], 0
+        for index, texture in sorted((self.textures or {}).items()):
+            texture = np.asarray(texture, np.float64)[..., :3]
+            self.texture_table[index] = start, texture.shape[0], texture.shape[1]
+            pieces.append(texture.ravel())
+            start += texture.size
+        self.texels = np.concatenate(pieces) if pieces else np.zeros(1)
+        self.uv = np.zeros((1, 2)) if self.uv0 is None else np.ascontiguousarray(self.uv0, np.float64)
 
     def albedo_at(self, face, bary):
         """(N, 3) albedo at (face, barycentrics): the face's, or its object's texture at uv0."""
-        from baker.shading import sample_bilinear
-
-        albedo = self.albedo[face]
-        for index, texture in (self.textures or {}).items():
-            chosen = self.face_object[face] == index
-            if chosen.any():
-                uv = lerp(self.uv0, self.faces, face[chosen], bary[chosen])
-                albedo[chosen] = sample_bilinear(texture, uv % 1.0)[:, :3]
-        return albedo
+        return _albedos(self.geometry, np.asarray(face, np.int64), np.asarray(bary, np.float64))
 
     def surface(self, face, bary, towards):
         """Points, shading and geometric normals at (face, barycentrics (N, 2)), both normals
         turned to face ``towards`` (N, 3) (the side the ray came from)."""
-        return _surface(self.positions, self.faces, self.normals, self.face_normals, np.asarray(face, np.int64),
-                        np.asarray(bary, np.float64), np.asarray(towards, np.float64))
+        return _surfaces(self.geometry, np.asarray(face, np.int64), np.asarray(bary, np.float64),
+                         np.asarray(towards, np.float64))
+
+    @property
+    def geometry(self):
+        """What the kernels read of the scene, as one tuple."""
+        return (self.positions, self.faces, self.normals, self.face_normals, self.albedo, self.face_object, self.uv,
+                self.texels, self.texture_table)
 
 
 @numba.njit(nogil=True, cache=True)
-def _surface(positions, faces, normals, face_normals, face, bary, towards):
-    """Scene.surface's loop: interpolated point and unit shading normal, the face normal, both
-    flipped to the ``towards`` side."""
+def _surface_at(geometry, f, b1, b2, tx, ty, tz):
+    """The point, unit shading normal and face normal at (face f, barycentrics b1, b2), both normals
+    flipped to the (tx, ty, tz) side: three 3-tuples."""
+    positions, faces, normals, face_normals = geometry[0], geometry[1], geometry[2], geometry[3]
+    v0, v1, v2 = faces[f, 0], faces[f, 1], faces[f, 2]
+    flip = -1.0 if face_normals[f, 0] * tx + face_normals[f, 1] * ty + face_normals[f, 2] * tz < 0 else 1.0
+    point = np.empty(3)
+    shading = np.empty(3)
+    length = 0.0
+    for c in range(3):
+        point[c] = positions[v0, c] + b1 * (positions[v1, c] - positions[v0, c]) + b2 * (positions[v2, c] - positions[v0, c])
+        shading[c] = normals[v0, c] + b1 * (normals[v1, c] - normals[v0, c]) + b2 * (normals[v2, c] - normals[v0, c])
+        length += shading[c] * shading[c]
+    length = flip / max(np.sqrt(length), 1e-300)
+    return ((point[0], point[1], point[2]), (shading[0] * length, shading[1] * length, shading[2] * length),
+            (face_normals[f, 0] * flip, face_normals[f, 1] * flip, face_normals[f, 2] * flip))
+
+
+@numba.njit(nogil=True, cache=True)
+def _albedo_at(geometry, f, b1, b2):
+    """The albedo (3-tuple) at (face f, barycentrics): the face's, or its object's texture
+    (bilinear, clamp to edge, texel centres at +0.5, wrapped uv0) as baker.shading.sample_bilinear."""
+    faces, albedo, face_object, uv, texels, table = geometry[1], geometry[4], geometry[5], geometry[6], geometry[7], geometry[8]
+    start, height, width = table[face_object[f], 0], table[face_object[f], 1], table[face_object[f], 2]
+    if start < 0:
+        return albedo[f, 0], albedo[f, 1], albedo[f, 2]
+    v0, v1, v2 = faces[f, 0], faces[f, 1], faces[f, 2]
+    u = (uv[v0, 0] + b1 * (uv[v1, 0] - uv[v0, 0]) + b2 * (uv[v2, 0] - uv[v0, 0])) % 1.0
+    v = (uv[v0, 1] + b1 * (uv[v1, 1] - uv[v0, 1]) + b2 * (uv[v2, 1] - uv[v0, 1])) % 1.0
+    return _bilinear(texels, start, height, width, u, v)
+
+
+@numba.njit(nogil=True, cache=True, inline="always")
+def _bilinear(texels, start, height, width, u, v):
+    """sample_bilinear of an (height, width, 3) image stored flat from ``start``, at one (u, v)."""
+    x, y = u * width - 0.5, (1.0 - v) * height - 0.5
+    x0, y0 = np.floor(x), np.floor(y)
+    fx, fy = x - x0, y - y0
+    xa, ya = min(max(np.int64(x0), 0), width - 1), min(max(np.int64(y0), 0), height - 1)
+    xb, yb = min(max(np.int64(x0) + 1, 0), width - 1), min(max(np.int64(y0) + 1, 0), height - 1)
+    out = np.empty(3)
+    for c in range(3):
+        out[c] = ((1 - fx) * (1 - fy) * texels[start + (ya * width + xa) * 3 + c]
+                  + fx * (1 - fy) * texels[start + (ya * width + xb) * 3 + c]
+                  + (1 - fx) * fy * texels[start + (yb * width + xa) * 3 + c]
+                  + fx * fy * texels[start + (yb * width + xb) * 3 + c])
+    return out[0], out[1], out[2]
+
+
+@numba.njit(nogil=True, cache=True)
+def _surfaces(geometry, face, bary, towards):
+    """Scene.surface over N samples."""
     n = len(face)
     points, shading, geometric = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
     for i in range(n):
-        f = face[i]
-        b1, b2 = bary[i, 0], bary[i, 1]
-        v0, v1, v2 = faces[f, 0], faces[f, 1], faces[f, 2]
-        flip = 1.0
-        if (face_normals[f, 0] * towards[i, 0] + face_normals[f, 1] * towards[i, 1]
-                + face_normals[f, 2] * towards[i, 2]) < 0:
-            flip = -1.0
-        length = 0.0
-        for c in range(3):
-            points[i, c] = positions[v0, c] + b1 * (positions[v1, c] - positions[v0, c]) + b2 * (positions[v2, c] - positions[v0, c])
-            shading[i, c] = normals[v0, c] + b1 * (normals[v1, c] - normals[v0, c]) + b2 * (normals[v2, c] - normals[v0, c])
-            length += shading[i, c] * shading[i, c]
-            geometric[i, c] = face_normals[f, c] * flip
-        length = flip / max(np.sqrt(length), 1e-300)
-        for c in range(3):
-            shading[i, c] *= length
+        p, s, g = _surface_at(geometry, face[i], bary[i, 0], bary[i, 1], towards[i, 0], towards[i, 1], towards[i, 2])
+        points[i, 0], points[i, 1], points[i, 2] = p
+        shading[i, 0], shading[i, 1], shading[i, 2] = s
+        geometric[i, 0], geometric[i, 1], geometric[i, 2] = g
     return points, shading, geometric
+
+
+@numba.njit(nogil=True, cache=True)
+def _albedos(geometry, face, bary):
+    """Scene.albedo_at over N samples."""
+    out = np.empty((len(face), 3))
+    for i in range(len(face)):
+        out[i, 0], out[i, 1], out[i, 2] = _albedo_at(geometry, face[i], bary[i, 0], bary[i, 1])
+    return out
 
 
 def irradiance(scene, points, normals, geometric, ids, lights, sky, *, bounces=1, samples=256, light_samples=16,
@@ -126,20 +193,31 @@ def irradiance(scene, points, normals, geometric, ids, lights, sky, *, bounces=1
 
     points, normals (shading, unit), geometric (unit, on the normal's side): (T, 3); ids (T,) int >= 0
     (a point's samples depend only on its id and ``seed``); lights: the job's light models (type,
-    colour and their parameters, see the module docstring); sky: baker.lighting.Sky or None (black).
+    colour and their parameters, see the module docstring); sky: baker.lighting.Sky or None (black);
+    samples may be 0 (direct light only).
     """
+    points, normals, geometric = (np.ascontiguousarray(a, np.float64) for a in (points, normals, geometric))
+    ids = np.ascontiguousarray(ids, np.int64)
     chunks = [slice(a, min(a + TEXELS_PER_CHUNK, len(points))) for a in range(0, len(points), TEXELS_PER_CHUNK)]
     energy = np.zeros((len(points), 3))
     leaked = np.zeros(len(points), bool)
     rays = 0
+    caster = scene.caster
+    light = _light_table(lights, light_samples)
+    sky_kind, sky_color, sky_texels, sky_size, sky_turn, sky_intensity = _sky_table(sky)
+    # the key of each bounce's rays: point_keys(seed * 7919 + depth, ray id) = mix64(id phi64 + base[depth])
+    bases = _mix64(np.array([(seed * 7919 + depth) % (1 << 64) for depth in range(bounces + 1)], np.uint64))
+    tables = (_sample_table("sobol", max(light_samples, 1)), _sample_table("sobol", max(samples, 1)))
 
     def work(chunk):
         keys = point_keys(seed, ids[chunk])
-        counter = [0]
-        e_direct = direct(scene, points[chunk], normals[chunk], geometric[chunk], keys, lights, light_samples, counter)
-        e_indirect, leak = _indirect(scene, points[chunk], normals[chunk], geometric[chunk], keys, ids[chunk], lights,
-                                     sky, bounces, samples, seed, counter)
-        return chunk, e_direct + e_indirect, leak, counter[0]
+        e, leak, occluded, intersected = _gather(
+            points[chunk], normals[chunk], geometric[chunk], keys, ids[chunk], scene.geometry, scene.offset, *light,
+            tables[0], sky_kind, sky_color, sky_texels, sky_size, sky_turn, sky_intensity, samples, tables[1],
+            bounces, bases, caster.occluded1, caster.intersect1, caster.scene)
+        caster.count(occluded, "occluded")
+        caster.count(intersected, "intersect")
+        return chunk, e, leak, occluded + intersected
 
     for done, (chunk, e, leak, count) in enumerate(map_chunks(work, chunks, threads=threads), start=1):
         energy[chunk], leaked[chunk] = e, leak
@@ -149,27 +227,23 @@ def irradiance(scene, points, normals, geometric, ids, lights, sky, *, bounces=1
     return energy, leaked, rays
 
 
-def direct(scene, points, normals, geometric, keys, lights, light_samples, counter):
-    """(P, 3) direct irradiance of every light at P points (``light_samples`` samples of each
-    sized light, stratified by ``keys`` (P,) uint64 and the light's index)."""
-    caster = scene.caster
-    total = np.zeros((len(points), 3))
-    for index, light in enumerate(lights):
-        kind, params, sized = _light_params(light)
-        n = light_samples if sized else 1
-        u1, u2 = sample_unit_square("sobol", keys ^ np.uint64(0x9E3779B97F4A7C15 * (index + 1) % (1 << 64)), n)
-        seen, rays = _lit(kind, params, points, normals, geometric, scene.offset, u1, u2, caster.occluded1, caster.scene)
-        caster.count(rays, "occluded")
-        counter[0] += rays
-        total += np.asarray(light.color, np.float64) * (seen / n)[:, None]
-    return total
-
-
 SUN, POINT, SPOT, RECT = 0, 1, 2, 3
 
 
+def _light_table(lights, light_samples):
+    """The lights for the kernels: kinds (L,), params (L, 16) (``_light_sample``), colours (L, 3),
+    samples (L,) (light_samples for a sized light, else 1) and key salts (L,) uint64."""
+    kinds, params, counts = np.zeros(len(lights), np.int64), np.zeros((len(lights), 16)), np.ones(len(lights), np.int64)
+    colors = np.array([light.color for light in lights], np.float64).reshape(-1, 3)
+    salts = np.array([0x9E3779B97F4A7C15 * (index + 1) % (1 << 64) for index in range(len(lights))], np.uint64)
+    for index, light in enumerate(lights):
+        kinds[index], params[index], sized = _light_params(light)
+        counts[index] = light_samples if sized else 1
+    return kinds, params, colors, counts, salts
+
+
 def _light_params(light):
-    """A light as (kind, params (16,) float64, sized) for ``_lit`` (see the module docstring)."""
+    """A light as (kind, params (16,) float64, sized) for ``_light_sample`` (see the module docstring)."""
     p = np.zeros(16)
     if light.type == "sun":
         toward = -unit(np.asarray(light.direction, np.float64)[None])
@@ -189,164 +263,233 @@ def _light_params(light):
     return RECT, p, True
 
 
+@numba.njit(nogil=True, cache=True, inline="always")
+def _light_sample(kind, p, ox, oy, oz, a, c):
+    """A sample (a, c) in [0, 1)^2 of one light seen from (ox, oy, oz): the unit direction to it,
+    its radiometric weight (irradiance on a surface facing it, before the cosine) and the
+    distance (inf for a sun)."""
+    distance = np.inf
+    if kind == 0:  # a cone of directions about the sun
+        cos_t = 1.0 - a * p[3]
+        sin_t = np.sqrt(max(1.0 - cos_t * cos_t, 0.0))
+        cp, sp = np.cos(2.0 * np.pi * c), np.sin(2.0 * np.pi * c)
+        dx = cos_t * p[0] + sin_t * (cp * p[5] + sp * p[8])
+        dy = cos_t * p[1] + sin_t * (cp * p[6] + sp * p[9])
+        dz = cos_t * p[2] + sin_t * (cp * p[7] + sp * p[10])
+        w = p[4]
+    elif kind == 3:  # a point of the rectangle
+        tx = p[0] + (a - 0.5) * p[3] * p[5] + (c - 0.5) * p[4] * p[8]
+        ty = p[1] + (a - 0.5) * p[3] * p[6] + (c - 0.5) * p[4] * p[9]
+        tz = p[2] + (a - 0.5) * p[3] * p[7] + (c - 0.5) * p[4] * p[10]
+        dx, dy, dz = tx - ox, ty - oy, tz - oz
+        distance = np.sqrt(dx * dx + dy * dy + dz * dz)
+        dx, dy, dz = dx / distance, dy / distance, dz / distance
+        emitted = -(dx * p[11] + dy * p[12] + dz * p[13])
+        emitted = abs(emitted) if p[15] > 0 else max(emitted, 0.0)
+        w = p[14] * p[3] * p[4] * emitted / (distance * distance)
+    else:  # a point of the disc of the light's radius facing the origin
+        cx, cy, cz = p[0] - ox, p[1] - oy, p[2] - oz
+        length = np.sqrt(cx * cx + cy * cy + cz * cz)
+        nx, ny, nz = cx / length, cy / length, cz / length
+        sign = 1.0 if nz >= 0 else -1.0
+        q = -1.0 / (sign + nz)
+        e = nx * ny * q
+        r = p[3] * np.sqrt(a)
+        cp, sp = np.cos(2.0 * np.pi * c), np.sin(2.0 * np.pi * c)
+        dx = cx + r * (cp * (1.0 + sign * nx * nx * q) + sp * e)
+        dy = cy + r * (cp * sign * e + sp * (sign + ny * ny * q))
+        dz = cz + r * (cp * -sign * nx + sp * -ny)
+        distance = np.sqrt(dx * dx + dy * dy + dz * dz)
+        dx, dy, dz = dx / distance, dy / distance, dz / distance
+        w = p[4] / (distance * distance)
+        if kind == 2:
+            x = (-(dx * p[5] + dy * p[6] + dz * p[7]) - p[8]) / max(p[9] - p[8], 1e-12)
+            x = min(max(x, 0.0), 1.0)
+            w *= x * x * (3.0 - 2.0 * x)
+    return dx, dy, dz, w, distance
+
+
 @numba.njit(nogil=True, cache=True)
-def _lit(kind, p, points, normals, geometric, offset, u1, u2, rtc_occluded1, embree_scene):
-    """One light at P points, K samples each (u1, u2 (P, K)), each traced as it is made: (P,) the
-    sum over the samples of the sample's radiometric weight times (n.w) where its shadow ray
-    (float32, Embree's type; the segment ends short of the light) is not blocked (divided by K, the
-    irradiance), and the number of rays cast (samples the surface faces and the light sends light
-    to; the others cast nothing)."""
-    count, k = u1.shape
-    seen = np.zeros(count)
-    ray = ray_buffer()
-    m = 0
-    for i in range(count):
-        ox, oy, oz = (points[i, 0] + offset * geometric[i, 0], points[i, 1] + offset * geometric[i, 1],
-                      points[i, 2] + offset * geometric[i, 2])
-        for j in range(k):
-            a, c = np.float64(u1[i, j]), np.float64(u2[i, j])
-            distance = np.inf
-            if kind == 0:  # a cone of directions about the sun
-                cos_t = 1.0 - a * p[3]
-                sin_t = np.sqrt(max(1.0 - cos_t * cos_t, 0.0))
-                cp, sp = np.cos(2.0 * np.pi * c), np.sin(2.0 * np.pi * c)
-                dx = cos_t * p[0] + sin_t * (cp * p[5] + sp * p[8])
-                dy = cos_t * p[1] + sin_t * (cp * p[6] + sp * p[9])
-                dz = cos_t * p[2] + sin_t * (cp * p[7] + sp * p[10])
-                w = p[4]
-            elif kind == 3:  # a point of the rectangle
-                tx = p[0] + (a - 0.5) * p[3] * p[5] + (c - 0.5) * p[4] * p[8]
-                ty = p[1] + (a - 0.5) * p[3] * p[6] + (c - 0.5) * p[4] * p[9]
-                tz = p[2] + (a - 0.5) * p[3] * p[7] + (c - 0.5) * p[4] * p[10]
-                dx, dy, dz = tx - ox, ty - oy, tz - oz
-                distance = np.sqrt(dx * dx + dy * dy + dz * dz)
-                dx, dy, dz = dx / distance, dy / distance, dz / distance
-                emitted = -(dx * p[11] + dy * p[12] + dz * p[13])
-                emitted = abs(emitted) if p[15] > 0 else max(emitted, 0.0)
-                w = p[14] * p[3] * p[4] * emitted / (distance * distance)
-            else:  # a point of the disc of the light's radius facing the origin
-                cx, cy, cz = p[0] - ox, p[1] - oy, p[2] - oz
-                length = np.sqrt(cx * cx + cy * cy + cz * cz)
-                nx, ny, nz = cx / length, cy / length, cz / length
-                sign = 1.0 if nz >= 0 else -1.0
-                q = -1.0 / (sign + nz)
-                e = nx * ny * q
-                r = p[3] * np.sqrt(a)
-                cp, sp = np.cos(2.0 * np.pi * c), np.sin(2.0 * np.pi * c)
-                dx = cx + r * (cp * (1.0 + sign * nx * nx * q) + sp * e)
-                dy = cy + r * (cp * sign * e + sp * (sign + ny * ny * q))
-                dz = cz + r * (cp * -sign * nx + sp * -ny)
-                distance = np.sqrt(dx * dx + dy * dy + dz * dz)
-                dx, dy, dz = dx / distance, dy / distance, dz / distance
-                w = p[4] / (distance * distance)
-                if kind == 2:
-                    x = (-(dx * p[5] + dy * p[6] + dz * p[7]) - p[8]) / max(p[9] - p[8], 1e-12)
-                    x = min(max(x, 0.0), 1.0)
-                    w *= x * x * (3.0 - 2.0 * x)
-            facing = normals[i, 0] * dx + normals[i, 1] * dy + normals[i, 2] * dz
+def _direct(kinds, params, colors, counts, salts, table, key, point, normal, geometric, offset, ray, rtc_occluded1,
+            embree_scene):
+    """Direct irradiance (3-tuple) of every light at one point: counts[l] shadow rays of light l,
+    its Sobol' points Owen-scrambled by key ^ salts[l], each traced as it is made (float32, Embree's
+    type; the segment ends short of the light); and the number of shadow rays cast (samples the
+    surface faces and the light sends light to; the others cast nothing)."""
+    ox, oy, oz = point[0] + offset * geometric[0], point[1] + offset * geometric[1], point[2] + offset * geometric[2]
+    er, eg, eb = 0.0, 0.0, 0.0
+    cast = 0
+    for light in range(len(kinds)):
+        k = key ^ salts[light]
+        low, high = k & np.uint64(0xFFFFFFFF), k >> np.uint64(32)
+        seen = 0.0
+        for j in range(counts[light]):
+            a, c = np.float64(sobol_unit(table[j, 0], low)), np.float64(sobol_unit(table[j, 1], high))
+            dx, dy, dz, w, distance = _light_sample(kinds[light], params[light], ox, oy, oz, a, c)
+            facing = normal[0] * dx + normal[1] * dy + normal[2] * dz
             if facing <= 0.0 or w <= 0.0:
                 continue
             tfar = np.inf if distance == np.inf else max(distance * (1.0 - 1e-6) - offset, 0.0)
-            m += 1
+            cast += 1
             if not occluded1(rtc_occluded1, embree_scene, ray, ox, oy, oz, dx, dy, dz, 0.0, tfar):
-                seen[i] += w * facing
-    return seen, m
+                seen += w * facing
+        seen /= counts[light]
+        er += colors[light, 0] * seen
+        eg += colors[light, 1] * seen
+        eb += colors[light, 2] * seen
+    return (er, eg, eb), cast
+
+
+@numba.njit(nogil=True, cache=True, inline="always")
+def _cosine_direction(normal, u1, u2):
+    """The cosine-weighted direction of (u1, u2) float32 about a unit normal, float32 (Embree's type);
+    the frame is baker.conventions.orthonormal_basis's (Duff et al.)."""
+    nx, ny, nz = normal[0], normal[1], normal[2]
+    sign = 1.0 if nz >= 0 else -1.0
+    a = -1.0 / (sign + nz)
+    c = nx * ny * a
+    tx, ty, tz = 1.0 + sign * nx * nx * a, sign * c, -sign * nx
+    bx, by, bz = c, sign + ny * ny * a, -ny
+    r = np.sqrt(u1)
+    phi = 2.0 * np.pi * u2
+    x, y, z = r * np.cos(phi), r * np.sin(phi), np.sqrt(max(1.0 - u1, 0.0))
+    return (np.float32(x * tx + y * bx + z * nx), np.float32(x * ty + y * by + z * ny),
+            np.float32(x * tz + y * bz + z * nz))
 
 
 @numba.njit(nogil=True, cache=True)
-def _cosine_hits(points, normals, geometric, offset, u1, u2, face_normals, rtc_intersect1, embree_scene):
-    """Cosine-weighted rays about unit normals (P, 3) from (P, K) uniforms, from the points moved
-    ``offset`` along their geometric normals, each traced as it is made: directions (P * K, 3)
-    float32 (Embree's type), the closest hit's face (P * K,) int32 (-1: escaped) and barycentrics
-    b1, b2 float32, and (P,) the share of each point's rays that hit a face from behind. The frame
-    is baker.conventions.orthonormal_basis's (Duff et al.)."""
-    p, k = u1.shape
-    directions = np.empty((p * k, 3), np.float32)
-    face = np.empty(p * k, np.int32)
-    b1 = np.zeros(p * k, np.float32)
-    b2 = np.zeros(p * k, np.float32)
-    backfacing = np.zeros(p)
+def _sky_radiance(kind, color, texels, size, turn, intensity, dx, dy, dz):
+    """The sky's radiance (3-tuple) towards a direction: black (kind 0), ``color`` (1), or the
+    equirect image (2) turned by ``turn`` (3, 3) (as Sky.radiance)."""
+    if kind == 0:
+        return 0.0, 0.0, 0.0
+    if kind == 1:
+        return color[0], color[1], color[2]
+    x = dx * turn[0, 0] + dy * turn[1, 0] + dz * turn[2, 0]
+    y = dx * turn[0, 1] + dy * turn[1, 1] + dz * turn[2, 1]
+    z = dx * turn[0, 2] + dy * turn[1, 2] + dz * turn[2, 2]
+    length = max(np.sqrt(x * x + y * y + z * z), 1e-300)
+    x, y, z = x / length, y / length, z / length
+    u = (np.pi + np.arctan2(x, z)) / (2.0 * np.pi)
+    v = np.arccos(min(max(y, -1.0), 1.0)) / np.pi
+    r, g, b = _bilinear(texels, 0, size[0], size[1], u % 1.0, 1.0 - v)
+    return intensity * r, intensity * g, intensity * b
+
+
+def _sky_table(sky):
+    """The sky for the kernels: (kind, colour (3,), texels (flat), size (2,), turn (3, 3), intensity)."""
+    if sky is None:
+        return 0, np.zeros(3), np.zeros(1), np.ones(2, np.int64), np.eye(3), 1.0
+    if sky.image is None:
+        return 1, np.asarray(sky.color, np.float64), np.zeros(1), np.ones(2, np.int64), np.eye(3), 1.0
+    angle = np.radians(sky.rotate)
+    c, s = np.cos(angle), np.sin(angle)
+    image = np.ascontiguousarray(np.asarray(sky.image, np.float64)[..., :3])
+    return (2, np.zeros(3), image.ravel(), np.array(image.shape[:2], np.int64),
+            np.array([[c, 0, -s], [0, 1, 0], [s, 0, c]]), float(sky.intensity))
+
+
+@numba.njit(nogil=True, cache=True)
+def _gather(points, normals, geometric, keys, ids, geometry, offset, kinds, params, colors, counts, salts, light_table,
+            sky_kind, sky_color, sky_texels, sky_size, sky_turn, sky_intensity, samples, table, bounces, bases,
+            rtc_occluded1, rtc_intersect1, embree_scene):
+    """The irradiance of P points, every ray traced as it is made (the module docstring's
+    estimators): direct light (``_direct``), then ``samples`` cosine rays per point (Sobol',
+    scrambled by the point's key); an escaped ray sees the sky, one that hits a surface (with
+    bounces >= 1) the surface's Lambertian radiance, by a path of up to ``bounces`` levels: at each,
+    one sample of each light and one cosine ray onwards (random, keyed by the ray's id and the
+    level). Returns E (P, 3), leak flags (P,) (share of rays hitting back faces over
+    LEAK_BACKFACE_SHARE), and the shadow and closest-hit rays cast."""
+    face_normals = geometry[3]
+    count = len(points)
+    energy = np.zeros((count, 3))
+    leaked = np.zeros(count, np.bool_)
     ray = ray_buffer()
-    for i in range(p):
-        nx, ny, nz = normals[i, 0], normals[i, 1], normals[i, 2]
-        sign = 1.0 if nz >= 0 else -1.0
-        a = -1.0 / (sign + nz)
-        c = nx * ny * a
-        tx, ty, tz = 1.0 + sign * nx * nx * a, sign * c, -sign * nx
-        bx, by, bz = c, sign + ny * ny * a, -ny
+    occluded, intersected = 0, 0
+    level_energy = np.empty((max(bounces, 1), 3))
+    level_albedo = np.empty((max(bounces, 1), 3))
+    one_each = np.ones_like(counts)  # a bounce samples each light once
+    for i in range(count):
+        (er, eg, eb), cast = _direct(kinds, params, colors, counts, salts, light_table, keys[i], points[i], normals[i],
+                                     geometric[i], offset, ray, rtc_occluded1, embree_scene)
+        occluded += cast
+        if samples == 0:
+            energy[i, 0], energy[i, 1], energy[i, 2] = er, eg, eb
+            continue
         ox, oy, oz = (np.float32(points[i, 0] + offset * geometric[i, 0]), np.float32(points[i, 1] + offset * geometric[i, 1]),
                       np.float32(points[i, 2] + offset * geometric[i, 2]))
-        for j in range(k):
-            r = np.sqrt(u1[i, j])
-            phi = 2.0 * np.pi * u2[i, j]
-            x, y, z = r * np.cos(phi), r * np.sin(phi), np.sqrt(max(1.0 - u1[i, j], 0.0))
-            row = i * k + j
-            dx = np.float32(x * tx + y * bx + z * nx)
-            dy = np.float32(x * ty + y * by + z * ny)
-            dz = np.float32(x * tz + y * bz + z * nz)
-            directions[row, 0], directions[row, 1], directions[row, 2] = dx, dy, dz
-            f, _, u, v = intersect1(rtc_intersect1, embree_scene, ray, ox, oy, oz, dx, dy, dz, 0.0, np.inf)
-            face[row] = f
-            if f >= 0:
-                b1[row], b2[row] = u, v
-                if face_normals[f, 0] * dx + face_normals[f, 1] * dy + face_normals[f, 2] * dz > 0:
-                    backfacing[i] += 1.0
-    return directions, face, b1, b2, backfacing / k
-
-
-def _cast(scene, points, normals, geometric, u1, u2, counter):
-    """``_cosine_hits`` on the scene's BVH, counting the rays."""
-    caster = scene.caster
-    hits = _cosine_hits(points, normals, geometric, scene.offset, u1, u2, scene.face_normals, caster.intersect1,
-                        caster.scene)
-    caster.count(u1.size, "intersect")
-    counter[0] += u1.size
-    return hits
-
-
-def _per_point(values, rows, count):
-    """(count, 3) sums of the rows of ``values`` (N, 3) per point ``rows`` (N,)."""
-    return np.stack([np.bincount(rows, weights=values[:, c], minlength=count) for c in range(3)], axis=1)
-
-
-def _indirect(scene, points, normals, geometric, keys, ids, lights, sky, bounces, samples, seed, counter):
-    """(P, 3) sky + bounced irradiance pi mean L_in over ``samples`` cosine rays, and (P,) leak flags."""
-    u1, u2 = sample_unit_square("sobol", keys, samples)
-    directions, face, b1, b2, backfacing = _cast(scene, points, normals, geometric, u1, u2, counter)
-    leaked = backfacing > LEAK_BACKFACE_SHARE
-    total = np.zeros((len(points), 3))
-    if sky is not None:
-        escaped = np.flatnonzero(face < 0)
-        if sky.image is None:  # constant: the count of escaped rays times L
-            total += np.bincount(escaped // samples, minlength=len(points))[:, None] * np.asarray(sky.color, np.float64)
-        else:
-            total += _per_point(sky.radiance(directions[escaped].astype(np.float64)), escaped // samples, len(points))
-    if bounces > 0:
-        rows = np.flatnonzero(face >= 0)
-        ray_ids = ids[rows // samples].astype(np.int64) * samples + rows % samples
-        radiance = _from_hits(scene, directions[rows], face[rows], b1[rows], b2[rows], ray_ids, lights, sky, bounces,
-                              seed, counter)
-        total += _per_point(radiance, rows // samples, len(points))
-    return np.pi * total / samples, leaked
-
-
-def _from_hits(scene, directions, face, b1, b2, ray_ids, lights, sky, depth, seed, counter):
-    """(H, 3) Lambertian radiance rho/pi (E_direct + E_ind) leaving the surfaces H rays (float32
-    directions) hit, towards them: E_direct by one sample of each light, E_ind by one cosine ray
-    (the sky's radiance where it escapes, this again where it hits, to ``depth`` - 1 more bounces)."""
-    bary = np.column_stack([b1, b2]).astype(np.float64)
-    points, shading, geometric = scene.surface(face, bary, -directions.astype(np.float64))
-    keys = point_keys(seed * 7919 + depth, ray_ids)
-    e = direct(scene, points, shading, geometric, keys, lights, 1, counter)
-    u1, u2 = sample_unit_square("random", keys, 1)
-    onward, face2, c1, c2, _ = _cast(scene, points, shading, geometric, u1, u2, counter)
-    escaped, hit = face2 < 0, face2 >= 0
-    if sky is not None and escaped.any():
-        e[escaped] += np.pi * sky.radiance(onward[escaped].astype(np.float64))
-    if depth > 1 and hit.any():
-        e[hit] += np.pi * _from_hits(scene, onward[hit], face2[hit], c1[hit], c2[hit], ray_ids[hit], lights, sky,
-                                     depth - 1, seed, counter)
-    return scene.albedo_at(face, bary) / np.pi * e
+        low, high = keys[i] & np.uint64(0xFFFFFFFF), keys[i] >> np.uint64(32)
+        sky = np.zeros(3)
+        bounced = np.zeros(3)
+        escaped, backfacing = 0, 0
+        for j in range(samples):
+            dx, dy, dz = _cosine_direction(normals[i], sobol_unit(table[j, 0], low), sobol_unit(table[j, 1], high))
+            f, _, b1, b2 = intersect1(rtc_intersect1, embree_scene, ray, ox, oy, oz, dx, dy, dz, 0.0, np.inf)
+            intersected += 1
+            if f < 0:
+                if sky_kind == 1:
+                    escaped += 1
+                elif sky_kind == 2:
+                    r, g, b = _sky_radiance(sky_kind, sky_color, sky_texels, sky_size, sky_turn, sky_intensity,
+                                            np.float64(dx), np.float64(dy), np.float64(dz))
+                    sky[0] += r
+                    sky[1] += g
+                    sky[2] += b
+                continue
+            if face_normals[f, 0] * dx + face_normals[f, 1] * dy + face_normals[f, 2] * dz > 0:
+                backfacing += 1
+            if bounces == 0:
+                continue
+            # a path from the hit: level k at depth bounces - k, folded back from the deepest
+            key_id = np.uint64(ids[i] * samples + j) * np.uint64(0x9E3779B97F4A7C15)
+            levels, onward = 0, False
+            for level in range(bounces):
+                depth = bounces - level
+                point, shading, facing = _surface_at(geometry, f, np.float64(b1), np.float64(b2), -np.float64(dx),
+                                                     -np.float64(dy), -np.float64(dz))
+                key = mix64(key_id + bases[depth])
+                (lr, lg, lb), cast = _direct(kinds, params, colors, one_each, salts, light_table, key, point, shading,
+                                             facing, offset, ray, rtc_occluded1, embree_scene)
+                occluded += cast
+                level_albedo[level, 0], level_albedo[level, 1], level_albedo[level, 2] = _albedo_at(
+                    geometry, f, np.float64(b1), np.float64(b2))
+                u1, u2 = random_unit(key)
+                dx, dy, dz = _cosine_direction(shading, u1, u2)
+                px, py, pz = (np.float32(point[0] + offset * facing[0]), np.float32(point[1] + offset * facing[1]),
+                              np.float32(point[2] + offset * facing[2]))
+                f, _, b1, b2 = intersect1(rtc_intersect1, embree_scene, ray, px, py, pz, dx, dy, dz, 0.0, np.inf)
+                intersected += 1
+                levels += 1
+                onward = f >= 0 and depth > 1
+                if f < 0 and sky_kind != 0:
+                    r, g, b = _sky_radiance(sky_kind, sky_color, sky_texels, sky_size, sky_turn, sky_intensity,
+                                            np.float64(dx), np.float64(dy), np.float64(dz))
+                    lr += np.pi * r
+                    lg += np.pi * g
+                    lb += np.pi * b
+                level_energy[level, 0], level_energy[level, 1], level_energy[level, 2] = lr, lg, lb
+                if not onward:
+                    break
+            radiance = np.zeros(3)
+            for level in range(levels - 1, -1, -1):
+                for c in range(3):
+                    e = level_energy[level, c]
+                    if level < levels - 1:
+                        e += np.pi * radiance[c]
+                    radiance[c] = level_albedo[level, c] / np.pi * e
+            for c in range(3):
+                bounced[c] += radiance[c]
+        for c in range(3):
+            total = 0.0
+            if sky_kind == 1:
+                total += escaped * sky_color[c]
+            elif sky_kind == 2:
+                total += sky[c]
+            if bounces > 0:
+                total += bounced[c]
+            energy[i, c] = (er, eg, eb)[c] + np.pi * total / samples
+        leaked[i] = backfacing / samples > LEAK_BACKFACE_SHARE
+    return energy, leaked, occluded, intersected
 
 
 def inside_closed(scene, points, geometric, owner):

@@ -214,36 +214,55 @@ def _to_unit(x32):
     return (x32 >> np.uint32(8)).astype(np.float32) * _TO_UNIT
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def sobol_unit(x, seed):
+    """One (bit-reversed) Sobol' coordinate x Owen-scrambled by a 32-bit seed, as float32 in [0, 1):
+    ``_owen_reversed``, ``reverse_bits`` and ``_to_unit`` in 32-bit arithmetic (numba widens
+    integers, so every step is masked back to 32 bits). For compiled kernels."""
+    m32 = np.uint64(0xFFFFFFFF)
+    multiplier = (seed >> np.uint64(16)) | np.uint64(1)
+    x = np.uint64(x)
+    x = (x ^ (x * np.uint64(0x3D20ADEA))) & m32
+    x = (x + seed) & m32
+    x = (x * multiplier) & m32
+    x = (x ^ (x * np.uint64(0x05526C56))) & m32
+    x = (x ^ (x * np.uint64(0x53A22864))) & m32
+    x = ((x >> np.uint64(1)) & np.uint64(0x55555555)) | ((x & np.uint64(0x55555555)) << np.uint64(1))
+    x = ((x >> np.uint64(2)) & np.uint64(0x33333333)) | ((x & np.uint64(0x33333333)) << np.uint64(2))
+    x = ((x >> np.uint64(4)) & np.uint64(0x0F0F0F0F)) | ((x & np.uint64(0x0F0F0F0F)) << np.uint64(4))
+    x = (((x & np.uint64(0xFF)) << np.uint64(24)) | ((x & np.uint64(0xFF00)) << np.uint64(8))
+         | ((x >> np.uint64(8)) & np.uint64(0xFF00)) | ((x >> np.uint64(24)) & np.uint64(0xFF)))
+    return np.float32(x >> np.uint64(8)) * np.float32(2.0 ** -24)
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def mix64(x):
+    """``_mix64`` of one uint64, for compiled kernels (numba's uint64 multiplies wrap)."""
+    x = (x ^ (x >> np.uint64(30))) * np.uint64(0xBF58476D1CE4E5B9)
+    x = (x ^ (x >> np.uint64(27))) * np.uint64(0x94D049BB133111EB)
+    return x ^ (x >> np.uint64(31))
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def random_unit(key):
+    """``sample_unit_square('random', [key], 1)`` for one key, in a compiled kernel: (u1, u2) float32."""
+    bits = mix64(key + np.uint64(_PHI64))
+    return (np.float32(bits >> np.uint64(40)) * np.float32(2.0 ** -24),
+            np.float32((bits >> np.uint64(8)) & np.uint64(0xFFFFFF)) * np.float32(2.0 ** -24))
+
+
 @numba.njit(cache=True, nogil=True)
 def _sobol_scrambled(table, keys):
     """u1, u2 (P, N) float32: the table's (bit-reversed) Sobol' points Owen-scrambled per point by
-    its key's low (u1) and high (u2) 32 bits; ``_owen_reversed``, ``reverse_bits`` and ``_to_unit``
-    in 32-bit arithmetic (numba widens integers, so every step is masked back to 32 bits)."""
+    its key's low (u1) and high (u2) 32 bits (``sobol_unit``)."""
     p, n = len(keys), len(table)
     u1 = np.empty((p, n), np.float32)
     u2 = np.empty((p, n), np.float32)
-    m32 = np.uint64(0xFFFFFFFF)
     for i in range(p):
-        for d in range(2):
-            seed = (keys[i] & m32) if d == 0 else (keys[i] >> np.uint64(32))
-            multiplier = (seed >> np.uint64(16)) | np.uint64(1)
-            for j in range(n):
-                x = np.uint64(table[j, d])
-                x = (x ^ (x * np.uint64(0x3D20ADEA))) & m32
-                x = (x + seed) & m32
-                x = (x * multiplier) & m32
-                x = (x ^ (x * np.uint64(0x05526C56))) & m32
-                x = (x ^ (x * np.uint64(0x53A22864))) & m32
-                x = ((x >> np.uint64(1)) & np.uint64(0x55555555)) | ((x & np.uint64(0x55555555)) << np.uint64(1))
-                x = ((x >> np.uint64(2)) & np.uint64(0x33333333)) | ((x & np.uint64(0x33333333)) << np.uint64(2))
-                x = ((x >> np.uint64(4)) & np.uint64(0x0F0F0F0F)) | ((x & np.uint64(0x0F0F0F0F)) << np.uint64(4))
-                x = (((x & np.uint64(0xFF)) << np.uint64(24)) | ((x & np.uint64(0xFF00)) << np.uint64(8))
-                     | ((x >> np.uint64(8)) & np.uint64(0xFF00)) | ((x >> np.uint64(24)) & np.uint64(0xFF)))
-                value = np.float32(x >> np.uint64(8)) * np.float32(2.0 ** -24)
-                if d == 0:
-                    u1[i, j] = value
-                else:
-                    u2[i, j] = value
+        low, high = keys[i] & np.uint64(0xFFFFFFFF), keys[i] >> np.uint64(32)
+        for j in range(n):
+            u1[i, j] = sobol_unit(table[j, 0], low)
+            u2[i, j] = sobol_unit(table[j, 1], high)
     return u1, u2
 
 

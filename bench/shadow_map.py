@@ -33,7 +33,7 @@ Metrics over the texels facing the sun (shading and geometric n.l > 0, not leaks
 Both distances are fixed in world units (from the 512 map's texel), so every
 resolution is scored on the same texel sets. Times (same run, same machine): the shadow-map build
 (rays from the image plane) and lookup against the sun's shadow rays for the same texels
-(baker.lighting.direct over the job's chunks, one Embree occluded call, and the job's own light stage).
+(baker.lighting.irradiance with the sun alone, one Embree occluded call, and the job's own light stage).
 
     python bench/shadow_map.py [--size 1024] [--quick] [--elevation 30] [--out docs] [--keep DIR]
 """
@@ -51,9 +51,7 @@ from baker.config import load_config
 from baker.conventions import orthonormal_basis
 from baker.io.images import read_image
 from baker.jobs.lightmap import LightmapJob, _atlas, _load
-from baker.lighting import TEXELS_PER_CHUNK, Scene, direct, irradiance
-from baker.occlusion import point_keys
-from baker.parallel import map_chunks
+from baker.lighting import Scene, irradiance
 from baker.pipeline import run_job
 from baker.raycast import EmbreeCaster
 from baker.texels import texel_samples
@@ -101,17 +99,10 @@ def texels(job, base):
 
 
 def shadow_rays(scene, points, shading, geometric, ids, sun, seed):
-    """Ray-traced sun irradiance of every texel, chunked and threaded as baker.lighting.irradiance is."""
-    keys = point_keys(seed, ids)
-    chunks = [slice(a, min(a + TEXELS_PER_CHUNK, len(points))) for a in range(0, len(points), TEXELS_PER_CHUNK)]
-    energy = np.zeros((len(points), 3))
-
-    def work(chunk):
-        return chunk, direct(scene, points[chunk], shading[chunk], geometric[chunk], keys[chunk], [sun], 1, [0])
-
-    for chunk, e in map_chunks(work, chunks):
-        energy[chunk] = e
-    return energy
+    """Ray-traced sun irradiance of every texel: baker.lighting.irradiance with the sun alone (no sky,
+    no hemisphere rays), chunked and threaded as the job's light stage is."""
+    return irradiance(scene, points, shading, geometric, ids, [sun], None, bounces=0, samples=0, light_samples=1,
+                      seed=seed)[0]
 
 
 # ----------------------------------------------------------------------------------------------- shadow maps
@@ -287,7 +278,7 @@ def main():
 
     # 3. the figures
     print(f"\nray-traced sun shadows of the same texels: {rt_seconds:.3f} s ({rays} shadow rays, "
-          f"{rays / rt_seconds / 1e6:.2f} M rays/s, baker.lighting.direct per 1024-texel chunk); the same rays in one "
+          f"{rays / rt_seconds / 1e6:.2f} M rays/s, baker.lighting.irradiance with the sun alone); the same rays in one "
           f"Embree occluded call {raw_seconds:.3f} s ({rays / raw_seconds / 1e6:.2f} M rays/s); the job's light stage "
           f"{report['timings_s']['light']:.2f} s")
     print(f"\n{'map':>5} {'bias':>10} {'error %':>8} {'f.shadow':>8} {'f.light':>8} {'acne %':>7} {'ground':>7} "
