@@ -17,7 +17,9 @@ light_samples, seed (and denoise) overridden. Work files go to /tmp/baker_lightm
    EmbreeCaster calls on as many rays of the same kinds (cosine rays from the texels' points about
    their normals for the intersect share, shadow rays to the sun and the rect for the occluded
    share), cast in 64k-ray chunks from baker.parallel.map_chunks with the bake's thread count; then
-   timing probes and cProfile on the light stage (a subset of the texels, in this process).
+   timing probes and cProfile on the light stage (a subset of the texels, in this process), and PAIRS
+   interleaved pairs of (that light stage, bare intersect_raw/occluded_raw on as many rays of the same split):
+   the median of their ratios is the figure the target is judged on (the load falls on both alike).
 4. Blender (unless --no-blender): bench/blender_lightmap.py with $BPY_PYTHON (default
    /tmp/bpyvenv/bin/python): its closed-form calibration, then Cycles DIFFUSE bakes of baker's
    scene.glb into the same atlas at 16, 32, 64, 128 samples (--quick: 16, 64, 256), each a whole bpy process; RMSE against
@@ -67,6 +69,7 @@ TARGET_RAYS = 0.85       # bake rays/s >= 0.85 x bare Embree
 TARGET_BLENDER = 0.5     # baker <= 0.5 x Blender's time at equal RMSE
 PROFILE_TEXELS = 16384   # texels of the in-process light-stage profile
 RAY_CHUNK = 65536
+PAIRS = 3                # interleaved (light stage, bare Embree) pairs for the rays/s ratio
 
 
 def light_samples(samples):
@@ -162,9 +165,9 @@ def inside_geometry(scene, points, shading, geometric, rays=64, seed=5):
     return inside
 
 
-def profile_light(job, scene, points, shading, geometric, ids, sky, samples):
+def profile_light(job, scene, points, shading, geometric, ids, sky, samples, cprofile=True):
     """The light stage on PROFILE_TEXELS evenly spread texels: with the bake's threads (probes:
-    where the thread-seconds go), and single-threaded under cProfile (which functions)."""
+    where the thread-seconds go), and (cprofile) single-threaded under cProfile (which functions)."""
     pick = np.linspace(0, len(points) - 1, min(PROFILE_TEXELS, len(points))).astype(np.int64)
     args = (points[pick], shading[pick], geometric[pick], ids[pick], job.lights, sky)
     kwargs = dict(bounces=job.bounces, samples=samples, light_samples=light_samples(samples), seed=0)
@@ -175,6 +178,8 @@ def profile_light(job, scene, points, shading, geometric, ids, sky, samples):
     wall = time.perf_counter() - began
     probe = {"texels": len(pick), "rays": rays, "wall": wall, "threads": threads,
              "rays_by_kind": dict(scene.caster.rays_by_kind)}
+    if not cprofile:
+        return probe
     profiler = cProfile.Profile()
     began = time.perf_counter()
     profiler.enable()
@@ -343,6 +348,16 @@ def main():
         verdict = "meets" if bake_rate / rate >= TARGET_RAYS else "misses"
         print(f"  ratio bake / bare ({label}) = {bake_rate / rate:.3f} (target >= {TARGET_RAYS}: {verdict})")
     print(f"  in-bake split (counted in the probe run): {kinds}")
+    # the same comparison in this process, interleaved so that the machine's load falls on both alike
+    ratios = []
+    for _ in range(PAIRS):
+        again = profile_light(job, scene, points, shading, geometric, ids, sky, top["samples"], cprofile=False)
+        bare_pair = bare_embree(scene, points, shading, geometric, job.lights, again["rays"], split, raw=True)
+        ratios.append((again["rays"] / again["wall"]) / (bare_pair["rays"] / bare_pair["wall"]))
+    verdict = "meets" if np.median(ratios) >= TARGET_RAYS else "misses"
+    print(f"  interleaved in this process, {PAIRS} pairs of ({probe['texels']}-texel light stage, bare "
+          f"intersect_raw/occluded_raw on as many rays): ratios {', '.join(f'{r:.3f}' for r in ratios)}, median "
+          f"{np.median(ratios):.3f} (target >= {TARGET_RAYS}: {verdict})")
     thread_s = probe["wall"] * probe["threads"]
     print(f"\nlight stage probe ({probe['texels']} texels, {top['samples']} samples, {probe['threads']} threads, "
           f"{probe['rays']} rays, {probe['wall']:.2f} s wall = {thread_s:.2f} thread-s, {probe['rays'] / probe['wall'] / 1e6:.2f} Mrays/s; "
