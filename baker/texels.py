@@ -748,16 +748,43 @@ def texel_samples(uv, faces, height, width, *, supersample=3):
     face = np.full((height, width), -1, np.int64)
     bary = np.zeros((height, width, 2))
     at_centre = np.zeros((height, width), bool)
-    middle = supersample * supersample // 2
     for tile in rasterize_uv(uv, faces, height, width, supersample=supersample):
         h, w = tile.shape
-        sub_face = tile.face
-        hit = sub_face >= 0
-        pick = np.where(hit[..., middle], middle, np.argmax(hit, axis=2))[..., None]
         window = np.s_[tile.row0:tile.row0 + h, tile.col0:tile.col0 + w]
-        face[window] = np.take_along_axis(sub_face, pick, axis=2)[..., 0]
-        bary[window] = np.take_along_axis(tile.bary, pick[..., None], axis=2)[:, :, 0]
-        at_centre[window] = hit[..., middle]
+        face[window], bary[window], at_centre[window] = _pick_samples(tile.face, tile._bary_maps, tile.row0, tile.col0,
+                                                                      supersample)
+    return face, bary, at_centre
+
+
+@numba.njit(nogil=True, cache=True)
+def _pick_samples(sub_face, bary_maps, row0, col0, s):
+    """texel_samples' choice in one tile: per texel the middle sub-sample if a face covers it, else
+    the first covered one; its face, barycentrics (TexelTile.bary's arithmetic, so bit-identical)
+    and whether it is the centre."""
+    h, w = sub_face.shape[0], sub_face.shape[1]
+    middle = s * s // 2
+    face = np.full((h, w), -1, np.int64)
+    bary = np.zeros((h, w, 2))
+    at_centre = np.zeros((h, w), np.bool_)
+    for r in range(h):
+        for c in range(w):
+            k = middle
+            if sub_face[r, c, middle] < 0:
+                k = -1
+                for j in range(s * s):
+                    if sub_face[r, c, j] >= 0:
+                        k = j
+                        break
+                if k < 0:
+                    continue
+            f = sub_face[r, c, k]
+            b, a = k // s, k % s
+            x = ((col0 + c) * s + a + 0.5) / s
+            y = ((row0 + r) * s + b + 0.5) / s
+            face[r, c] = f
+            for d in range(2):
+                bary[r, c, d] = bary_maps[f, d, 0] * x + bary_maps[f, d, 1] * y + bary_maps[f, d, 2]
+            at_centre[r, c] = k == middle
     return face, bary, at_centre
 
 
