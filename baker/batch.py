@@ -7,7 +7,6 @@ with its native stack trace and the batch goes on; the worker is replaced. Each 
 ``<job>/verify.log``.
 """
 
-import os
 import socket
 import threading
 import time
@@ -19,7 +18,7 @@ from pathlib import Path
 from baker.errors import ConfigError
 from baker.io.report import failure_report
 from baker.isolate import Worker
-from baker.parallel import THREADS_VARIABLE
+from baker.parallel import THREADS_VARIABLE, cores
 from baker.pipeline import crash_report, record_failure, run_task
 
 TRACE_FILE = ".crash-trace.txt"
@@ -55,7 +54,7 @@ def shard_jobs(jobs, k: int, n: int):
 def threads_per_worker(workers: int) -> int:
     """Ray/tile threads each of ``workers`` concurrent jobs gets so that workers x threads <= cores
     (at least 1)."""
-    return max(1, (os.cpu_count() or 1) // max(1, workers))
+    return max(1, cores() // max(1, workers))
 
 
 def _sweep_temporary(out_dir: Path, pid: int):

@@ -31,15 +31,23 @@ from rich.progress import (
 from rich.table import Table
 
 import baker
-from baker.batch import WARM_UP, DaskExecutor, Interrupted, LocalPool, parse_shard, shard_jobs, threads_per_worker
+from baker.batch import (
+    WARM_UP,
+    DaskExecutor,
+    Interrupted,
+    LocalPool,
+    parse_shard,
+    shard_jobs,
+    threads_per_worker,
+)
 from baker.chart import parse_sweep, record_chart, sweep_job
 from baker.config import config_schema, load_config
 from baker.errors import BakerError, ConfigError
 from baker.io.html import write_html_report
 from baker.io.report import read_report
-from baker.jobs import JOB_TYPES
 from baker.isolate import Worker
-from baker.parallel import THREADS_VARIABLE
+from baker.jobs import JOB_TYPES
+from baker.parallel import THREADS_VARIABLE, cores
 from baker.pipeline import up_to_date
 
 EXIT_OK, EXIT_JOB_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
@@ -72,7 +80,7 @@ def _parser():
     run.add_argument("--out", type=Path, help="output folder (overrides the config's output:)")
     run.add_argument("--quiet", action="store_true", help="print only the summary and errors")
     run.add_argument("--verify", action="store_true", help="verify each successful job against its budgets")
-    run.add_argument("--jobs", type=_positive, default=os.cpu_count() or 1, metavar="N",
+    run.add_argument("--jobs", type=_positive, default=cores(), metavar="N",
                      help="jobs at once, each in a long-lived worker process (default: one per core)")
     run.add_argument("--threads", type=_positive, metavar="T",
                      help="ray/tile threads per job (default: cores / workers, or BAKER_THREADS where set)")
@@ -91,7 +99,7 @@ def _parser():
     verify.add_argument("--only", nargs="+", metavar="NAME", help="verify only these jobs")
     verify.add_argument("--out", type=Path, help="output folder (overrides the config's output:)")
     verify.add_argument("--quiet", action="store_true", help="print only the tables, summary and errors")
-    verify.add_argument("--jobs", type=_positive, default=os.cpu_count() or 1, metavar="N",
+    verify.add_argument("--jobs", type=_positive, default=cores(), metavar="N",
                         help="jobs verified at once (default: one per core)")
     verify.set_defaults(handler=cmd_verify, threads=None, timeout=0, executor="local", shard=None)
 

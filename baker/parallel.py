@@ -7,7 +7,9 @@ releases the GIL (numpy, BLAS, Embree, numba nogil kernels).
 
 The default thread count is one per core, or ``BAKER_THREADS`` where that is set: ``baker run
 --jobs N`` sets it in each of its N worker processes (cores // N), so N jobs at once do not
-oversubscribe the machine.
+oversubscribe the machine. "Cores" are those this process may use (``cores``): its CPU affinity
+(taskset, Slurm, Kubernetes' static CPU manager) and its cgroup's CPU quota (Docker ``--cpus``,
+Kubernetes ``resources.limits.cpu``), not the machine's count.
 """
 
 import itertools
@@ -15,7 +17,7 @@ import os
 from collections import deque
 from concurrent.futures import ThreadPoolExecutor
 
-__all__ = ["default_threads", "map_chunks"]
+__all__ = ["cores", "default_threads", "map_chunks"]
 
 THREADS_VARIABLE = "BAKER_THREADS"
 
@@ -34,7 +36,45 @@ def default_threads() -> int:
         if threads < 1:
             raise ValueError(f"{THREADS_VARIABLE}={value!r}: not a positive integer")
         return threads
-    return os.cpu_count() or 1
+    return cores()
+
+
+def cores() -> int:
+    """The cores this process may use: its CPU affinity, capped by its cgroup's CPU quota (rounded
+    up; cgroup v2 ``cpu.max``, else v1 ``cpu.cfs_quota_us`` / ``cpu.cfs_period_us``), at least 1."""
+    count = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    quota = _cgroup_quota()
+    return max(1, min(count, quota) if quota else count)
+
+
+def _cgroup_quota(root="/sys/fs/cgroup"):
+    """The CPU quota of this process's cgroup in cores (rounded up), or None when it has none."""
+    for path, parse in ((f"{root}/cpu.max", lambda text: text.split()),
+                        (f"{root}/cpu/cpu.cfs_quota_us", lambda text: [text.strip(), _read(f"{root}/cpu/cpu.cfs_period_us")])):
+        text = _read(path)
+        if text is None:
+            continue
+        quota = quota_cores(*parse(text))
+        if quota:
+            return quota
+    return None
+
+
+def quota_cores(quota, period):
+    """Cores of a CFS quota (``max`` or a negative quota: none, None), rounded up."""
+    try:
+        quota, period = int(quota), int(period)
+    except (TypeError, ValueError):
+        return None
+    return -(-quota // period) if quota > 0 and period > 0 else None
+
+
+def _read(path):
+    try:
+        with open(path) as file:
+            return file.read()
+    except OSError:
+        return None
 
 
 def map_chunks(work, items, *, threads=None):

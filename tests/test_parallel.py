@@ -1,6 +1,7 @@
 """baker.parallel.map_chunks: item order, results equal to the serial loop, exceptions, the calling
 thread for one thread or one item, the bound on items in flight, shutdown on early close."""
 
+import os
 import threading
 
 import numpy as np
@@ -147,3 +148,32 @@ def test_closing_early_shuts_the_pool_down():
     assert sorted(started) == sorted(finished)
     assert {t for t in threading.enumerate() if t.name.startswith("map_chunks")} - before == set()
     assert len(started) == count
+
+
+def test_cores_follow_the_cpu_affinity_and_the_cgroup_quota(tmp_path):
+    """A process limited to one CPU (taskset: as Slurm or a static CPU manager do) sizes its
+    default threads and a batch's --jobs to it; a cgroup quota caps the count, rounded up."""
+    import shutil
+    import subprocess
+    import sys
+
+    from baker.parallel import _cgroup_quota, cores, quota_cores
+
+    if shutil.which("taskset") is None:
+        pytest.skip("taskset (util-linux) is not installed")
+    script = "from baker.parallel import cores, default_threads; print(cores(), default_threads())"
+    env = {k: v for k, v in os.environ.items() if k != "BAKER_THREADS"}
+    one = subprocess.run(["taskset", "-c", "0", sys.executable, "-c", script], capture_output=True, text=True, env=env)
+    assert one.stdout.split() == ["1", "1"], one.stderr
+    assert 1 <= cores() <= (os.cpu_count() or 1)
+    assert quota_cores("max", "100000") is None and quota_cores("-1", "100000") is None
+    assert quota_cores("150000", "100000") == 2 and quota_cores("50000", "100000") == 1
+    (tmp_path / "cpu.max").write_text("250000 100000\n")
+    assert _cgroup_quota(str(tmp_path)) == 3
+    (tmp_path / "cpu.max").write_text("max 100000\n")
+    assert _cgroup_quota(str(tmp_path)) is None
+    (tmp_path / "cpu.max").unlink()
+    (tmp_path / "cpu").mkdir()
+    (tmp_path / "cpu" / "cpu.cfs_quota_us").write_text("100000\n")
+    (tmp_path / "cpu" / "cpu.cfs_period_us").write_text("100000\n")
+    assert _cgroup_quota(str(tmp_path)) == 1
