@@ -197,8 +197,10 @@ class DaskExecutor:
             stop.set()  # each task stops its job (or does not start it), removes its temporary files, returns
             unfinished = [f for f in futures if futures[f].name not in results]
             wait_futures(unfinished, timeout=30)
+            started = {futures[f].name for f in unfinished if f.status == "finished" and f.result()[0].get("started")}
             self.client.cancel(unfinished)
-            raise Interrupted(results, [futures[f].name for f in unfinished], []) from None
+            names = [futures[f].name for f in unfinished]
+            raise Interrupted(results, [n for n in names if n in started], [n for n in names if n not in started]) from None
         return results
 
     def close(self):
@@ -254,7 +256,7 @@ def run_on_dask_worker(task, job, base_dir, out_dir, stop_name, timeout_s):
             worker.kill()
             _sweep_temporary(out_dir, worker.pid)
             (out_dir / TRACE_FILE).unlink(missing_ok=True)
-            return {"status": "cancelled"}, time.perf_counter() - started
+            return {"status": "cancelled", "started": True}, time.perf_counter() - started
     if worker.process.poll() is None:
         with _idle_lock:
             _idle_workers.append(worker)

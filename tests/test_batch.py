@@ -303,3 +303,30 @@ def test_an_input_the_worker_cannot_see_is_a_clear_failure(tmp_path, cluster):
     assert f"{tmp_path / 'a.obj'}: input 'low' not found on Dask worker tcp://127.0.0.1:" in result["error"]
     assert "shared storage" in result["error"]
     assert json.loads((tmp_path / "out" / "a" / "report.json").read_text())["error"] == result["error"]
+
+
+def test_ctrl_c_on_dask_cancels_the_running_jobs_and_leaves_nothing_half_written(tmp_path):
+    """Ctrl-C in `baker run --executor dask`: each running task stops its baker worker and sweeps its
+    temporary files, the tasks not started do not start, the summary lists them; exit 130."""
+    path = batch(tmp_path, ["a", "b", "c"])
+    with dask.config.set({"distributed.scheduler.allowed-failures": 0}), \
+            LocalCluster(n_workers=1, threads_per_worker=1, processes=True, host="127.0.0.1", dashboard_address=None,
+                         env=HANG_IN_AO) as hanging:
+        run = start_baker("run", path, "--executor", "dask", "--scheduler", hanging.scheduler_address)
+        log = tmp_path / "out" / "a" / "bake.log"
+        if not log.parent.exists():  # the scheduler may start any of the three first
+            wait_for(lambda: any((tmp_path / "out" / n / "bake.log").is_file() for n in "abc"))
+            log = next(tmp_path / "out" / n / "bake.log" for n in "abc" if (tmp_path / "out" / n / "bake.log").is_file())
+        pid = worker_pid(log)
+        wait_for(lambda: "stage ao" in log.read_text())
+        run.send_signal(signal.SIGINT)
+        _, stderr = run.communicate(timeout=120)
+        assert run.returncode == 130, stderr
+        assert "stopped (Ctrl-C or SIGTERM)" in stderr
+        running = log.parent.name  # one Dask worker with one thread: one job ran, two waited
+        assert f"cancelled {running}: stopped while running" in stderr, stderr
+        assert sum(f"not run {n}" in stderr for n in "abc" if n != running) == 2, stderr
+        wait_for(lambda: not alive(pid), timeout_s=30)
+        assert report(tmp_path, running) is None
+        assert not any(report(tmp_path, n) for n in "abc")
+        assert not [p for p in (tmp_path / "out").rglob("*") if ".tmp-" in p.name or p.name == ".crash-trace.txt"]
