@@ -55,6 +55,7 @@ from baker.raycast import intersect1, occluded1, ray_buffer
 from baker.shading import lerp, unit
 
 LEAK_BACKFACE_SHARE = 0.5
+DENOISE_MARGIN = 16  # texels of context around each chart for the denoiser
 TEXELS_PER_CHUNK = 1024
 F32 = np.float32
 
@@ -561,14 +562,45 @@ def blend_seams(image, covered, texels):
     return out.reshape(image.shape)
 
 
-def denoise(energy, covered):
-    """Intel Open Image Denoise's light-map filter (RTLightmap: HDR irradiance, no guides) over the
-    atlas: (H, W, 3) -> (H, W, 3) with only the covered texels changed. The atlas should be
-    dilated first, so the filter sees each chart's own values across its border."""
+def denoise(energy, covered, charts, *, margin=DENOISE_MARGIN):
+    """Intel Open Image Denoise's light-map filter (RTLightmap: HDR irradiance, no guides) chart by
+    chart: (H, W, 3) -> (H, W, 3) with only the covered texels changed. Each chart is filtered in its
+    bounding box grown by ``margin`` texels, every texel of the box outside the chart holding the
+    chart's nearest texel, so no chart sees another that is only its neighbour in the atlas; charts
+    that meet in 3D agree afterwards through ``blend_seams``. charts (H, W) int: each texel's chart
+    (``chart_labels``), -1 outside every chart."""
     import pyoidn  # 90 MB of native code: only loaded when asked for
+    from scipy import ndimage
 
-    out = pyoidn.denoise(np.ascontiguousarray(energy, np.float32), filter_type="RTLightmap", quality="high")
-    return np.where(covered[..., None], np.asarray(out, np.float64), energy)
+    out = energy.copy()
+    height, width = covered.shape
+    for k, box in enumerate(ndimage.find_objects(charts + 1)):  # a loop over the charts
+        if box is None:
+            continue
+        rows = slice(max(box[0].start - margin, 0), min(box[0].stop + margin, height))
+        cols = slice(max(box[1].start - margin, 0), min(box[1].stop + margin, width))
+        mine = (charts[rows, cols] == k) & covered[rows, cols]
+        if not mine.any():
+            continue
+        nearest = ndimage.distance_transform_edt(~mine, return_distances=False, return_indices=True)
+        crop = np.ascontiguousarray(energy[rows, cols][nearest[0], nearest[1]], np.float32)
+        filtered = np.asarray(pyoidn.denoise(crop, filter_type="RTLightmap", quality="high"), np.float64)
+        out[rows, cols][mine] = filtered[mine]
+    return out
+
+
+def chart_labels(faces, face):
+    """(H, W) int chart of each texel of an xatlas layout (charts own their vertices, so a chart is a
+    connected set of faces sharing vertices), -1 where ``face`` (H, W) is -1."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    faces = np.asarray(faces, np.int64)
+    vertices = int(faces.max(initial=-1)) + 1
+    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]]])
+    graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(vertices, vertices))
+    _, vertex_chart = connected_components(graph, directed=False)
+    return np.where(face >= 0, vertex_chart[faces[np.maximum(face, 0), 0]], -1)
 
 
 @dataclass

@@ -217,6 +217,27 @@ def test_charts_thinner_than_a_texel_still_get_texels(tmp_path):
     np.testing.assert_allclose(e[strip], 2.0, rtol=1e-6)
 
 
+def test_the_denoiser_keeps_each_chart_to_itself():
+    """Two noisy charts 4 texels apart in the atlas, one lit 100x the other: filtered chart by chart,
+    the dark chart's texels nearest the bright one are much nearer their true value than after one
+    filter over the whole atlas, which bleeds the bright chart into them (measured: RMS error 0.13
+    against 0.28; the noise alone 0.35)."""
+    import pyoidn
+
+    from baker.lighting import denoise
+
+    rng = np.random.default_rng(4)
+    charts = np.full((64, 96), -1)
+    charts[8:56, 4:44], charts[8:56, 48:92] = 0, 1
+    covered = charts >= 0
+    level = np.where(charts == 1, 100.0, 1.0)[..., None] * np.ones(3)
+    noisy = np.where(covered[..., None], level * rng.gamma(8.0, 1 / 8.0, (64, 96, 3)), 0.0)
+    border = np.s_[8:56, 40:44]  # the dark chart's four columns nearest the bright one (true value 1)
+    whole = np.asarray(pyoidn.denoise(noisy.astype(np.float32), filter_type="RTLightmap", quality="high"), np.float64)
+    error = [float(np.sqrt(np.mean((image[border] - 1.0) ** 2))) for image in (denoise(noisy, covered, charts), whole)]
+    assert error[0] < 0.7 * error[1], error
+
+
 def test_denoising_brings_a_noisy_bake_closer_to_the_reference(tmp_path):
     """A box shadowing a plane under a sky at 8 rays a texel, denoised, is nearer (RMSE) a
     1024-ray bake than the noisy one is; uncovered texels stay 0."""

@@ -160,7 +160,7 @@ class LightmapJob(Strict):
     bounces: int = Field(1, ge=0, le=16, description="Indirect bounces; 0 = direct light and sky only.")
     samples: int = Field(256, ge=1, le=65536, description="Hemisphere rays per texel (sky and indirect light).")
     light_samples: int = Field(16, ge=1, le=4096, description="Shadow rays per texel per sized light (a sun with an angle, a point or spot with a radius, a rect).")
-    denoise: bool = Field(False, description="Intel Open Image Denoise's light-map filter over the dilated atlas (measure it: bench/bench_lightmap.py).")
+    denoise: bool = Field(False, description="Intel Open Image Denoise's light-map filter, chart by chart (measure it: bench/bench_lightmap.py).")
     verify: LightmapBudgets = LightmapBudgets()
 
     @property
@@ -332,10 +332,10 @@ def _light(job, parts, atlas, *, seed, stage=None, progress=None):
         image = fill.apply(image)
         albedo = Dilation(covered).grow(job.padding).apply(albedo)
     if job.denoise:
-        from baker.lighting import denoise
+        from baker.lighting import chart_labels, denoise
 
         with stage("denoise"):
-            image = fill.apply(denoise(image, covered))
+            image = fill.apply(denoise(image, covered, chart_labels(atlas.faces, face)))
     with stage("seams"):
         seam_positions = parts["positions"][atlas.vertex_map]
         seams, texels = seam_jumps(image, seam_positions, atlas.faces, atlas.uv)
