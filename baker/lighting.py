@@ -123,15 +123,14 @@ def _surface_at(geometry, f, b1, b2, tx, ty, tz):
     positions, faces, normals, face_normals = geometry[0], geometry[1], geometry[2], geometry[3]
     v0, v1, v2 = faces[f, 0], faces[f, 1], faces[f, 2]
     flip = -1.0 if face_normals[f, 0] * tx + face_normals[f, 1] * ty + face_normals[f, 2] * tz < 0 else 1.0
-    point = np.empty(3)
-    shading = np.empty(3)
-    length = 0.0
-    for c in range(3):
-        point[c] = positions[v0, c] + b1 * (positions[v1, c] - positions[v0, c]) + b2 * (positions[v2, c] - positions[v0, c])
-        shading[c] = normals[v0, c] + b1 * (normals[v1, c] - normals[v0, c]) + b2 * (normals[v2, c] - normals[v0, c])
-        length += shading[c] * shading[c]
-    length = flip / max(np.sqrt(length), 1e-300)
-    return ((point[0], point[1], point[2]), (shading[0] * length, shading[1] * length, shading[2] * length),
+    px = positions[v0, 0] + b1 * (positions[v1, 0] - positions[v0, 0]) + b2 * (positions[v2, 0] - positions[v0, 0])
+    py = positions[v0, 1] + b1 * (positions[v1, 1] - positions[v0, 1]) + b2 * (positions[v2, 1] - positions[v0, 1])
+    pz = positions[v0, 2] + b1 * (positions[v1, 2] - positions[v0, 2]) + b2 * (positions[v2, 2] - positions[v0, 2])
+    sx = normals[v0, 0] + b1 * (normals[v1, 0] - normals[v0, 0]) + b2 * (normals[v2, 0] - normals[v0, 0])
+    sy = normals[v0, 1] + b1 * (normals[v1, 1] - normals[v0, 1]) + b2 * (normals[v2, 1] - normals[v0, 1])
+    sz = normals[v0, 2] + b1 * (normals[v1, 2] - normals[v0, 2]) + b2 * (normals[v2, 2] - normals[v0, 2])
+    scale = flip / max(np.sqrt(sx * sx + sy * sy + sz * sz), 1e-300)
+    return ((px, py, pz), (sx * scale, sy * scale, sz * scale),
             (face_normals[f, 0] * flip, face_normals[f, 1] * flip, face_normals[f, 2] * flip))
 
 
@@ -157,13 +156,11 @@ def _bilinear(texels, start, height, width, u, v):
     fx, fy = x - x0, y - y0
     xa, ya = min(max(np.int64(x0), 0), width - 1), min(max(np.int64(y0), 0), height - 1)
     xb, yb = min(max(np.int64(x0) + 1, 0), width - 1), min(max(np.int64(y0) + 1, 0), height - 1)
-    out = np.empty(3)
-    for c in range(3):
-        out[c] = ((1 - fx) * (1 - fy) * texels[start + (ya * width + xa) * 3 + c]
-                  + fx * (1 - fy) * texels[start + (ya * width + xb) * 3 + c]
-                  + (1 - fx) * fy * texels[start + (yb * width + xa) * 3 + c]
-                  + fx * fy * texels[start + (yb * width + xb) * 3 + c])
-    return out[0], out[1], out[2]
+    a, b, c, d = start + (ya * width + xa) * 3, start + (ya * width + xb) * 3, start + (yb * width + xa) * 3, start + (yb * width + xb) * 3
+    wa, wb, wc, wd = (1 - fx) * (1 - fy), fx * (1 - fy), (1 - fx) * fy, fx * fy
+    return (wa * texels[a] + wb * texels[b] + wc * texels[c] + wd * texels[d],
+            wa * texels[a + 1] + wb * texels[b + 1] + wc * texels[c + 1] + wd * texels[d + 1],
+            wa * texels[a + 2] + wb * texels[b + 2] + wc * texels[c + 2] + wd * texels[d + 2])
 
 
 @numba.njit(nogil=True, cache=True)
