@@ -1,7 +1,7 @@
 """Light-map speed vs accuracy (issue 13). Prints figures and ratios measured in the same run and
 writes docs/lightmap_chart.png; not a test.
 
-    python bench/bench_lightmap.py [--size 1024] [--quick] [--no-blender]
+    python bench/bench_lightmap.py [--size 1024] [--quick] [--no-blender] [--rays-only SAMPLES]
 
 Scene: configs/lightmap.yaml's job (Spot and the bunny on a ground plane, a sun, a rect light, a
 constant sky, 1 bounce), loaded with baker.config.load_config and re-run with size, samples,
@@ -19,7 +19,9 @@ light_samples, seed (and denoise) overridden. Work files go to /tmp/baker_lightm
    share), cast in 64k-ray chunks from baker.parallel.map_chunks with the bake's thread count; then
    timing probes and cProfile on the light stage (a subset of the texels, in this process), and PAIRS
    interleaved pairs of (that light stage, bare intersect_raw/occluded_raw on as many rays of the same split):
-   the median of their ratios is the figure the target is judged on (the load falls on both alike).
+   the median of their ratios is the figure the target is judged on (the load falls on both alike),
+   per wall second and per CPU second (all threads: steadier when other work shares the cores).
+   --rays-only SAMPLES runs only these pairs.
 4. Blender (unless --no-blender): bench/blender_lightmap.py with $BPY_PYTHON (default
    /tmp/bpyvenv/bin/python): its closed-form calibration, then Cycles DIFFUSE bakes of baker's
    scene.glb into the same atlas at 16, 32, 64, 128 samples (--quick: 16, 64, 256), each a whole bpy process; RMSE against
@@ -173,10 +175,10 @@ def profile_light(job, scene, points, shading, geometric, ids, sky, samples, cpr
     kwargs = dict(bounces=job.bounces, samples=samples, light_samples=light_samples(samples), seed=0)
     scene.caster.reset_counters()
     threads = os.cpu_count()
-    began = time.perf_counter()
+    began, cpu = time.perf_counter(), time.process_time()
     _, _, rays = irradiance(scene, *args, **kwargs)
-    wall = time.perf_counter() - began
-    probe = {"texels": len(pick), "rays": rays, "wall": wall, "threads": threads,
+    wall, cpu = time.perf_counter() - began, time.process_time() - cpu
+    probe = {"texels": len(pick), "rays": rays, "wall": wall, "cpu": cpu, "threads": threads,
              "rays_by_kind": dict(scene.caster.rays_by_kind)}
     if not cprofile:
         return probe
@@ -235,10 +237,28 @@ def bare_embree(scene, points, shading, geometric, lights, total, split, raw=Fal
         return scene.caster.occluded(o32[s], s32[s], 0.0, shadow_far[s], threads=1).size
 
     scene.caster.reset_counters()
-    began = time.perf_counter()
+    began, cpu = time.perf_counter(), time.process_time()
     cast = sum(map_chunks(work, jobs, threads=os.cpu_count()))
-    wall = time.perf_counter() - began
-    return {"rays": cast, "wall": wall, "embree": scene.caster.embree_seconds}
+    wall, cpu = time.perf_counter() - began, time.process_time() - cpu
+    return {"rays": cast, "wall": wall, "cpu": cpu, "embree": scene.caster.embree_seconds}
+
+
+def interleaved_pairs(job, scene, points, shading, geometric, ids, sky, samples, split, texels):
+    """PAIRS pairs of (the light stage on the probe texels, bare intersect_raw/occluded_raw on as many
+    rays of the same split), in this process, one after the other so that the machine's load falls
+    on both alike: rays per wall second and per CPU second (all threads; steadier when other work
+    shares the cores) of the bake over bare, each pair's ratio and the median."""
+    ratios = {"wall": [], "cpu": []}
+    for _ in range(PAIRS):
+        bake = profile_light(job, scene, points, shading, geometric, ids, sky, samples, cprofile=False)
+        bare = bare_embree(scene, points, shading, geometric, job.lights, bake["rays"], split, raw=True)
+        for key in ratios:
+            ratios[key].append((bake["rays"] / bake[key]) / (bare["rays"] / bare[key]))
+    for key, values in ratios.items():
+        verdict = "meets" if np.median(values) >= TARGET_RAYS else "misses"
+        print(f"  interleaved in this process, {PAIRS} pairs of ({texels}-texel light stage, bare "
+              f"intersect_raw/occluded_raw on as many rays), rays per {key} second: ratios "
+              f"{', '.join(f'{r:.3f}' for r in values)}, median {np.median(values):.3f} (target >= {TARGET_RAYS}: {verdict})")
 
 
 # ----------------------------------------------------------------------------- Blender
@@ -261,6 +281,8 @@ def main():
     ap.add_argument("--size", type=int, default=1024)
     ap.add_argument("--quick", action="store_true", help="256^2, more samples per point (a fast check)")
     ap.add_argument("--no-blender", action="store_true")
+    ap.add_argument("--rays-only", type=int, metavar="SAMPLES",
+                    help="only the interleaved rays/s pairs, at SAMPLES samples per texel (no reference, sweep, Blender)")
     a = ap.parse_args()
     size = 256 if a.quick else a.size
     reference_samples, sweep, blender_samples = QUICK if a.quick else FULL
@@ -272,6 +294,15 @@ def main():
     threads = os.cpu_count()
     print(f"baker light map bench: {CONFIG.relative_to(ROOT)} job {job.name}, {size}x{size}, bounces {job.bounces}, "
           f"{threads} threads (os.cpu_count()); machine shared: same-run ratios only")
+
+    if a.rays_only:
+        scene, points, shading, geometric, ids, _, _, sky = scene_texels(job, base, size)
+        probe = profile_light(job, scene, points, shading, geometric, ids, sky, a.rays_only, cprofile=False)
+        total = max(sum(probe["rays_by_kind"].values()), 1)
+        split = {kind: probe["rays_by_kind"][kind] / total for kind in ("intersect", "occluded")}
+        print(f"rays/s at {a.rays_only} samples, {size}^2 ({probe['texels']} texels, split {split}):")
+        interleaved_pairs(job, scene, points, shading, geometric, ids, sky, a.rays_only, split, probe["texels"])
+        return
 
     # 1. reference
     ref = baker_run(work, job_dict(job, base, name="reference", size=size, samples=reference_samples,
@@ -349,15 +380,7 @@ def main():
         print(f"  ratio bake / bare ({label}) = {bake_rate / rate:.3f} (target >= {TARGET_RAYS}: {verdict})")
     print(f"  in-bake split (counted in the probe run): {kinds}")
     # the same comparison in this process, interleaved so that the machine's load falls on both alike
-    ratios = []
-    for _ in range(PAIRS):
-        again = profile_light(job, scene, points, shading, geometric, ids, sky, top["samples"], cprofile=False)
-        bare_pair = bare_embree(scene, points, shading, geometric, job.lights, again["rays"], split, raw=True)
-        ratios.append((again["rays"] / again["wall"]) / (bare_pair["rays"] / bare_pair["wall"]))
-    verdict = "meets" if np.median(ratios) >= TARGET_RAYS else "misses"
-    print(f"  interleaved in this process, {PAIRS} pairs of ({probe['texels']}-texel light stage, bare "
-          f"intersect_raw/occluded_raw on as many rays): ratios {', '.join(f'{r:.3f}' for r in ratios)}, median "
-          f"{np.median(ratios):.3f} (target >= {TARGET_RAYS}: {verdict})")
+    interleaved_pairs(job, scene, points, shading, geometric, ids, sky, top["samples"], split, probe["texels"])
     thread_s = probe["wall"] * probe["threads"]
     print(f"\nlight stage probe ({probe['texels']} texels, {top['samples']} samples, {probe['threads']} threads, "
           f"{probe['rays']} rays, {probe['wall']:.2f} s wall = {thread_s:.2f} thread-s, {probe['rays'] / probe['wall'] / 1e6:.2f} Mrays/s; "
