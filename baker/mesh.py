@@ -31,6 +31,14 @@ class Mesh:
     part      : (F,) int64 each face's part (a scene node or OBJ object/group), an index into
                 part_names; None when loaded without parts (baker.io.mesh.load_mesh(parts=False))
     part_names: the parts' names, in file order
+    material  : (F,) int64 each face's material (OBJ ``usemtl``, a glTF primitive's material), an
+                index into material_names (a face without one: the name 'default'); None: not loaded
+    material_names: the materials' names, in the order they first occur
+    colors    : (V, 4) float32 RGBA vertex colours as the file stores them (OBJ ``v x y z r g b``,
+                glTF COLOR_0; 8-bit ones / 255, alpha 1 when the file has none), or None
+    attribute_faces : (F, 3) int64 the rows of ``uv`` and ``colors`` each face's corners take when
+                they are not its positions' rows (a welded mesh keeps its loaded UVs and colours so),
+                or None: ``faces``; ``corner_values`` reads either
     welded    : (V,) int64 weld_index(positions) (ids in the order they first occur), or None (not
                 computed yet); validate_and_clean sets it, ``with_`` drops it when the positions or
                 faces change
@@ -46,6 +54,10 @@ class Mesh:
     welded: np.ndarray | None = None
     part: np.ndarray | None = None
     part_names: tuple = ()
+    material: np.ndarray | None = None
+    material_names: tuple = ()
+    colors: np.ndarray | None = None
+    attribute_faces: np.ndarray | None = None
 
     def with_(self, **changes):
         if ("positions" in changes or "faces" in changes) and "welded" not in changes:
@@ -55,6 +67,13 @@ class Mesh:
     def weld_index(self):
         """weld_index(positions), computed once."""
         return self.welded if self.welded is not None else weld_index(self.positions)
+
+    def corner_values(self, name):
+        """(F, 3, C) the ``uv`` or ``colors`` at each face's corners, or None without them."""
+        values = getattr(self, name)
+        if values is None:
+            return None
+        return values[self.faces if self.attribute_faces is None else self.attribute_faces]
 
     @property
     def diagonal(self) -> float:
@@ -112,16 +131,17 @@ def validate_and_clean(mesh: Mesh) -> Mesh:
     counts = dict(mesh.counts, degenerate_faces=int(degenerate.sum()), duplicate_faces=int(duplicate.sum()),
                   unreferenced_vertices=int(len(positions) - len(used)))
     counts["input_vertex"] = used
-    part = mesh.part if mesh.part is None or keep.all() else mesh.part[keep]
+    part, material = (a if a is None or keep.all() else a[keep] for a in (mesh.part, mesh.material))
     if everything:
-        return mesh.with_(faces=faces, counts=counts, welded=welded, part=part)
+        return mesh.with_(faces=faces, counts=counts, welded=welded, part=part, material=material)
     remap = np.full(len(positions), -1, np.int64)
     remap[used] = np.arange(len(used))
     return mesh.with_(
         positions=positions[used], faces=remap[faces],
         normals=None if mesh.normals is None else mesh.normals[used],
         uv=None if mesh.uv is None else mesh.uv[used],
-        counts=counts, welded=_kernels().renumber(welded[used]), part=part,
+        colors=None if mesh.colors is None else mesh.colors[used],
+        counts=counts, welded=_kernels().renumber(welded[used]), part=part, material=material,
     )
 
 
@@ -360,12 +380,16 @@ def shading(mesh: Mesh, normals=None, sharp_angle=None) -> Shading:
 
 
 def weld(mesh: Mesh) -> Mesh:
-    """Merge vertices with identical positions (UV and normal seams disappear); drops UVs and normals.
+    """Merge vertices with identical positions (UV and normal seams disappear); drops normals and
+    tangents. UVs and vertex colours stay as loaded, read through ``attribute_faces`` (the loaded
+    faces; same face order), so texture transfer and ID maps still find them at a face's corners.
 
     For the high-poly, which is only ray-cast: its shading normals are computed over the welded
     surface, so a file that splits every vertex per face (OBJ with per-face ``vn``) still shades smooth.
     """
     ids = mesh.weld_index()  # numbered in the order they first occur: a new id is a first occurrence
     first = np.flatnonzero(ids > np.maximum.accumulate(np.r_[-1, ids[:-1]]))
-    return mesh.with_(positions=mesh.positions[first], faces=ids[mesh.faces], normals=None, uv=None,
-                      tangents=None, welded=np.arange(len(first)))
+    keeps = mesh.uv is not None or mesh.colors is not None
+    attribute_faces = (mesh.faces if mesh.attribute_faces is None else mesh.attribute_faces) if keeps else None
+    return mesh.with_(positions=mesh.positions[first], faces=ids[mesh.faces], normals=None,
+                      tangents=None, welded=np.arange(len(first)), attribute_faces=attribute_faces)

@@ -102,6 +102,8 @@ class Projection:
     hit_valid: np.ndarray | None
     covered: np.ndarray
     metrics: dict
+    hit_face: np.ndarray | None = None
+    hit_bary: np.ndarray | None = None
 
 
 def project_points(caster, points, normals, *, front, back, rule="nearest"):
@@ -148,7 +150,8 @@ def bake_normal_map(low, high, *, height, width, supersample=2, space="tangent",
 
 def project(low, high, *, height, width, supersample=2, front, back, cage_positions=None, rule=None,
             high_normals="smooth", sharp_angle=None, padding=16, normal=None, distance=False,
-            hits=False, adaptive=0.0, progress=None, threads=None, caster=None, tile=None, low_groups=None):
+            hits=False, hit_faces=False, adaptive=0.0, progress=None, threads=None, caster=None, tile=None,
+            low_groups=None):
     """Project ``high`` onto the UV layout of ``low``: normal map, signed distances, hit points.
 
     low  : dict of arrays: positions (V, 3), faces (F, 3), normals (V, 3) unit, uv (V, 2) bottom-left
@@ -167,6 +170,8 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
     padding : dilation rings (texels) outside the UV islands for the normal and distance maps.
     normal : None (no normal map) or dict(space='tangent' | 'object', convention='opengl' | 'directx').
     distance : bool, bake the signed distance map. hits : bool, return the per-texel hit maps.
+    hit_faces : bool, return each texel's one hit on the high-poly (face and barycentrics), for
+           maps that read the high-poly's own attributes there (material, UVs, vertex colours).
     adaptive : tolerance in degrees (0: S x S rays in every texel): one ray a texel first, then
            S x S rays only in the texels where that map bends by more than this; the others keep
            their centre value, within adaptive / 4 of the S x S mean (see ADAPTIVE SUPERSAMPLING).
@@ -189,7 +194,13 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
       hit_position : (H, W, 3) float32 mean hit point (mesh units), 0 where not hit_valid; or None;
       hit_normal   : (H, W, 3) float32 mean high-poly shading normal at the hits, renormalised,
                      object space, 0 where not hit_valid; or None;
-      hit_valid    : (H, W) bool, texels with at least one hitting sub-sample (None without hits);
+      hit_valid    : (H, W) bool, texels with at least one hitting sub-sample (None without hits
+                     and hit_faces);
+      hit_face     : (H, W) int32 with hit_faces (else None): the high-poly face hit by the texel's
+                     hitting sub-sample nearest its centre (the first in sample order among equally
+                     near ones; at S = 1 the centre's), -1 where none hit; not filled;
+      hit_bary     : (H, W, 2) float32 that hit's barycentrics (b1, b2): the hit point is
+                     (1 - b1 - b2) v0 + b1 v1 + b2 v2 of the face's corners; 0 where hit_face < 0;
       covered      : (H, W) bool, texels the UV layout covers (any sub-sample);
       metrics      : dict covered_texels, overlapping_texels, overlap_fraction (UV texels claimed
                      twice, at any sub-sample), rays (cast into Embree, probes included:
@@ -211,7 +222,7 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
                      bake's; rays counts what was cast.
     """
     began = time.perf_counter()
-    space, convention = _check_options(normal, distance, hits, high_normals, rule, cage_positions,
+    space, convention = _check_options(normal, distance, hits or hit_faces, high_normals, rule, cage_positions,
                                        supersample, padding, front, back, adaptive)
     rule = "cage" if cage_positions is not None else (rule or "nearest")
     s = int(supersample)
@@ -237,7 +248,7 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
     embree_cpu_before = getattr(caster, "embree_cpu_seconds", 0.0)
     shared = dict(caster=caster, rule=rule, front=float(front), back=float(back), space=space,
                   convention=convention, high_normals=high_table, threads=threads, tile=tile,
-                  height=height, width=width,
+                  height=height, width=width, hit_faces=bool(hit_faces),
                   low_groups=None if low_groups is None else np.ascontiguousarray(low_groups, np.int32))
 
     # 2. adaptive: one ray a texel first, then S x S only where that map is not smooth
@@ -250,7 +261,7 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
     centre_sides = rule == "nearest" and front > 0 and back > 0
     if adaptive > 0:
         centre = _bake_pass(low, cage_positions, 1, shared, distance=distance or rule == "nearest",
-                            hits=hits or distance, progress=_part(progress, 0), side=side_map(1),
+                            hits=hits or distance or hit_faces, progress=_part(progress, 0), side=side_map(1),
                             want_sides=centre_sides)
         smooth = _smooth_texels(centre, adaptive, distance, threads)
         del centre["covered"]  # the S x S pass gives it
@@ -319,8 +330,8 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
     metrics["wall_s"] = wall
     metrics["rays_per_s"] = metrics["rays"] / wall if wall > 0 else 0.0
     return Projection(normal=out["normal"], distance=out["distance"], hit_position=out["hit_position"],
-                      hit_normal=out["hit_normal"], hit_valid=valid if hits else None, covered=covered,
-                      metrics=metrics)
+                      hit_normal=out["hit_normal"], hit_valid=valid if hits or hit_faces else None, covered=covered,
+                      metrics=metrics, hit_face=out["hit_face"], hit_bary=out["hit_bary"])
 
 
 def _part(progress, part):
@@ -352,18 +363,20 @@ def _bake_pass(low, cage_positions, s, shared, *, distance, hits, progress, side
     side = side or dict(constant=F32(-1.0))
     low_table["side"] = ((np.array([side["constant"]], np.int8), 1, 1) if "constant" in side
                          else (side["side"], side["rows"], side["cols"]))
-    def image(key, channels):
+    def image(key, channels, dtype=np.float32):
         # adaptive: the S x S pass writes into the centre pass's own images, leaving the smooth
         # texels' values (and hit counts) as the centre pass wrote them
         if centre is not None and centre["out"][key] is not None:
             return centre["out"][key]
-        return np.empty((height, width, channels) if channels > 1 else (height, width), np.float32)
+        return np.empty((height, width, channels) if channels > 1 else (height, width), dtype)
 
     out = dict(
         normal=image("normal", 3) if shared["space"] else None,
         distance=image("distance", 1) if distance else None,
         hit_position=image("hit_position", 3) if hits else None,
-        hit_normal=image("hit_normal", 3) if hits else None)
+        hit_normal=image("hit_normal", 3) if hits else None,
+        hit_face=image("hit_face", 1, np.int32) if shared["hit_faces"] else None,
+        hit_bary=image("hit_bary", 2) if shared["hit_faces"] else None)
     count = centre["count"] if centre is not None else np.zeros((height, width), np.int32)
     covered = np.empty((height, width), bool)
     totals = dict(sample_rays=0, missed_rays=0, texels_with_misses=0, covered_texels=0, overlapping_texels=0,
@@ -598,6 +611,9 @@ def _project_tile(window, ctx):
         #    (bake groups: each sample's rays in its low face's group)
         groups = None if ctx["low_groups"] is None else ctx["low_groups"][np.repeat(spans.face, spans.length)]
         face, b1, b2, signed, axis = _cast(attributes, layout, origin, direction, side, ctx, groups)
+        if ctx["hit_faces"]:
+            _store_hit_faces(row0, col0, h, w, s, spans.row, spans.length, spans.column, spans.texel, face, b1, b2,
+                             smooth, ctx["out"]["hit_face"], ctx["out"]["hit_bary"])
         # 3. per sample the high-poly's shading normal and the values asked for, summed per texel
         sums, hits_per_texel = _shade_and_sum(
             spans.face, spans.length, spans.texel, face, b1, b2, signed, attributes, axis,
@@ -606,6 +622,10 @@ def _project_tile(window, ctx):
     else:
         values = (3 if space else 0) + ctx["distance"] + 6 * ctx["hits"]
         sums, hits_per_texel = np.zeros((values, h * w)), np.zeros(h * w, np.int64)
+        if ctx["hit_faces"]:
+            _store_hit_faces(row0, col0, h, w, 1, np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64),
+                             np.zeros(0, np.int64), np.zeros(0, np.int32), np.zeros(0, F32), np.zeros(0, F32),
+                             smooth, ctx["out"]["hit_face"], ctx["out"]["hit_bary"])
     # 4. per texel the means (background where nothing hit) into the maps
     out, c = ctx["out"], 0
     with_misses, missed, covered = _store_counts(row0, col0, hits_per_texel, texels.count, smooth, ctx["count"],
@@ -1048,6 +1068,42 @@ def _store_mean(row0, col0, h, w, sums, count, smooth, unit, image):
             else:
                 for c in range(channels):
                     out[j, c] = sums[c, t] / k[j]
+
+
+@numba.njit(nogil=True, cache=True)
+def _store_hit_faces(row0, col0, h, w, s, span_row, span_length, column, texel, face, b1, b2, smooth,
+                     face_map, bary_map):
+    """Each texel's one hit (`project`'s hit_face, hit_bary): of its hitting sub-samples the one
+    nearest its centre, the first in sample order among equally near ones; -1 and 0 where none
+    hit. span_row, span_length : (P,) the spans' global sample rows and lengths; column, texel (N,)
+    (baker.texels.SampleSpans); face, b1, b2 (N,) the chosen hits; face_map (H, W) int32,
+    bary_map (H, W, 2) float32 the full-size maps."""
+    best = np.full(h * w, np.iinfo(np.int64).max, np.int64)
+    chosen = np.full(h * w, -1, np.int64)
+    start = 0
+    for p in range(span_row.shape[0]):
+        dy = 2 * (span_row[p] % s) - (s - 1)  # twice the sub-sample's offset from the texel centre
+        for i in range(start, start + span_length[p]):
+            if face[i] >= 0:
+                dx = 2 * ((col0 * s + column[i]) % s) - (s - 1)
+                rank = dx * dx + dy * dy
+                if rank < best[texel[i]]:
+                    best[texel[i]], chosen[texel[i]] = rank, i
+        start += span_length[p]
+    for i in range(h):
+        for j in range(w):
+            t = i * w + j
+            if smooth[t]:
+                continue
+            k = chosen[t]
+            if k < 0:
+                face_map[row0 + i, col0 + j] = -1
+                bary_map[row0 + i, col0 + j, 0] = 0.0
+                bary_map[row0 + i, col0 + j, 1] = 0.0
+            else:
+                face_map[row0 + i, col0 + j] = face[k]
+                bary_map[row0 + i, col0 + j, 0] = b1[k]
+                bary_map[row0 + i, col0 + j, 1] = b2[k]
 
 
 @numba.njit(nogil=True, cache=True)

@@ -9,7 +9,8 @@ the job processes ``baker run`` spawns, so a studio's own map types bake and ver
 import importlib
 import os
 
-from baker.bakes import ao, bent_normal, cone, curvature, displacement, height, normal, position, thickness, world_normal
+from baker.bakes import (ao, bent_normal, cone, curvature, displacement, height, id_map, normal, position, thickness,
+                         world_normal)
 from baker.registry import MapType
 
 MAP_TYPES: dict[str, MapType] = {}
@@ -22,7 +23,8 @@ def register(map_type: MapType):
     MAP_TYPES[map_type.name] = map_type
 
 
-for _module in (normal, height, displacement, ao, cone, world_normal, position, curvature, thickness, bent_normal):
+for _module in (normal, height, displacement, ao, cone, world_normal, position, curvature, thickness, bent_normal,
+                id_map):
     register(_module.MAP_TYPE)
 for _name in filter(None, (part.strip() for part in os.environ.get("BAKER_MAP_TYPES", "").split(","))):
     importlib.import_module(_name)

@@ -50,8 +50,8 @@ def load_mesh(path, *, parts=False) -> Mesh:
     if not parts or sum(len(p.faces) for p, _, _ in parts) == 0:
         raise MeshError(f"{path}: mesh has no triangles")
 
-    # concatenate the parts, offsetting indices; keep UVs/normals only if every part has them
-    positions, faces, uvs, normals, offset = [], [], [], [], 0
+    # concatenate the parts, offsetting indices; keep UVs/normals/colours only if every part has them
+    positions, faces, uvs, normals, colors, offset = [], [], [], [], [], 0
     for part, part_normals, _ in parts:
         positions.append(np.asarray(part.vertices, np.float64))
         faces.append(np.asarray(part.faces, np.int64) + offset if offset else np.asarray(part.faces, np.int64))
@@ -59,19 +59,30 @@ def load_mesh(path, *, parts=False) -> Mesh:
         uv = getattr(part.visual, "uv", None)
         uvs.append(None if uv is None or len(uv) != len(part.vertices) else np.asarray(uv, np.float64))
         normals.append(part_normals)
+        colors.append(_vertex_colors(part))
     join = (lambda arrays: arrays[0]) if len(parts) == 1 else np.concatenate  # one part (the usual): no copies
+    material_of_part = [_material_name(part) for part, _, _ in parts]
+    material_names = tuple(dict.fromkeys(material_of_part))
+    sizes = [len(p.faces) for p, _, _ in parts]
     mesh = Mesh(
         positions=join(positions),
         faces=join(faces),
         uv=join(uvs) if all(u is not None for u in uvs) else None,
         normals=_unit(join(normals)) if all(n is not None for n in normals) else None,
+        colors=join(colors) if all(c is not None for c in colors) else None,
+        material=np.repeat([material_names.index(name) for name in material_of_part], sizes).astype(np.int64),
+        material_names=material_names,
         source=str(path),
-        counts={"file_vertices": offset, "file_faces": int(sum(len(p.faces) for p, _, _ in parts)), "parts": len(parts)},
+        counts={"file_vertices": offset, "file_faces": int(sum(sizes)), "parts": len(parts)},
     )
     if want_parts:
         names = [name or path.stem for _, _, name in parts]
         mesh = mesh.with_(part=np.repeat(np.arange(len(parts)), [len(p.faces) for p, _, _ in parts]),
                           part_names=tuple(names))
+    if path.suffix.lower() == ".obj":
+        materials = obj_materials(path, mesh.positions, mesh.faces)
+        if materials is not None:
+            mesh = mesh.with_(material=materials[0], material_names=materials[1])
     mesh.counts["normals"] = "file" if mesh.normals is not None else "none"
     if mesh.normals is None and path.suffix.lower() == ".obj":
         mesh = _smoothing_group_normals(mesh, path)
@@ -96,6 +107,10 @@ def load_meshes(paths, *, parts=False) -> Mesh:
                 normals=None if any(m.normals is None for m in meshes) else np.concatenate([m.normals for m in meshes]),
                 uv=None if any(m.uv is None for m in meshes) else np.concatenate([m.uv for m in meshes]),
                 source=", ".join(m.source for m in meshes), counts=counts)
+    names = tuple(dict.fromkeys(name for m in meshes for name in m.material_names))
+    mesh = mesh.with_(material=np.concatenate([np.array([names.index(n) for n in m.material_names], np.int64)[m.material]
+                                               for m in meshes]), material_names=names,
+                      colors=None if any(m.colors is None for m in meshes) else np.concatenate([m.colors for m in meshes]))
     if parts:
         first = np.cumsum([0] + [len(m.part_names) for m in meshes])
         mesh = mesh.with_(part=np.concatenate([m.part + f for m, f in zip(meshes, first)]),
@@ -112,7 +127,8 @@ def _smoothing_group_normals(mesh, path):
     vertex_map, faces, normals = split_by_corners(mesh.faces, group_normals(mesh.positions, mesh.faces, groups))
     counts = dict(mesh.counts, normals="smoothing groups", smoothing_groups=int(len(np.unique(groups[groups > 0]))))
     return mesh.with_(positions=mesh.positions[vertex_map], faces=faces, normals=normals,
-                      uv=None if mesh.uv is None else mesh.uv[vertex_map], counts=counts)
+                      uv=None if mesh.uv is None else mesh.uv[vertex_map],
+                      colors=None if mesh.colors is None else mesh.colors[vertex_map], counts=counts)
 
 
 def obj_smoothing_groups(path, positions, faces):
@@ -121,34 +137,73 @@ def obj_smoothing_groups(path, positions, faces):
 
     positions, faces : the triangles as trimesh loaded them (its order and triangulation may differ
     from the file's): each is matched to the file's polygons, fan-triangulated, by its three
-    positions. A triangle no polygon matches gets a group of its own kind (smooth, with the others
-    like it).
+    positions (`_obj_polygons`). A triangle no polygon matches gets a group of its own kind
+    (smooth, with the others like it).
     """
     text = Path(path).read_bytes()
     if not re.search(rb"^s[ \t]+(?!(?:off|0)\s)\S", text, re.M):  # no s record names a group: one quick scan
         return None
-    records = re.findall(rb"^(v|f|s)[ \t]+([^\r\n#]*)", text, re.M)
-    kinds = np.array([kind for kind, _ in records], dtype="S1")
-    values = [value for _, value in records]
-    is_v, is_f, is_s = kinds == b"v", kinds == b"f", kinds == b"s"
+    kinds, values = _obj_records(text)
+    is_s = kinds == b"s"
     named = [values[i].strip() for i in np.flatnonzero(is_s)]
     group_of_s = np.array([0 if v in (b"off", b"0", b"") else _group_number(v) for v in named], np.int64)
     if not (group_of_s > 0).any():
         return None
-
     # each face record's group: that of the last s record before it
-    last_s = np.maximum.accumulate(np.where(is_s, np.arange(len(kinds)), -1))
-    s_rank = np.cumsum(is_s) - 1
-    record_group = np.where(last_s >= 0, group_of_s[np.maximum(s_rank[np.maximum(last_s, 0)], 0)], 0)
-    face_records = np.flatnonzero(is_f)
-    polygon_group = record_group[face_records]
+    s_rank = _last_of(kinds, b"s")
+    polygon_group = np.where(s_rank >= 0, group_of_s[np.maximum(s_rank, 0)], 0)[kinds == b"f"]
+    polygon = _obj_polygons(path, kinds, values, positions, faces)
+    return np.where(polygon >= 0, polygon_group[np.maximum(polygon, 0)], group_of_s.max() + 1)
 
+
+def obj_materials(path, positions, faces):
+    """The material (``usemtl``) of each loaded triangle of an OBJ as (material (F,) int64, names),
+    names in the order the file first uses them ('default': faces before any usemtl, or that no
+    polygon matches); None when the file has no usemtl record. trimesh loses the names without
+    the .mtl file and reorders the faces by material, so with two or more names each triangle is
+    matched to the file's polygons as `obj_smoothing_groups` does."""
+    text = Path(path).read_bytes()
+    if not re.search(rb"^usemtl[ \t]", text, re.M):
+        return None
+    kinds, values = _obj_records(text)
+    rank = _last_of(kinds, b"u")[kinds == b"f"]
+    names = [values[i].strip().decode("utf-8", "replace") for i in np.flatnonzero(kinds == b"u")]
+    table = tuple(dict.fromkeys((["default"] if (rank < 0).any() else []) + names))
+    if len(table) == 1:  # one material: every face's, nothing to match
+        return np.zeros(len(faces), np.int64), table
+    of_record = np.array([table.index(name) for name in names], np.int64)
+    polygon_material = np.where(rank >= 0, of_record[np.maximum(rank, 0)], 0)
+    polygon = _obj_polygons(path, kinds, values, positions, faces)
+    if (polygon < 0).any() and "default" not in table:
+        table += ("default",)
+    return np.where(polygon >= 0, polygon_material[np.maximum(polygon, 0)], table.index("default") if "default" in table else 0), table
+
+
+def _obj_records(text):
+    """The v, f, s and usemtl records of an OBJ's text: kinds (R,) S1 (b"v", b"f", b"s", b"u"), values."""
+    records = re.findall(rb"^(v|f|s|usemtl)[ \t]+([^\r\n#]*)", text, re.M)
+    return np.array([kind for kind, _ in records], dtype="S1"), [value for _, value in records]
+
+
+def _last_of(kinds, kind):
+    """(R,) int64 for each record, the rank among the ``kind`` records of the last one at or before it; -1: none."""
+    is_kind = kinds == kind
+    last = np.maximum.accumulate(np.where(is_kind, np.arange(len(kinds)), -1))
+    rank = np.cumsum(is_kind) - 1
+    return np.where(last >= 0, rank[np.maximum(last, 0)], -1)
+
+
+def _obj_polygons(path, kinds, values, positions, faces):
+    """(F,) int64 the file polygon (rank among the f records) of each loaded triangle, matched by
+    its three welded positions to the polygons' fan triangles (0, k + 1, k + 2); -1 where none."""
+    is_v, is_f = kinds == b"v", kinds == b"f"
+    face_records = np.flatnonzero(is_f)
     # the polygons' position indices (v/vt/vn tokens: the first number), negative ones relative
     face_text = [values[i] for i in face_records]
     sizes = np.array([len(value.split()) for value in face_text], np.int64)
     numbers = re.findall(rb"(?:^|(?<=\s))(-?\d+)", b" ".join(face_text))
     if len(numbers) != sizes.sum() or (sizes < 3).any():
-        raise MeshError(f"{path}: cannot read the face records for its smoothing groups")
+        raise MeshError(f"{path}: cannot read its face records")
     index = np.array(numbers, dtype="S").astype(np.int64)
     v_before = np.repeat((np.cumsum(is_v) - is_v)[face_records], sizes)
     index = np.where(index < 0, v_before + index, index - 1)
@@ -167,10 +222,9 @@ def obj_smoothing_groups(path, positions, faces):
     loaded_keys = np.sort(welded[len(file_positions) + np.asarray(faces)], axis=1)
     _, key = np.unique(np.concatenate([file_keys, loaded_keys]), axis=0, return_inverse=True)
     key = key.reshape(-1)
-    group_of_key = np.full(key.max() + 1, -1, np.int64)
-    group_of_key[key[:len(file_keys)]] = polygon_group[polygon]
-    groups = group_of_key[key[len(file_keys):]]
-    return np.where(groups < 0, group_of_s.max() + 1, groups)
+    polygon_of_key = np.full(key.max() + 1, -1, np.int64)
+    polygon_of_key[key[:len(file_keys)]] = polygon
+    return polygon_of_key[key[len(file_keys):]]
 
 
 def _group_number(value):
@@ -196,10 +250,32 @@ def _flatten(loaded, trimesh):
             if normals is not None:  # normals transform by the inverse transpose
                 normals = normals @ np.linalg.inv(transform[:3, :3])
             part = trimesh.Trimesh(geometry.vertices @ transform[:3, :3].T + transform[:3, 3], geometry.faces,
-                                   visual=geometry.visual, process=False)
+                                   visual=geometry.visual, vertex_attributes=dict(geometry.vertex_attributes),
+                                   process=False)
             parts.append((part, normals, str(node)))
         return parts
     return []  # point clouds, paths: no triangles
+
+
+def _material_name(part):
+    """The name of a part's material (OBJ ``usemtl``, glTF material), 'default' without one."""
+    material = getattr(part.visual, "material", None)
+    return str(getattr(material, "name", None) or "default")
+
+
+def _vertex_colors(part):
+    """(V, 4) float32 RGBA vertex colours of a part as the file stores them (8-bit ones / 255,
+    alpha 1 when absent), or None. trimesh keeps them as the visual's colours, or beside a
+    texture's UVs as the vertex attribute 'color'."""
+    visual = part.visual
+    colors = visual.vertex_colors if getattr(visual, "kind", None) == "vertex" else part.vertex_attributes.get("color")
+    if colors is None or len(colors) != len(part.vertices):
+        return None
+    colors = np.asarray(colors)
+    colors = colors / np.float32(255) if colors.dtype == np.uint8 else colors
+    if colors.shape[1] == 3:
+        colors = np.concatenate([colors, np.ones((len(colors), 1))], axis=1)
+    return np.asarray(colors, np.float32)
 
 
 def _file_normals(part):

@@ -150,13 +150,15 @@ def present_maps(job):
 
 def shared_projection(job) -> dict:
     """What the maps ask of the one shared projection (baker.projection.project keywords: normal,
-    distance, hits) merged, and the high-poly shading options every projection of the job uses
-    (high_normals, sharp_angle of baker.mesh.shading: a map's request, else None = its default).
-    No normal and distance = hits = False when no map asks."""
-    request = {"distance": False, "hits": False, "high_normals": None, "sharp_angle": None}
+    distance, hits, hit_faces) merged, the high-poly shading options every projection of the job uses
+    (high_normals, sharp_angle of baker.mesh.shading: a map's request, else None = its default), and
+    high_parts: whether the high-poly loads with its parts (a map reads their names).
+    No normal and distance = hits = hit_faces = high_parts = False when no map asks."""
+    request = {"distance": False, "hits": False, "hit_faces": False, "high_parts": False,
+               "high_normals": None, "sharp_angle": None}
     for _, map_type, options in present_maps(job):
         asked = map_type.projection(options) if map_type.projection else {}
-        for flag in ("distance", "hits"):  # one map asking is enough
+        for flag in ("distance", "hits", "hit_faces", "high_parts"):  # one map asking is enough
             asked[flag] = request[flag] or asked.get(flag, False)
         request.update(asked)
     return request
@@ -274,7 +276,7 @@ def run(job, run):
                 state.caster
             else:  # the projection's, one scene per group (the whole target's is built if a map asks)
                 state.group_caster
-    if request.get("normal") or request["distance"] or request["hits"]:
+    if request.get("normal") or request["distance"] or request["hits"] or request["hit_faces"]:
         with run.stage("project"):
             state.projection = _project(state, request)
     for name, map_type, options in maps:
@@ -303,7 +305,8 @@ def _load(state):
     run = state.run
     parts = state.job.groups.match != "none"
     low = state.low_mesh = load_meshes(_mesh_inputs(run, "low"), parts=parts)
-    high = load_meshes(_mesh_inputs(run, "high"), parts=parts) if state.job.high is not None else None
+    high = (load_meshes(_mesh_inputs(run, "high"), parts=parts or shared_projection(state.job)["high_parts"])
+            if state.job.high is not None else None)
     run.counts.update(low_vertices_loaded=len(low.positions), low_faces=len(low.faces),
                       removed_degenerate_faces=low.counts["degenerate_faces"],
                       removed_duplicate_faces=low.counts["duplicate_faces"])
@@ -358,6 +361,7 @@ def _project(state, request):
                      front=state.front, back=state.back, cage_positions=state.cage,
                      rule=None if state.cage is not None else job.ray.rule, padding=job.padding,
                      normal=request.get("normal"), distance=request["distance"], hits=request["hits"],
+                     hit_faces=request["hit_faces"],
                      high_normals=high_normals, progress=state.progress,
                      caster=state.caster if state.groups is None else state.group_caster,
                      low_groups=None if state.groups is None else state.groups.low)
