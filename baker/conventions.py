@@ -6,6 +6,8 @@
 - Tangent frames: T along +u, B along +v, N the interpolated normal, B = w * (N x T), w = +-1.
 - Normal maps linear, RGB = (n + 1)/2, green = +v ("opengl"); "directx" flips green.
 - A local frame about a normal (hemisphere sampling: AO, GGX importance sampling): Duff et al. 2017.
+- Colour textures (base colour) in 8/16-bit files are sRGB-encoded (IEC 61966-2-1, as glTF reads a
+  baseColorTexture); EXR/HDR and every other map are linear.
 """
 
 import numpy as np
@@ -38,6 +40,18 @@ def uv_to_pixel(uv, height, width):
     """
     uv = np.asarray(uv, dtype=np.float64)
     return np.stack([uv[..., 0] * width, (1.0 - uv[..., 1]) * height], axis=-1)
+
+
+def srgb_to_linear(encoded):
+    """sRGB-encoded values (any shape) in [0, 1] -> linear (IEC 61966-2-1), float64."""
+    x = np.asarray(encoded, np.float64)
+    return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)
+
+
+def linear_to_srgb(linear):
+    """Linear values (any shape) -> sRGB-encoded in [0, 1] (clipped first), float64; inverse of srgb_to_linear."""
+    x = np.clip(linear, 0.0, 1.0)
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1 / 2.4) - 0.055)
 
 
 def encode_normals(normals, *, convention="opengl"):

@@ -28,9 +28,11 @@ class MapImage:
 class MapResult:
     """What a map type's ``bake`` returns. The bake job writes ``image``, records ``metrics`` under
     the map's name (when not None) and the warnings, and references the image from the GLB's material ``slot``
-    (a glTF texture slot, e.g. 'normalTexture') when the image is a PNG."""
+    (a glTF texture slot, e.g. 'normalTexture') when the image is a PNG. ``image`` may be a tuple
+    of images (a map of several files, e.g. one per transferred texture): each is written, and
+    report.json's outputs list them under the map's name as {stem: file}; ``slot`` is then None."""
 
-    image: MapImage
+    image: MapImage | tuple
     metrics: dict | None = None
     warnings: tuple[str, ...] = ()
     slot: str | None = None
@@ -47,8 +49,9 @@ class MapType:
                  distances, the shared caster, and ``state.projection`` when ``projection`` asks).
     projection : projection(options) -> what the map needs from the job's one shared projection
                  (baker.projection.project keywords: ``normal={space, convention}``, ``distance=True``,
-                 ``hits=True``, and the high-poly's shading options ``high_normals`` / ``sharp_angle``
-                 of baker.mesh.shading),
+                 ``hits=True``, ``hit_faces=True``, and the high-poly's shading options ``high_normals``
+                 / ``sharp_angle`` of baker.mesh.shading; ``high_parts=True``: load the high-poly with
+                 its parts' names, baker.io.mesh.load_mesh(parts=True)),
                  or None when the map casts its own rays (or none).
     verify     : verify(options, budgets, ctx) -> metrics dict, compared with ``budgets``; ``ctx`` is
                  baker.verify.VerifyContext (the files on disk, the input meshes). None: no checks.

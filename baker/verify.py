@@ -43,11 +43,14 @@ class VerifyContext:
         self._covered = {}
 
     # ------------------------------------------------------------------------------- what is checked
-    def read_map(self, name):
-        """(pixels (H, W, C) float32, metadata dict) of the output report.json lists as ``name``."""
+    def read_map(self, name, stem=None):
+        """(pixels (H, W, C) float32, metadata dict) of the output report.json lists as ``name``
+        (of a map of several files, its file ``stem``)."""
         file = self.report["outputs"].get(name)
+        if stem is not None:
+            file = file.get(stem) if isinstance(file, dict) else None
         if file is None:
-            raise BakerError(f"{self.job.name}: report.json lists no {name} map output")
+            raise BakerError(f"{self.job.name}: report.json lists no {name} map output{'' if stem is None else ' ' + stem}")
         return read_image(self.out_dir / file), read_metadata(self.out_dir / file)
 
     @cached_property

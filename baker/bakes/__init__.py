@@ -10,7 +10,7 @@ import importlib
 import os
 
 from baker.bakes import (ao, bent_normal, cone, curvature, displacement, height, id_map, normal, position, thickness,
-                         world_normal)
+                         transfer, world_normal)
 from baker.registry import MapType
 
 MAP_TYPES: dict[str, MapType] = {}
@@ -24,7 +24,7 @@ def register(map_type: MapType):
 
 
 for _module in (normal, height, displacement, ao, cone, world_normal, position, curvature, thickness, bent_normal,
-                id_map):
+                id_map, transfer):
     register(_module.MAP_TYPE)
 for _name in filter(None, (part.strip() for part in os.environ.get("BAKER_MAP_TYPES", "").split(","))):
     importlib.import_module(_name)

@@ -282,11 +282,12 @@ def run(job, run):
     for name, map_type, options in maps:
         with run.stage(name):
             result = map_type.bake(options, state)
-            image = result.image
-            file = image.stem + EXTENSIONS[image.fmt]
-            write_image(run.out_dir / file, image.pixels, fmt=image.fmt, metadata=image.metadata)
-            write_thumbnail(run.out_dir, file, image.pixels)  # from memory: the report need not read the map back
-            run.outputs[name] = file
+            files = {}
+            for image in result.image if isinstance(result.image, tuple) else (result.image,):
+                file = files[image.stem] = image.stem + EXTENSIONS[image.fmt]
+                write_image(run.out_dir / file, image.pixels, fmt=image.fmt, metadata=image.metadata)
+                write_thumbnail(run.out_dir, file, image.pixels)  # from memory: the report need not read the map back
+            run.outputs[name] = files if isinstance(result.image, tuple) else file
             if result.metrics is not None:
                 run.metrics[name] = result.metrics
             for warning in result.warnings:

@@ -20,6 +20,7 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import Field, model_validator
 
+from baker.conventions import linear_to_srgb, srgb_to_linear
 from baker.errors import BakerError
 from baker.io.images import read_image, write_image
 from baker.io.mesh import load_mesh
@@ -246,7 +247,7 @@ def _albedo_texture(path):
     pixels = read_image(path)[..., :3].astype(np.float64)
     if Path(path).suffix.lower() in (".exr", ".hdr"):
         return pixels
-    return np.where(pixels <= 0.04045, pixels / 12.92, ((pixels + 0.055) / 1.055) ** 2.4)
+    return srgb_to_linear(pixels)
 
 
 def _atlas(job, parts):
@@ -360,7 +361,7 @@ def _write(job, run, parts, atlas, baked):
                              "irradiance E, linear RGB (not divided by pi), A = coverage"),
             "position.exr": (np.concatenate([baked["position"], alpha], axis=2), "exr32",
                              "world position of the texel's sample point, A = coverage"),
-            "display.png": (_srgb(baked["albedo"] * baked["E"] / np.pi), "png8", "albedo x E / pi, sRGB")}
+            "display.png": (linear_to_srgb(baked["albedo"] * baked["E"] / np.pi), "png8", "albedo x E / pi, sRGB")}
     for file, (pixels, fmt, encoding) in maps.items():
         write_image(out / file, pixels, fmt=fmt, metadata={"baker:map": Path(file).stem, "baker:encoding": encoding})
         write_thumbnail(out, file, pixels)  # from memory: the report need not read the map back
@@ -379,11 +380,6 @@ def _write(job, run, parts, atlas, baked):
     if baked["leak_fraction"] > 0:
         run.warn(f"lightmap: {100 * baked['leak_fraction']:.2f}% of covered texels lie inside other geometry "
                  "(filled from their neighbours)")
-
-
-def _srgb(linear):
-    x = np.clip(linear, 0.0, 1.0)
-    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * x ** (1 / 2.4) - 0.055)
 
 
 def _glb_objects(parts, atlas):
