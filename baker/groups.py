@@ -72,6 +72,16 @@ def match_groups(low_part, low_names, high_part, high_names, options: Groups) ->
         unmatched_high=tuple(n for n, g in zip(high_names, high_groups) if g not in index))
 
 
+def group_caster(mesh, match: GroupMatch):
+    """The projection's Embree scenes for bake groups (baker.raycast.GroupedCaster): one per group
+    over its faces of ``mesh`` (the high-poly, faces in match.high's order), the unmatched faces in
+    one more, which no ray is cast into."""
+    from baker.raycast import GroupedCaster  # numba kernels: off the config-loading path
+
+    count = len(match.names)
+    return GroupedCaster(mesh.positions, mesh.faces, np.where(match.high < 0, count, match.high), count=count + 1)
+
+
 class GroupBudgets(Strict):
     """Budgets of the bake groups (``groups.match: name``)."""
 

@@ -297,7 +297,7 @@ def self_intersection_offset(positions, points=None):
 # AO at points
 
 def bake_ao(points, normals, caster, *, samples=64, distance=np.inf, seed=0, texel_ids=None,
-            method="sobol", offset=None, chunk=RAYS_PER_CHUNK, threads=None):
+            method="sobol", offset=None, chunk=RAYS_PER_CHUNK, threads=None, groups=None):
     """Ambient occlusion at surface points (see ESTIMATOR), 1 = unoccluded.
 
     points    : (T, 3) float, ray start points on the surface (mesh units).
@@ -310,6 +310,8 @@ def bake_ao(points, normals, caster, *, samples=64, distance=np.inf, seed=0, tex
     offset    : origin offset along the normal in mesh units (default `self_intersection_offset`).
     chunk     : rays per worker task; threads : workers (default one per core). Neither changes
                 the result.
+    groups    : optional (T,) int, each point's bake group, with ``caster`` a
+                baker.raycast.GroupedCaster: a point's rays are occluded by its group's faces only.
     Returns ao : (T,) float64, the unoccluded fraction k / N of each point's rays (exact multiples
     of 1/N).
     """
@@ -317,7 +319,8 @@ def bake_ao(points, normals, caster, *, samples=64, distance=np.inf, seed=0, tex
     if offset is None:
         offset = self_intersection_offset(caster.vertices, points)
     visible = _visible_counts(points, normals, ids, caster, samples=int(samples), distance=float(distance),
-                              seed=seed, method=method, offset=float(offset), chunk=chunk, threads=threads)
+                              seed=seed, method=method, offset=float(offset), chunk=chunk, threads=threads,
+                              groups=None if groups is None else np.asarray(groups, np.int32).reshape(-1))
     return visible / float(samples)
 
 
@@ -348,7 +351,7 @@ def _check_points(points, normals, texel_ids, samples, distance, method):
 
 
 def _visible_counts(points, normals, ids, caster, *, samples, distance, seed, method, offset,
-                    chunk, threads):
+                    chunk, threads, groups=None):
     """Unoccluded rays per point: (T,) int64. Inputs checked (unit normals), see bake_ao."""
     keys = point_keys(seed, ids)
     visible = np.zeros(len(points), dtype=np.int64)
@@ -357,14 +360,15 @@ def _visible_counts(points, normals, ids, caster, *, samples, distance, seed, me
     work = dict(caster=caster, samples=samples, distance=distance, method=method, offset=offset)
 
     def run(s):
-        visible[s] = _chunk_visible(points[s], normals[s], keys[s], **work)
+        visible[s] = _chunk_visible(points[s], normals[s], keys[s], **work,
+                                    groups=None if groups is None else groups[s])
 
     for _ in map_chunks(run, slices, threads=threads):
         pass
     return visible
 
 
-def _chunk_visible(points, normals, keys, *, caster, samples, distance, method, offset):
+def _chunk_visible(points, normals, keys, *, caster, samples, distance, method, offset, groups=None):
     """One chunk of P points, end to end. Returns (P,) int64 unoccluded ray counts."""
     p = len(points)
     # 1. each point's samples on the unit square -> cosine-weighted local directions (float32:
@@ -387,7 +391,11 @@ def _chunk_visible(points, normals, keys, *, caster, samples, distance, method, 
     origins = np.repeat((points + offset * normals).astype(np.float32), samples, axis=0)
 
     # 4. one occlusion query per ray, counted per point
-    occluded = caster.occluded(origins, directions.reshape(-1, 3), 0.0, distance, threads=1)
+    if groups is None:
+        occluded = caster.occluded(origins, directions.reshape(-1, 3), 0.0, distance, threads=1)
+    else:  # bake groups: each point's rays in its group's scene
+        occluded = caster.occluded(origins, directions.reshape(-1, 3), 0.0, distance, threads=1,
+                                   groups=np.repeat(groups, samples))
     return samples - np.count_nonzero(occluded.reshape(p, samples), axis=1)
 
 
@@ -539,12 +547,14 @@ def _unit(v):
 
 
 def bake_ao_at_hits(hits, caster, *, samples=64, distance, seed=0, method="sobol", padding=16, offset=None,
-                    threads=None):
+                    threads=None, groups=None):
     """AO map at the high-poly hit points of a projection (`baker.projection.project(..., hits=True)`).
 
     hits : project()'s result with hit_position, hit_normal, hit_valid, covered (H, W) maps; one hit per
            texel (supersample=1) puts every point exactly on the high-poly surface, so the AO rays
            leave the surface they start on (a mean of several hits could sit below a curved one).
+    groups : optional (H, W) int, each texel's bake group (a GroupedCaster): the hit's rays are
+    occluded by its group's faces only.
     Texel (i, j) has id i W + j (see SEEDING); texels whose projection missed are filled from
     neighbours inside the UV islands, then ``padding`` rings outside. Returns (ao (H, W) float32,
     1 = unoccluded and outside the padded islands, metrics dict).
@@ -556,7 +566,7 @@ def bake_ao_at_hits(hits, caster, *, samples=64, distance, seed=0, method="sobol
     embree_before = getattr(caster, "embree_seconds", 0.0)
     values = bake_ao(hits.hit_position[valid].astype(np.float64), hits.hit_normal[valid].astype(np.float64),
                      caster, samples=samples, distance=distance, seed=seed, texel_ids=rows * width + cols,
-                     method=method, offset=offset, threads=threads)
+                     method=method, offset=offset, threads=threads, groups=None if groups is None else groups[valid])
     ao = np.ones((height, width), np.float32)
     ao[valid] = values
     ao, filled = dilate(ao, valid, pixels=None, within=covered)

@@ -106,21 +106,23 @@ class Projection:
     hit_bary: np.ndarray | None = None
 
 
-def project_points(caster, points, normals, *, front, back, rule="nearest"):
+def project_points(caster, points, normals, *, front, back, rule="nearest", groups=None):
     """The projection's ray rule (RAY RULES: 'nearest' or 'first') at arbitrary low-poly points:
     points, normals (N, 3) (normals unit) -> hit (N,) bool, face (N,) int32, b1, b2, signed
     distance (N,) float32, the same hits a bake's sample there finds. caster : EmbreeCaster over
-    the high-poly; front, back in mesh units."""
+    the high-poly (a GroupedCaster with groups (N,) int32, each point's bake group); front, back in
+    mesh units."""
     points, normals = np.asarray(points, F32), np.asarray(normals, F32)
     n = len(points)
+    groups = None if groups is None else np.ascontiguousarray(groups, np.int32)
     if rule == "first":
         origin = np.ascontiguousarray(points + F32(front) * normals)
-        face, t, b1, b2 = caster.intersect_raw(origin, np.ascontiguousarray(-normals), np.full(n, front + back, F32))
+        face, t, b1, b2 = _trace(caster, origin, np.ascontiguousarray(-normals), np.full(n, front + back, F32), groups)
         return face >= 0, face, b1, b2, F32(front) - t
     if rule != "nearest":
         raise ValueError(f"project_points: rule must be 'nearest' or 'first' (got {rule!r})")
     attributes = np.ascontiguousarray(np.concatenate([points, normals], axis=1).T)
-    return _nearest_two_rays(attributes, np.arange(n), caster, front, back)
+    return _nearest_two_rays(attributes, np.arange(n), caster, front, back, groups)
 
 
 def shaded(mesh, shading):

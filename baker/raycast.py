@@ -435,10 +435,43 @@ class GroupedCaster(EmbreeCaster):
         self.count(n, "intersect", time.perf_counter() - began, time.thread_time() - began_cpu)
         return face, tfar, b1, b2
 
+    def occluded(self, origins, directions, tnear=0.0, tfar=np.inf, *, threads=None, groups=None):
+        """EmbreeCaster.occluded, each ray in its group's scene only: groups (R,) int32, the group
+        of each ray (< 0: nothing occludes it)."""
+        if groups is None:
+            raise TypeError("a GroupedCaster traces rays of a group: occluded needs groups")
+        origins, directions, tnear, tfar = _ray_arrays(origins, directions, tnear, tfar)
+        out = (np.zeros(len(origins), dtype=bool),)
+        self._map(self._occluded_grouped_chunk, (origins, directions, tnear, tfar,
+                                                  np.ascontiguousarray(groups, np.int32)), out, threads)
+        return out[0]
+
+    def _occluded_grouped_chunk(self, rays, out):
+        origins, directions, tnear, tfar, groups = rays
+        o32, d32, near, far = self._embree_inputs(origins, directions, tnear, tfar)
+        began = time.perf_counter()
+        _occluded_grouped(self.occluded1, self.scenes, groups, o32, d32, near, far, out[0])
+        seconds = time.perf_counter() - began
+        out[0] &= tfar >= tnear
+        return seconds
+
     def intersect(self, *args, **kwargs):
         raise TypeError("a GroupedCaster traces rays of a group: use intersect_raw with groups")
 
-    occluded = occluded_raw = intersect
+    occluded_raw = intersect
+
+
+@numba.njit(cache=True, nogil=True)
+def _occluded_grouped(rtc_occluded1, scenes, groups, origins, directions, tnear, tfar, out):
+    """_occluded_rays, each ray i in scenes[groups[i]] only (never occluded where groups[i] < 0 or
+    the scene is 0: a group without faces)."""
+    ray = ray_buffer()
+    for i in range(len(origins)):
+        g = groups[i]
+        out[i] = False
+        if g >= 0 and scenes[g] != 0:
+            out[i] = occluded1(rtc_occluded1, scenes[g], ray, origins[i, 0], origins[i, 1], origins[i, 2],
+                               directions[i, 0], directions[i, 1], directions[i, 2], tnear[i], tfar[i])
 
 
 class ReferenceCaster:

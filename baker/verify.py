@@ -15,6 +15,7 @@ from baker.errors import BakerError
 from baker.io.gltf import read_glb
 from baker.io.images import read_image, read_metadata, write_image
 from baker.io.mesh import load_meshes
+from baker.groups import group_caster, match_groups
 from baker.mesh import weld
 
 
@@ -61,9 +62,30 @@ class VerifyContext:
     @cached_property
     def target_loaded(self):
         """What the bake projected from, as loaded (before welding: the file's normals kept): the
-        high-poly input, else the low-poly input."""
+        high-poly input, else the low-poly input; with bake groups with its parts (their face
+        order, as the bake loads it)."""
         files = self.job.mesh_files("high") or self.job.mesh_files("low")
-        return load_meshes([self.base_dir / path for path in files])
+        return load_meshes([self.base_dir / path for path in files], parts=self._grouped)
+
+    @property
+    def _grouped(self):
+        groups = getattr(self.job, "groups", None)
+        return groups is not None and groups.match != "none"
+
+    @cached_property
+    def groups(self):
+        """The bake groups as the bake matched them (baker.groups.GroupMatch: ``low`` over
+        mesh.glb's faces, ``high`` over ``high``'s), or None without bake groups."""
+        if not self._grouped:
+            return None
+        low = load_meshes([self.base_dir / path for path in self.job.mesh_files("low")], parts=True)
+        high = self.target_loaded
+        return match_groups(low.part, low.part_names, high.part, high.part_names, self.job.groups)
+
+    @cached_property
+    def group_caster(self):
+        """With bake groups, the Embree scenes of ``high`` per group (baker.groups.group_caster); else None."""
+        return None if self.groups is None else group_caster(self.high, self.groups)
 
     @cached_property
     def high(self):

@@ -17,7 +17,9 @@ from baker.io.images import read_image
 from baker.io.mesh import load_mesh
 from baker.jobs.bake import BakeJob
 from baker.lowpoly import prepare_low
-from baker.mesh import weld
+from baker.bakes.normal import seam_check, seam_reference
+from baker.io.gltf import read_glb
+from baker.mesh import shading, weld
 from baker.projection import project
 from baker.raycast import EmbreeCaster, GroupedCaster
 from fixtures import ROOT, SAMPLES
@@ -259,3 +261,44 @@ def test_a_list_of_files_is_one_scene(tmp_path):
         assert reports["files"]["metrics"]["projection"][key] == reports["scene"]["metrics"]["projection"][key]
     normals = [read_image(tmp_path / "out" / job / "normal.png") for job in ("files", "scene")]
     assert np.abs(normals[0] - normals[1]).max() <= 1.01 / 65535
+
+
+def test_ao_rays_and_verify_seam_reference_see_only_their_group(tmp_path):
+    """AO of the two-part asset, shaded faceted (the rays' hemisphere the face's own): with groups the
+    barrel's +x side faces the grip 0.045 away but its occlusion rays see the barrel's own
+    high-poly only, a convex box: AO is exactly 1 there (and
+    verify's seed + 1 re-bake, grouped too, finds no noise); without groups the grip occludes it
+    (measured: mean AO there below 0.5). Verify's seam check takes its reference in the groups too:
+    0.001 deg p95 (16-bit steps); an ungrouped reference would see the grip from the barrel's +x
+    side's seams (measured: 179.6 deg p95)."""
+    size = 64
+    lines = ["output: out", "jobs:"]
+    for name, extra in (("grouped", ["    groups: {match: name}"]), ("plain", [])):
+        lines += [f"  - name: {name}", "    type: bake", f"    low: {MULTIPART / 'multipart_low.obj'}",
+                  f"    high: {MULTIPART / 'multipart_high.obj'}", "    low_normals: auto_sharp", f"    size: {size}",
+                  *extra, "    maps: {normal: {high_normals: face}, ao: {samples: 32, distance: 0.5}}",
+                  "    verify: {normal: {miss_fraction: 0.02}}"]  # 1.16%: rays at the boxes' UV cell edges at 64^2
+    (tmp_path / "bake.yaml").write_text("\n".join(lines) + "\n")
+    result = baker("run", tmp_path / "bake.yaml", "--verify", "--quiet")
+    grouped = read_image(tmp_path / "out" / "grouped" / "ao.png")[..., 0]
+    plain = read_image(tmp_path / "out" / "plain" / "ao.png")[..., 0]
+    u = (np.arange(size) + 0.5) / size
+    v = 1 - (np.arange(size) + 0.5) / size
+    (u0, u1), (v0, v1) = BARREL_PLUS_X
+    m = 1.5 / size
+    side = (v[:, None] > v0 + m) & (v[:, None] < v1 - m) & (u[None, :] > u0 + m) & (u[None, :] < u1 - m)
+    assert side.sum() > 150
+    assert (grouped[side] == 1.0).all()
+    assert plain[side].mean() < 0.5, plain[side].mean()
+    report = json.loads((tmp_path / "out" / "grouped" / "report.json").read_text())
+    assert report["verify"]["metrics"]["ao"]["noise_rmse"] < 0.03, report["verify"]["metrics"]["ao"]
+    assert "failed grouped" not in result.stderr, result.stderr
+    assert report["verify"]["metrics"]["normal"]["seam_p95_deg"] < 0.01
+
+    out = tmp_path / "out" / "grouped"
+    high = weld(load_mesh(MULTIPART / "multipart_high.obj", parts=True))
+    reference = seam_reference(high, shading(load_mesh(MULTIPART / "multipart_high.obj", parts=True), "face"),
+                               front=report["counts"]["ray_front"], back=report["counts"]["ray_back"], rule="nearest")
+    ungrouped = seam_check(read_glb(out / "mesh.glb"), read_image(out / "normal.png"), space="tangent",
+                           convention="opengl", reference=reference)
+    assert ungrouped["seam_p95_deg"] > 90

@@ -105,7 +105,7 @@ def verify(options, budgets, ctx):
     if ctx.job.cage:
         ctx.note("normal seams: the high-poly's jump is found by ray.rule, not the cage")
     reference = seam_reference(high_mesh, ctx.shading, front=counts["ray_front"], back=counts["ray_back"],
-                               rule=ctx.job.ray.rule)
+                               rule=ctx.job.ray.rule, groups=ctx.groups, caster=ctx.group_caster)
     metrics.update(seam_check(low, normal_map, space=space, convention=convention, reference=reference))
 
     # the views, for the HTML report: high-poly normals | baked low-poly normals | error heat map
@@ -201,8 +201,8 @@ def seam_check(low, normal_map, *, space, convention, reference=None, points_per
     A seam edge: two faces share it (welded positions) and give it different UVs. At each of
     ``points_per_edge`` points along it, on each side s, the point q_s half a texel inside that
     face's UV triangle is decoded through the mesh's tangents (d_s, what an engine shades there).
-    With ``reference`` (points, normals -> (hit (N,), high-poly normal (N, 3)): the bake's own
-    ray rule, see ``seam_reference``) the expected h_s at the same q_s (the mean over a 3 x 3 grid
+    With ``reference`` (points, normals, low faces -> (hit (N,), high-poly normal (N, 3)): the
+    bake's own ray rule, see ``seam_reference``) the expected h_s at the same q_s (the mean over a 3 x 3 grid
     across the texel around it, as the bake averages its samples); the error is the angle
     whose chord is |(d_a - d_b) - (h_a - h_b)|. Across a smooth seam h_a ~ h_b and this is the
     angle between the two sides; across a hard edge of the low-poly (a normal jump, which must be
@@ -230,7 +230,7 @@ def seam_check(low, normal_map, *, space, convention, reference=None, points_per
                 face, bary = seam_points(faces, uv, corners, height, width, points_per_edge=points_per_edge,
                                          offset=offset)
                 points = lerp(low["positions"], faces, face, bary[:, 1:])
-                hit, normals = reference(points, unit(lerp(low["normals"], faces, face, bary[:, 1:])))
+                hit, normals = reference(points, unit(lerp(low["normals"], faces, face, bary[:, 1:])), face)
                 valid &= hit
                 total += normals
             expected.append(unit(total))
@@ -245,19 +245,23 @@ def seam_check(low, normal_map, *, space, convention, reference=None, points_per
             "seam_points_missed": int((~valid).sum())}
 
 
-def seam_reference(high_mesh, shading, *, front, back, rule):
+def seam_reference(high_mesh, shading, *, front, back, rule, groups=None, caster=None):
     """``seam_check``'s reference: the high-poly's shading normal (baker.mesh.Shading of
-    ``high_mesh``, welded) at the hit the bake's ray rule finds from each point along its normal."""
+    ``high_mesh``, welded) at the hit the bake's ray rule finds from each point along its normal;
+    with bake groups (baker.groups.GroupMatch, and ``caster`` its GroupedCaster) in the group of
+    the point's low-poly face, as the bake's rays."""
     from baker.projection import project_points  # numba kernels: off the `baker schema` / `baker --help` path
     from baker.raycast import EmbreeCaster
 
-    caster = EmbreeCaster(high_mesh.positions, high_mesh.faces)
+    if groups is None:
+        caster = EmbreeCaster(high_mesh.positions, high_mesh.faces)
     corners = shading.corners
     if corners is None:
         corners = np.repeat(face_normals(high_mesh.positions, high_mesh.faces)[:, None], 3, axis=1)
 
-    def reference(points, normals):
-        hit, face, b1, b2, _ = project_points(caster, points, normals, front=front, back=back, rule=rule)
+    def reference(points, normals, low_face):
+        hit, face, b1, b2, _ = project_points(caster, points, normals, front=front, back=back, rule=rule,
+                                              groups=None if groups is None else groups.low[low_face])
         normals = np.zeros(points.shape)
         normals[hit] = unit(lerp(corners.reshape(-1, 3), np.arange(3 * len(corners)).reshape(-1, 3), face[hit],
                                  np.column_stack([b1[hit], b2[hit]]).astype(np.float64)))

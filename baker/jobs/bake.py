@@ -15,7 +15,7 @@ from pydantic import Field, create_model, model_validator
 
 from baker.bakes import MAP_TYPES
 from baker.errors import MeshError
-from baker.groups import GroupBudgets, Groups, match_groups
+from baker.groups import GroupBudgets, Groups, group_caster, match_groups
 from baker.io.gltf import write_glb
 from baker.io.html import write_thumbnail
 from baker.io.images import EXTENSIONS, write_image
@@ -219,13 +219,7 @@ class BakeState:
     def group_caster(self):
         """With bake groups, the projection's Embree scenes: one per group over its high-poly faces
         (the unmatched high parts in one more, which no ray is cast into); else None."""
-        if self.groups is None:
-            return None
-        from baker.raycast import GroupedCaster
-
-        count = len(self.groups.names)
-        return GroupedCaster(self.target.positions, self.target.faces,
-                             np.where(self.groups.high < 0, count, self.groups.high), count=count + 1)
+        return None if self.groups is None else group_caster(self.target, self.groups)
 
     @cached_property
     def cage(self):
