@@ -13,3 +13,4 @@ jobs:
     size: 256
     maps:
       normal:
+      id: {source: group}   # a colour per group (barrel, grip), for masking in a texturing tool
