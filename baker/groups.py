@@ -13,9 +13,10 @@ from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, model_validator
 
-from baker.options import Strict
+from baker.errors import BakerError
+from baker.options import Distance, Strict
 
 
 class Groups(Strict):
@@ -28,6 +29,33 @@ class Groups(Strict):
         "barrel_high, barrel_high_1, barrel_high_bolt ...), each low part's rays see only its own group's high parts."))
     low_suffix: str = Field("_low", min_length=1, description="Suffix that ends a low-poly part's group name.")
     high_suffix: str = Field("_high", min_length=1, description="Suffix that ends a high-poly part's group name.")
+    overrides: dict[str, "GroupOverride"] = Field(default_factory=dict, description=(
+        "Per group name, its own ray distances and high-poly shading: {barrel: {ray: {front: 1%}, high_normals: face}}."))
+
+    @model_validator(mode="after")
+    def _overrides_need_names(self):
+        if self.overrides and self.match == "none":
+            raise ValueError("overrides: name groups; set match: name")
+        return self
+
+
+class GroupRay(Strict):
+    """A group's own projection ray distances (mesh units, or % of the whole high-poly's diagonal);
+    unset: the job's ray.front / ray.back."""
+
+    front: Distance | None = Field(None, description="Distance outside the group's low parts the rays start from.")
+    back: Distance | None = Field(None, description="Distance inside the group's low parts the rays reach.")
+
+
+class GroupOverride(Strict):
+    """What one bake group bakes differently from the job."""
+
+    ray: GroupRay = GroupRay()
+    high_normals: Literal["file", "smooth", "face"] | None = Field(None, description=(
+        "The group's high-poly shading normals (as maps.normal.high_normals); unset: the job's."))
+
+
+Groups.model_rebuild()
 
 
 @dataclass(frozen=True)
@@ -70,6 +98,51 @@ def match_groups(low_part, low_names, high_part, high_names, options: Groups) ->
         low=low_of_part[low_part], high=high_of_part[high_part],
         unmatched_low=tuple(n for n, g in zip(low_names, low_groups) if g not in index),
         unmatched_high=tuple(n for n, g in zip(high_names, high_groups) if g not in index))
+
+
+def check_overrides(options: Groups, match: GroupMatch):
+    """A BakerError naming an override whose group the parts do not have."""
+    for name in options.overrides:
+        if name not in match.names:
+            raise BakerError(f"groups.overrides.{name}: no bake group of that name (groups: {', '.join(match.names) or 'none'})")
+
+
+def ray_distances(options: Groups, match: GroupMatch | None, front, back, diagonal):
+    """The projection's front and back: the job's numbers, or with ray overrides (F,) float64 per
+    low face, each group's own (Distance resolved on ``diagonal``) or the job's."""
+    if match is None or not any(o.ray.front or o.ray.back for o in options.overrides.values()):
+        return front, back
+    fronts, backs = np.full(len(match.low), float(front)), np.full(len(match.low), float(back))
+    for name, override in options.overrides.items():
+        faces = match.low == match.names.index(name)
+        if override.ray.front is not None:
+            fronts[faces] = override.ray.front.resolve(diagonal)
+        if override.ray.back is not None:
+            backs[faces] = override.ray.back.resolve(diagonal)
+    return fronts, backs
+
+
+def group_shading(mesh, default, options: Groups, match: GroupMatch | None, sharp_angle=None):
+    """The high-poly's shading (baker.mesh.Shading of ``mesh`` as loaded) with each group's own
+    high_normals where an override sets one: per face the chosen shading's corner normals (face
+    normals for 'face'), one row per corner; ``default`` itself without such overrides."""
+    from baker.mesh import Shading, face_normals, shading
+
+    chosen = {name: o.high_normals for name, o in options.overrides.items() if o.high_normals is not None}
+    if match is None or not chosen:
+        return default
+
+    def corners(s):
+        if s.normals is None:
+            return np.repeat(face_normals(mesh.positions, mesh.faces)[:, None].astype(np.float32), 3, axis=1)
+        return s.corners
+
+    table = corners(default).copy()
+    for name, normals in chosen.items():
+        faces = match.high == match.names.index(name)
+        table[faces] = corners(shading(mesh, normals, sharp_angle))[faces]
+    labels = ", ".join(f"{name}: {normals}" for name, normals in sorted(chosen.items()))
+    return Shading(table.reshape(-1, 3), np.arange(3 * len(mesh.faces)).reshape(-1, 3), f"{default.label} ({labels})")
 
 
 def group_caster(mesh, match: GroupMatch):

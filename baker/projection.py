@@ -111,14 +111,15 @@ def project_points(caster, points, normals, *, front, back, rule="nearest", grou
     points, normals (N, 3) (normals unit) -> hit (N,) bool, face (N,) int32, b1, b2, signed
     distance (N,) float32, the same hits a bake's sample there finds. caster : EmbreeCaster over
     the high-poly (a GroupedCaster with groups (N,) int32, each point's bake group); front, back in
-    mesh units."""
+    mesh units, each a number or (N,) per point."""
     points, normals = np.asarray(points, F32), np.asarray(normals, F32)
     n = len(points)
     groups = None if groups is None else np.ascontiguousarray(groups, np.int32)
+    front, back = (np.broadcast_to(np.asarray(d, np.float64), (n,)) for d in (front, back))
     if rule == "first":
-        origin = np.ascontiguousarray(points + F32(front) * normals)
-        face, t, b1, b2 = _trace(caster, origin, np.ascontiguousarray(-normals), np.full(n, front + back, F32), groups)
-        return face >= 0, face, b1, b2, F32(front) - t
+        origin = np.ascontiguousarray(points + front.astype(F32)[:, None] * normals)
+        face, t, b1, b2 = _trace(caster, origin, np.ascontiguousarray(-normals), (front + back).astype(F32), groups)
+        return face >= 0, face, b1, b2, front.astype(F32) - t
     if rule != "nearest":
         raise ValueError(f"project_points: rule must be 'nearest' or 'first' (got {rule!r})")
     attributes = np.ascontiguousarray(np.concatenate([points, normals], axis=1).T)
@@ -163,7 +164,8 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
            them (default: faces), unit (default: angle-weighted smooth normals,
            baker.mesh.corner_normals, split at ``sharp_angle``).
     height, width : map size in texels. supersample : S, S x S rays per texel.
-    front, back : ray distances in mesh units outside / inside the low-poly surface (see RAY RULES).
+    front, back : ray distances in mesh units outside / inside the low-poly surface (see RAY RULES):
+           numbers, or (F,) arrays, one per low-poly face (per-group distances of bake groups).
     cage_positions : optional (V, 3) cage vertex positions, same topology as low.
     rule : 'nearest' (default) | 'first'; see RAY RULES.
     high_normals : 'smooth' (interpolated vertex normals) | 'face' (faceted high-polys).
@@ -224,6 +226,8 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
                      bake's; rays counts what was cast.
     """
     began = time.perf_counter()
+    faces_count = len(low["faces"])
+    front, back = (np.array(np.broadcast_to(np.asarray(d, np.float64), (faces_count,))) for d in (front, back))
     space, convention = _check_options(normal, distance, hits or hit_faces, high_normals, rule, cage_positions,
                                        supersample, padding, front, back, adaptive)
     rule = "cage" if cage_positions is not None else (rule or "nearest")
@@ -248,19 +252,21 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
         caster = EmbreeCaster(high_positions, high_faces, threads=threads)
     embree_before, rays_before = caster.embree_seconds, caster.rays_cast
     embree_cpu_before = getattr(caster, "embree_cpu_seconds", 0.0)
-    shared = dict(caster=caster, rule=rule, front=float(front), back=float(back), space=space,
+    # per low face, float32 as the rays take them (the whole segment's length rounded once, as one sum)
+    shared = dict(caster=caster, rule=rule, front=front.astype(F32), back=back.astype(F32),
+                  span=(front + back).astype(F32), space=space,
                   convention=convention, high_normals=high_table, threads=threads, tile=tile,
                   height=height, width=width, hit_faces=bool(hit_faces),
                   low_groups=None if low_groups is None else np.ascontiguousarray(low_groups, np.int32))
 
     # 2. adaptive: one ray a texel first, then S x S only where that map is not smooth
     def side_map(samples):  # where 'nearest' casts from (only the cost depends on it)
-        return (_nearest_side_map(low, caster, float(front), float(back), height, width, samples, threads,
+        return (_nearest_side_map(low, caster, shared["front"], shared["back"], height, width, samples, threads,
                                   shared["low_groups"])
                 if rule == "nearest" else None)
 
     centre = smooth = None
-    centre_sides = rule == "nearest" and front > 0 and back > 0
+    centre_sides = rule == "nearest" and bool((front > 0).all() and (back > 0).all())
     if adaptive > 0:
         centre = _bake_pass(low, cage_positions, 1, shared, distance=distance or rule == "nearest",
                             hits=hits or distance or hit_faces, progress=_part(progress, 0), side=side_map(1),
@@ -499,9 +505,11 @@ def _check_options(normal, distance, hits, high_normals, rule, cage_positions, s
                          f"(got {supersample}, {padding})")
     if not (np.isfinite(adaptive) and 0 <= adaptive < 90):
         raise ValueError(f"project: adaptive must be a tolerance in degrees in [0, 90) (got {adaptive})")
-    if not (np.isfinite(front) and np.isfinite(back)) or front < 0 or back < 0 or front + back <= 0:
+    bad = ~(np.isfinite(front) & np.isfinite(back)) | (front < 0) | (back < 0) | (front + back <= 0)
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
         raise ValueError(f"project: front and back must be finite, >= 0 and not both 0 "
-                         f"(got front={front}, back={back})")
+                         f"(got front={front[k]}, back={back[k]} at low face {k})")
     return space, convention
 
 
@@ -605,14 +613,17 @@ def _project_tile(window, ctx):
         s, low = ctx["supersample"], ctx["low"]
         layout = low["layout"]
         cells, cell_rows, cell_cols = low["side"]
+        sample_face = np.repeat(spans.face, spans.length)
+        front, back = ctx["front"][sample_face], ctx["back"][sample_face]  # each sample's face's distances
         attributes, origin, direction, side = _low_samples(
             low["k0"], low["kx"], low["ky"], spans.face, spans.row, spans.length, spans.column, col0, s,
             cells, cell_rows, cell_cols, ctx["height"] * s, ctx["width"] * s,
-            F32(ctx["front"]), F32(ctx["back"]), ctx["rule"] != "cage")
+            front, back, ctx["rule"] != "cage")
         # 2. Embree, and the chosen hit: face (-1: none), barycentrics, signed distance, ray axis
         #    (bake groups: each sample's rays in its low face's group)
-        groups = None if ctx["low_groups"] is None else ctx["low_groups"][np.repeat(spans.face, spans.length)]
-        face, b1, b2, signed, axis = _cast(attributes, layout, origin, direction, side, ctx, groups)
+        groups = None if ctx["low_groups"] is None else ctx["low_groups"][sample_face]
+        face, b1, b2, signed, axis = _cast(attributes, layout, origin, direction, side, ctx, groups, front, back,
+                                           ctx["span"][sample_face])
         if ctx["hit_faces"]:
             _store_hit_faces(row0, col0, h, w, s, spans.row, spans.length, spans.column, spans.texel, face, b1, b2,
                              smooth, ctx["out"]["hit_face"], ctx["out"]["hit_bary"])
@@ -675,37 +686,37 @@ def _rays(*rows):
     return out
 
 
-def _cast(attributes, layout, origin, direction, side, ctx, groups=None):
+def _cast(attributes, layout, origin, direction, side, ctx, groups, front, back, span):
     """Cast the projection rays of N samples and pick one hit each (see RAY RULES).
 
     attributes : (C, N) float32 from `_low_samples` (normal rows unit); origin, direction (N, 3)
     float32 and side (N,) float32 +-1: the one-ray cast of 'first' (side -1) and 'nearest' (see
     _nearest_side_map); empty with a cage, whose rays are built here. groups : (N,) int32 each
-    sample's bake group (ctx's caster a GroupedCaster), or None.
+    sample's bake group (ctx's caster a GroupedCaster), or None. front, back, span (N,) float32:
+    each sample's ray distances and their sum (the whole segment).
     Returns face (N,) int32 (-1: no hit), b1, b2 (N,) float32, signed distance (N,) float32 and
     the ray axis (3, N) float32 (hit point = P + signed * axis); fields undefined where no hit.
     """
-    caster, front, back = ctx["caster"], ctx["front"], ctx["back"]
+    caster = ctx["caster"]
     position, normal = attributes[layout["position"]], attributes[layout["normal"]]
-    n = attributes.shape[1]
     if ctx["rule"] == "cage":
         cage = attributes[layout["cage"]]
         offset = position - cage
         depth = np.sqrt(offset[0] * offset[0] + offset[1] * offset[1] + offset[2] * offset[2])
         ok = depth > 0
         direction = np.where(ok, offset / np.where(ok, depth, F32(1.0)), -normal)
-        tfar = depth + F32(back)
+        tfar = depth + back
         face, t, b1, b2 = _trace(caster, _rays((1.0, cage)), _rays((1.0, direction)), tfar, groups)
         return face, b1, b2, depth - t, -direction
-    face, t, b1, b2 = _trace(caster, origin, direction, np.full(n, front + back, F32), groups)
+    face, t, b1, b2 = _trace(caster, origin, direction, span, groups)
     if ctx["rule"] == "first":  # cast from P + front n inward: d = front - t
-        return face, b1, b2, F32(front) - t, normal
+        return face, b1, b2, front - t, normal
     # nearest: one ray over the whole segment [P - back n, P + front n] from the side where the
     # samples of its cell usually find their nearest hit; two more only where it met the other side
-    signed, other = _signed_on_side(face, t, side, F32(front), F32(back))
+    signed, other = _signed_on_side(face, t, side, front, back)
     if len(other):
         _, face[other], b1[other], b2[other], signed[other] = _nearest_two_rays(
-            attributes, other, caster, front, back, None if groups is None else groups[other])
+            attributes, other, caster, front[other], back[other], None if groups is None else groups[other])
     return face, b1, b2, signed, normal
 
 
@@ -720,44 +731,49 @@ def _nearest_two_rays(attributes, index, caster, front, back, groups=None):
     """The 'nearest' rule by two casts from P: inward (-n) up to back, outward (+n) up to front,
     capped at the inward hit; the smaller distance wins, inward on a tie. attributes (C, N)
     float32 with position rows 0:3 and unit normal rows 3:6; index (M,) the samples to cast;
-    groups (M,) int32 their bake groups (a GroupedCaster) or None.
-    Returns hit (M,) bool, face (M,) int32, b1, b2, signed distance (M,) float32."""
-    origin, direction, t_in = _inward_rays(attributes, index, F32(back))
+    front, back : numbers or (M,) per sample; groups (M,) int32 their bake groups (a GroupedCaster)
+    or None. Returns hit (M,) bool, face (M,) int32, b1, b2, signed distance (M,) float32."""
     m = len(index)
-    if back > 0:
-        face, t_in, b1, b2 = _trace(caster, origin, direction, t_in, groups)
+    front, back = (np.broadcast_to(np.asarray(d, F32), (m,)) for d in (front, back))
+    origin, direction = _inward_rays(attributes, index)
+    inward, outward = back > 0, front > 0  # a side of length 0 casts nothing
+    if inward.any():
+        face, t_in, b1, b2 = _trace(caster, origin, direction, back.copy(), groups)
+        if not inward.all():
+            face[~inward], t_in[~inward], b1[~inward], b2[~inward] = -1, np.inf, 0.0, 0.0
     else:
         face, t_in, b1, b2 = np.full(m, -1, np.int32), np.full(m, np.inf, F32), np.zeros(m, F32), np.zeros(m, F32)
-    if front > 0:
+    if outward.any():
         # an outward hit only wins when closer than the inward one: cap the ray there
-        cap = _outward_rays(direction, face, t_in, F32(front))
+        cap = _outward_rays(direction, face, t_in, front)
         face_out, t_out, b1_out, b2_out = _trace(caster, origin, direction, cap, groups)
+        if not outward.all():
+            face_out[~outward] = -1
         _closer_outward(face, t_in, b1, b2, face_out, t_out, b1_out, b2_out)
     np.negative(t_in, out=t_in)
     return face >= 0, face, b1, b2, t_in
 
 
 @numba.njit(nogil=True, cache=True)
-def _inward_rays(attributes, index, back):
-    """`_nearest_two_rays`' inward rays of the samples ``index``: origin P, direction -n (M, 3),
-    tfar back (M,)."""
+def _inward_rays(attributes, index):
+    """`_nearest_two_rays`' inward rays of the samples ``index``: origin P, direction -n (M, 3)."""
     m = index.shape[0]
     origin, direction = np.empty((m, 3), np.float32), np.empty((m, 3), np.float32)
     for k in range(m):
         i = index[k]
         for c in range(3):
             origin[k, c], direction[k, c] = attributes[c, i], -attributes[3 + c, i]
-    return origin, direction, np.full(m, back, np.float32)
+    return origin, direction
 
 
 @numba.njit(nogil=True, cache=True)
 def _outward_rays(direction, face, t_in, front):
-    """Turns the inward directions outward (in place); returns tfar: front, or the inward hit's
+    """Turns the inward directions outward (in place); returns tfar: front (M,), or the inward hit's
     distance where that is closer."""
     cap = np.empty(face.shape[0], np.float32)
     for k in range(face.shape[0]):
         direction[k, 0], direction[k, 1], direction[k, 2] = -direction[k, 0], -direction[k, 1], -direction[k, 2]
-        cap[k] = min(front, t_in[k]) if face[k] >= 0 else front
+        cap[k] = min(front[k], t_in[k]) if face[k] >= 0 else front[k]
     return cap
 
 
@@ -782,17 +798,18 @@ def _nearest_side_map(low, caster, front, back, height, width, supersample, thre
     from its cell's side and the two-ray rule only where that ray met the other side. On the
     bunny (2048², 4 samples) the samples whose nearest hit is not on their cell's side are 4%
     (8-sample cells) against 26% for one side a low-poly face; the map costs 2 rays a cell,
-    1/32 of a ray a sample. Returns dict side (Hc * Wc,) int8, rows Hc, cols Wc, or a
-    constant side when front or back is 0 (then only one side can hold hits).
+    1/32 of a ray a sample. front, back : (F,) float32 per low face. Returns dict side (Hc * Wc,)
+    int8, rows Hc, cols Wc, or a constant side when every face's back or every face's front is 0
+    (then only one side can hold hits).
     """
-    if back == 0 or front == 0:
-        return dict(constant=F32(1.0 if back == 0 else -1.0))
+    if not back.any() or not front.any():
+        return dict(constant=F32(1.0 if not back.any() else -1.0))
     rows = max(1, -(-height * supersample // SIDE_CELL))
     cols = max(1, -(-width * supersample // SIDE_CELL))
     raster = UVRasterizer(low["uv"], low["faces"], rows, cols, supersample=1)
     table = _low_face_table(low, None, raster.bary_maps, need_frame=False)
     side = np.zeros(rows * cols, F32)
-    no_cells = np.zeros(1, np.int8)  # (no rays: the side map is not read)
+    no_cells, no_distances = np.zeros(1, np.int8), np.zeros(0, F32)  # (no rays: neither is read)
 
     def cells(window):
         row0, col0, h, w = window
@@ -800,9 +817,11 @@ def _nearest_side_map(low, caster, front, back, height, width, supersample, thre
         if len(spans) == 0:
             return None
         values = _low_samples(table["k0"], table["kx"], table["ky"], spans.face, spans.row, spans.length, spans.column,
-                              col0, 1, no_cells, 1, 1, rows, cols, F32(front), F32(back), False)[0]
-        groups = None if low_groups is None else low_groups[np.repeat(spans.face, spans.length)]
-        hit, _, _, _, signed = _nearest_two_rays(values, np.arange(values.shape[1]), caster, front, back, groups)
+                              col0, 1, no_cells, 1, 1, rows, cols, no_distances, no_distances, False)[0]
+        sample_face = np.repeat(spans.face, spans.length)
+        groups = None if low_groups is None else low_groups[sample_face]
+        hit, _, _, _, signed = _nearest_two_rays(values, np.arange(values.shape[1]), caster, front[sample_face],
+                                                 back[sample_face], groups)
         index = (np.repeat(spans.row, spans.length)) * cols + col0 + spans.column
         return index[hit], np.where(signed[hit] >= 0, F32(1.0), F32(-1.0))
 
@@ -836,7 +855,8 @@ def _low_samples(k0, kx, ky, face, row, length, column, col0, s, cells, cell_row
     3:6); face, row, length : (P,) the spans, column (N,) each sample's tile-local sample column
     (baker.texels.SampleSpans); cells (Hc * Wc,) int8 +-1 the side map
     of Hc = cell_rows x Wc = cell_cols cells over the sample grid of sample_rows x sample_cols
-    (one cell -1 for 'first'); front, back : float32; rays : whether to build the rays.
+    (one cell -1 for 'first'); front, back : (N,) float32 each sample's distances (read only with
+    rays); rays : whether to build the rays.
     Returns attributes (C, N) float32, a = k0 + py ky (rounded to float32) + px kx with
     px = (global column + 0.5) / S, py = (row + 0.5) / S, the normal rows normalised; and with
     rays origin, direction (N, 3) float32 (P + start n, side n with start = -back on side +1,
@@ -885,7 +905,7 @@ def _low_samples(k0, kx, ky, face, row, length, column, col0, s, cells, cell_row
         x, y, z = attributes[0], attributes[1], attributes[2]
         for i in range(n):
             sd = side[i]
-            begin = -back if sd > 0 else front
+            begin = -back[i] if sd > 0 else front[i]
             origin[i, 0], origin[i, 1], origin[i, 2] = nx[i] * begin + x[i], ny[i] * begin + y[i], nz[i] * begin + z[i]
             direction[i, 0], direction[i, 1], direction[i, 2] = nx[i] * sd, ny[i] * sd, nz[i] * sd
     return attributes, origin, direction, side
@@ -901,7 +921,7 @@ def _signed_on_side(face, t, side, front, back):
     other = np.empty(n, np.int64)
     k = 0
     for i in range(n):
-        start = -back if side[i] > 0 else front
+        start = -back[i] if side[i] > 0 else front[i]
         d = side[i] * t[i] + start
         signed[i] = d
         if face[i] >= 0 and side[i] * d < 0:

@@ -35,12 +35,15 @@ class VerifyContext:
 
     job, base_dir (the config's folder), out_dir (the job's), report (its report.json), result
     ({passed, checks, metrics, images, errors, notes?}); shading: for bake jobs, the high-poly
-    shading of the bake's projections (baker.mesh.Shading, set by the job type).
+    shading of the bake's projections (baker.mesh.Shading, set by the job type); ray_distances: for
+    bake jobs, the projection's (front, back) as the bake resolved them (numbers, or per low face
+    with bake groups' ray overrides; set by the job type).
     """
 
     def __init__(self, job, *, base_dir: Path, out_dir: Path, report: dict, result: dict):
         self.job, self.base_dir, self.out_dir, self.report, self.result = job, Path(base_dir), Path(out_dir), report, result
         self.shading = None
+        self.ray_distances = None
         self._covered = {}
 
     # ------------------------------------------------------------------------------- what is checked

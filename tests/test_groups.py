@@ -18,6 +18,7 @@ from baker.io.mesh import load_mesh
 from baker.jobs.bake import BakeJob
 from baker.lowpoly import prepare_low
 from baker.bakes.normal import seam_check, seam_reference
+from baker.conventions import decode_normals
 from baker.io.gltf import read_glb
 from baker.mesh import shading, weld
 from baker.projection import project
@@ -302,3 +303,67 @@ def test_ao_rays_and_verify_seam_reference_see_only_their_group(tmp_path):
     ungrouped = seam_check(read_glb(out / "mesh.glb"), read_image(out / "normal.png"), space="tangent",
                            convention="opengl", reference=reference)
     assert ungrouped["seam_p95_deg"] > 90
+
+
+def test_per_group_ray_distances_and_high_normals(tmp_path):
+    """groups.overrides: the barrel's own ray.back of 0.01 cannot reach its high-poly 0.015 inside
+    its +x side, so that side misses (and is filled: the displacement there is not -0.015) while
+    every grip texel is bit-identical to the bake without overrides; the barrel's own
+    high_normals: face makes its normal map exactly flat (the boxes' smooth default bends it near
+    the edges), the grip again bit-identical, and that bake verifies (verify shades and casts per
+    group as the bake did)."""
+    size = 64
+    jobs = {"base": "", "short": "overrides: {barrel: {ray: {back: 0.01}}}",
+            "faceted": "overrides: {barrel: {high_normals: face}}"}
+    lines = ["output: out", "jobs:"]
+    for name, override in jobs.items():
+        lines += [f"  - name: {name}", "    type: bake", f"    low: {MULTIPART / 'multipart_low.obj'}",
+                  f"    high: {MULTIPART / 'multipart_high.obj'}", "    low_normals: auto_sharp", f"    size: {size}",
+                  f"    groups: {{match: name, {override}}}", "    maps: {normal: , displacement: }",
+                  "    verify: {normal: {miss_fraction: 0.02}}"]
+    (tmp_path / "bake.yaml").write_text("\n".join(lines) + "\n")
+    baker("run", tmp_path / "bake.yaml", "--verify", "--quiet")
+    out = tmp_path / "out"
+    reports = {name: json.loads((out / name / "report.json").read_text()) for name in jobs}
+    assert all(r["status"] == "ok" for r in reports.values())
+    assert reports["short"]["metrics"]["groups"]["ray"] == {"barrel": [reports["short"]["counts"]["ray_front"], 0.01]}
+    assert reports["faceted"]["verify"]["passed"], reports["faceted"]["verify"]["checks"]
+
+    u = (np.arange(size) + 0.5) / size
+    v = 1 - (np.arange(size) + 0.5) / size
+    (u0, u1), (v0, v1) = BARREL_PLUS_X
+    m = 1.5 / size
+    side = (v[:, None] > v0 + m) & (v[:, None] < v1 - m) & (u[None, :] > u0 + m) & (u[None, :] < u1 - m)
+    barrel = np.zeros((size, size), bool)
+    barrel[:, :size // 2] = True
+    covered = read_image(out / "base" / "displacement.exr")[..., 0] != 0
+    grip = covered & ~barrel
+    assert grip.sum() > 1000
+    maps = {name: {key: read_image(out / name / f"{key}.{ext}") for key, ext in (("normal", "png"), ("displacement", "exr"))}
+            for name in jobs}
+    assert np.abs(maps["base"]["displacement"][..., 0][side] + 0.015).max() < 1e-4
+    assert (np.abs(maps["short"]["displacement"][..., 0][side] + 0.015) > 1e-3).all()
+    assert reports["short"]["metrics"]["projection"]["missed_texels"] >= side.sum()
+    flat = lambda image: np.degrees(np.arccos(np.clip(decode_normals(image)[..., 2], -1, 1)))  # noqa: E731
+    cells = barrel & covered
+    interior = np.zeros_like(cells)
+    interior[1:-1, 1:-1] = cells[1:-1, 1:-1] & cells[:-2, 1:-1] & cells[2:, 1:-1] & cells[1:-1, :-2] & cells[1:-1, 2:]
+    assert flat(maps["base"]["normal"])[interior].max() > 5
+    assert flat(maps["faceted"]["normal"])[interior].max() < 0.01
+    for name in ("short", "faceted"):
+        for key in ("normal", "displacement"):
+            assert np.array_equal(maps[name][key][grip], maps["base"][key][grip]), (name, key)
+
+
+def test_overrides_name_existing_groups(tmp_path):
+    """An override of a group the parts do not have fails the job naming it; overrides without
+    match: name are a config error."""
+    with pytest.raises(ValidationError, match="set match: name"):
+        BakeJob.model_validate({"name": "j", "type": "bake", "low": "a.obj", "high": "b.obj",
+                                "groups": {"overrides": {"barrel": {"high_normals": "face"}}}})
+    lines = ["output: out", "jobs:", "  - name: j", "    type: bake", f"    low: {MULTIPART / 'multipart_low.obj'}",
+             f"    high: {MULTIPART / 'multipart_high.obj'}", "    size: 32",
+             "    groups: {match: name, overrides: {scope: {ray: {front: 1%}}}}", "    maps: {normal: }"]
+    (tmp_path / "bake.yaml").write_text("\n".join(lines) + "\n")
+    result = baker("run", tmp_path / "bake.yaml", "--quiet")
+    assert result.returncode == 1 and "groups.overrides.scope: no bake group of that name (groups: barrel, grip)" in result.stderr

@@ -245,15 +245,20 @@ def test_nearest_from_one_side_matches_the_two_ray_rule():
     normal = (np.array([[0.0], [0.0], [1.0]]) + 0.3 * rng.normal(size=(3, n))).astype(np.float32)
     normal /= np.linalg.norm(normal, axis=0)
     attributes = np.concatenate([position, normal])
-    for front, back in ((0.06, 0.06), (0.02, 0.08), (0.1, 0.01), (0.0, 0.05), (0.05, 0.0)):
+    # per-sample distances too (bake groups' own ray distances): one of the pairs below each
+    pairs = ((0.06, 0.06), (0.02, 0.08), (0.1, 0.01), (0.0, 0.05), (0.05, 0.0))
+    mixed = np.array(pairs)[rng.integers(0, len(pairs), n)].T
+    for front, back in (*pairs, tuple(mixed)):
         expected = _nearest_two_rays(attributes, np.arange(n), caster, front, back)
+        front32, back32 = (np.broadcast_to(np.asarray(d, np.float32), (n,)).copy() for d in (front, back))
+        span = np.broadcast_to(np.asarray(front, np.float64) + back, (n,)).astype(np.float32)
         for side in (np.ones(n, np.float32), -np.ones(n, np.float32), np.where(rng.random(n) < 0.5, 1, -1).astype(np.float32)):
             # the one-ray cast as baker.projection._low_samples builds it: P + start n, side n
-            start = np.where(side > 0, -back, front).astype(np.float32)
+            start = np.where(side > 0, -back32, front32).astype(np.float32)
             origin = np.ascontiguousarray((position + start * normal).T)
             direction = np.ascontiguousarray((side * normal).T)
             got = _cast(attributes, dict(position=slice(0, 3), normal=slice(3, 6)), origin, direction, side,
-                        dict(caster=caster, front=front, back=back, rule="nearest"))
+                        dict(caster=caster, rule="nearest"), None, front32, back32, span.copy())
             hit = got[0] >= 0
             assert np.array_equal(hit, expected[0])
             assert np.array_equal(got[0][hit], expected[1][hit])

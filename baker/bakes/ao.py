@@ -71,8 +71,9 @@ def ao_texels(options, job, *, low, high, cage, front, back, caster, distance, s
 
 def bake(options, state):
     grouped = state.groups is not None
-    ao, metrics = ao_texels(options, state.job, low=state.low, high=state.high, cage=state.cage, front=state.front,
-                            back=state.back, caster=state.group_caster if grouped else state.caster,
+    front, back = state.ray_distances
+    ao, metrics = ao_texels(options, state.job, low=state.low, high=state.high, cage=state.cage, front=front,
+                            back=back, caster=state.group_caster if grouped else state.caster,
                             distance=options.distance.resolve(state.diagonal), shading=state.shading,
                             seed=state.job.seed, progress=state.progress, groups=state.groups)
     warnings = (f"ao: {metrics['missed_texels']} texels found no high-poly (filled from neighbours)",) \
@@ -101,8 +102,9 @@ def verify(options, budgets, ctx):
     if ctx.job.cage:  # the GLB does not keep the map back to the cage's vertices
         ctx.note("ao noise: the seed + 1 re-bake projects by ray.rule, not the cage")
     baked = ctx.report
-    other, _ = ao_texels(options, ctx.job, low=low, high=high, cage=None, front=baked["counts"]["ray_front"],
-                         back=baked["counts"]["ray_back"], caster=caster, distance=baked["metrics"]["ao"]["distance"],
+    front, back = ctx.ray_distances
+    other, _ = ao_texels(options, ctx.job, low=low, high=high, cage=None, front=front,
+                         back=back, caster=caster, distance=baked["metrics"]["ao"]["distance"],
                          shading=ctx.shading, seed=ctx.job.seed + 1, groups=ctx.groups)
     step = 1.0 / (255.0 if options.format == "png8" else 65535.0)
     difference = (ao - np.round(other / step) * step)[covered]

@@ -101,10 +101,10 @@ def verify(options, budgets, ctx):
     metrics.update(rerender)
     metrics.update(normal_texel_check(normal_map, ctx.covered(normal_map.shape[:2]), space=space,
                                       convention=convention, fmt=options.format))
-    counts = ctx.report["counts"]
     if ctx.job.cage:
         ctx.note("normal seams: the high-poly's jump is found by ray.rule, not the cage")
-    reference = seam_reference(high_mesh, ctx.shading, front=counts["ray_front"], back=counts["ray_back"],
+    front, back = ctx.ray_distances
+    reference = seam_reference(high_mesh, ctx.shading, front=front, back=back,
                                rule=ctx.job.ray.rule, groups=ctx.groups, caster=ctx.group_caster)
     metrics.update(seam_check(low, normal_map, space=space, convention=convention, reference=reference))
 
@@ -249,7 +249,7 @@ def seam_reference(high_mesh, shading, *, front, back, rule, groups=None, caster
     """``seam_check``'s reference: the high-poly's shading normal (baker.mesh.Shading of
     ``high_mesh``, welded) at the hit the bake's ray rule finds from each point along its normal;
     with bake groups (baker.groups.GroupMatch, and ``caster`` its GroupedCaster) in the group of
-    the point's low-poly face, as the bake's rays."""
+    the point's low-poly face, as the bake's rays; front, back : numbers, or (F,) per low face."""
     from baker.projection import project_points  # numba kernels: off the `baker schema` / `baker --help` path
     from baker.raycast import EmbreeCaster
 
@@ -260,7 +260,8 @@ def seam_reference(high_mesh, shading, *, front, back, rule, groups=None, caster
         corners = np.repeat(face_normals(high_mesh.positions, high_mesh.faces)[:, None], 3, axis=1)
 
     def reference(points, normals, low_face):
-        hit, face, b1, b2, _ = project_points(caster, points, normals, front=front, back=back, rule=rule,
+        at = (lambda d: d[low_face] if np.ndim(d) else d)  # noqa: E731
+        hit, face, b1, b2, _ = project_points(caster, points, normals, front=at(front), back=at(back), rule=rule,
                                               groups=None if groups is None else groups.low[low_face])
         normals = np.zeros(points.shape)
         normals[hit] = unit(lerp(corners.reshape(-1, 3), np.arange(3 * len(corners)).reshape(-1, 3), face[hit],

@@ -15,7 +15,8 @@ from pydantic import Field, create_model, model_validator
 
 from baker.bakes import MAP_TYPES
 from baker.errors import MeshError
-from baker.groups import GroupBudgets, Groups, group_caster, match_groups
+from baker.groups import (GroupBudgets, Groups, check_overrides, group_caster, group_shading, match_groups,
+                          ray_distances)
 from baker.io.gltf import write_glb
 from baker.io.html import write_thumbnail
 from baker.io.images import EXTENSIONS, write_image
@@ -164,11 +165,13 @@ def shared_projection(job) -> dict:
     return request
 
 
-def high_shading(job, mesh):
+def high_shading(job, mesh, groups=None):
     """The shading (baker.mesh.Shading) of every projection of the job onto ``mesh``, the target as
-    loaded (before welding): the maps' high_normals and sharp_angle (``shared_projection``'s)."""
+    loaded (before welding): the maps' high_normals and sharp_angle (``shared_projection``'s), and
+    with bake groups (baker.groups.GroupMatch) each group's own high_normals override."""
     request = shared_projection(job)
-    return shading(mesh, request["high_normals"], request["sharp_angle"])
+    default = shading(mesh, request["high_normals"], request["sharp_angle"])
+    return group_shading(mesh, default, job.groups, groups, request["sharp_angle"])
 
 
 # ------------------------------------------------------------------------------------------- the bake
@@ -207,6 +210,12 @@ class BakeState:
     @cached_property
     def back(self) -> float:
         return self.job.ray.back.resolve(self.diagonal)
+
+    @cached_property
+    def ray_distances(self):
+        """The projection's (front, back): the job's, or with bake groups' ray overrides (F,) per
+        low face (baker.groups.ray_distances)."""
+        return ray_distances(self.job.groups, self.groups, self.front, self.back, self.diagonal)
 
     @cached_property
     def caster(self):
@@ -265,6 +274,11 @@ def run(job, run):
     request = shared_projection(job)
     if maps:
         run.counts.update(ray_front=state.front, ray_back=state.back)
+        if state.groups is not None and job.groups.overrides:  # each group's own, resolved (mesh units)
+            fronts, backs = (np.broadcast_to(d, (len(state.groups.low),)) for d in state.ray_distances)
+            run.metrics["groups"]["ray"] = {
+                name: [float(fronts[k][0]), float(backs[k][0])] for name in job.groups.overrides
+                for k in [state.groups.low == state.groups.names.index(name)] if k.any()}
         with run.stage("bvh"):  # the Embree scene over the target, shared by every map's rays
             if state.groups is None:
                 state.caster
@@ -317,6 +331,7 @@ def _match_groups(state, high):
     unmatched parts."""
     run, low = state.run, state.low_mesh
     match = state.groups = match_groups(low.part, low.part_names, high.part, high.part_names, state.job.groups)
+    check_overrides(state.job.groups, match)
     run.counts.update(groups=len(match.names), low_parts=len(low.part_names), high_parts=len(high.part_names))
     run.metrics["groups"] = dict(unmatched_parts=match.unmatched_parts, names=list(match.names),
                                  unmatched_low=list(match.unmatched_low), unmatched_high=list(match.unmatched_high))
@@ -338,7 +353,7 @@ def _shade(state, high):
     """The shading normals of what the rays hit (the high-poly as loaded, else the low-poly)."""
     run = state.run
     target = high if high is not None else state.low_mesh
-    state.shading = high_shading(state.job, target)
+    state.shading = high_shading(state.job, target, state.groups)
     run.counts["high_normals"] = state.shading.label
     if state.shading.label == "file" and faceted_fraction(target.positions, target.faces, state.shading.corners) > 0.99:
         run.warn(f"{target.source}: the file's normals are its face normals (faceted), and the maps follow them; "
@@ -353,7 +368,7 @@ def _project(state, request):
     width, height = job.width_height
     high, high_normals = shaded(state.target, state.shading)
     result = project(state.low, high, height=height, width=width, supersample=job.supersample, adaptive=job.adaptive,
-                     front=state.front, back=state.back, cage_positions=state.cage,
+                     front=state.ray_distances[0], back=state.ray_distances[1], cage_positions=state.cage,
                      rule=None if state.cage is not None else job.ray.rule, padding=job.padding,
                      normal=request.get("normal"), distance=request["distance"], hits=request["hits"],
                      hit_faces=request["hit_faces"],
@@ -381,7 +396,11 @@ def _load_cage(path, low, vertex_map):
 # ------------------------------------------------------------------------------------------- verify
 def verify(job, ctx):
     """The UV budgets from report.json, then each map type's own checks (baker.verify.VerifyContext)."""
-    ctx.shading = high_shading(job, ctx.target_loaded)
+    ctx.shading = high_shading(job, ctx.target_loaded, ctx.groups)
+    counts = ctx.report["counts"]
+    if "ray_front" in counts:
+        ctx.ray_distances = ray_distances(job.groups, ctx.groups, counts["ray_front"], counts["ray_back"],
+                                          ctx.high_mesh.diagonal)
     ctx.check("uv", ctx.report["metrics"], job.verify.uv, record=False)
     if job.groups.match != "none":
         groups = ctx.report["metrics"]["groups"]
