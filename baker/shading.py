@@ -27,15 +27,16 @@ def sample_bilinear(image, uv):
 
 
 def mip_chain(image):
-    """The mip levels of a texture: [(H, W, C) float64 level 0 = the image, then each the 2 x 2
-    box mean of the one before (an odd edge repeats its last row or column), down to 1 x 1]."""
-    levels = [np.asarray(image, np.float64)]
+    """The mip levels of a texture: [(H, W, C) float32 level 0 = the image, then each the 2 x 2
+    box mean of the one before (an odd edge repeats its last row or column), down to 1 x 1];
+    float32, so a 4k RGBA texture's chain takes 0.34 GB."""
+    levels = [np.asarray(image, np.float32)]
     while max(levels[-1].shape[:2]) > 1:
         a = levels[-1]
         a = np.concatenate([a, a[-1:]], axis=0) if a.shape[0] % 2 and a.shape[0] > 1 else a
         a = np.concatenate([a, a[:, -1:]], axis=1) if a.shape[1] % 2 and a.shape[1] > 1 else a
         rows, cols = (max(1, n // 2) for n in a.shape[:2])
-        a = a.reshape(rows, a.shape[0] // rows, cols, a.shape[1] // cols, -1).mean(axis=(1, 3))
+        a = a.reshape(rows, a.shape[0] // rows, cols, a.shape[1] // cols, -1).mean(axis=(1, 3), dtype=np.float32)
         levels.append(a)
     return levels
 

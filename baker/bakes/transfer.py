@@ -101,7 +101,7 @@ def bake(options, state):
     frames = None
     for key, path in options.inputs.items():  # a loop over the input textures
         file = state.run.inputs[f"maps.transfer.inputs.{key}"]
-        texture = np.asarray(read_image(file), np.float64)
+        texture = np.asarray(read_image(file), np.float32)
         size = texture.shape[0] * texture.shape[1]
         level = 0.5 * np.log2(np.maximum(footprint_uv * size, 1e-300))
         levels[key] = [float(np.min(level)), float(np.median(level)), float(np.max(level))] if len(level) else []
