@@ -254,7 +254,8 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
     embree_cpu_before = getattr(caster, "embree_cpu_seconds", 0.0)
     # per low face, float32 as the rays take them (the whole segment's length rounded once, as one sum)
     shared = dict(caster=caster, rule=rule, front=front.astype(F32), back=back.astype(F32),
-                  span=(front + back).astype(F32), space=space,
+                  span=(front + back).astype(F32), uniform=bool((front == front[0]).all() and (back == back[0]).all()),
+                  space=space,
                   convention=convention, high_normals=high_table, threads=threads, tile=tile,
                   height=height, width=width, hit_faces=bool(hit_faces),
                   low_groups=None if low_groups is None else np.ascontiguousarray(low_groups, np.int32))
@@ -613,8 +614,14 @@ def _project_tile(window, ctx):
         s, low = ctx["supersample"], ctx["low"]
         layout = low["layout"]
         cells, cell_rows, cell_cols = low["side"]
-        sample_face = np.repeat(spans.face, spans.length)
-        front, back = ctx["front"][sample_face], ctx["back"][sample_face]  # each sample's face's distances
+        # each sample's face's distances (one for all: views of one value, no per-sample copies)
+        sample_face = np.repeat(spans.face, spans.length) if ctx["low_groups"] is not None or not ctx["uniform"] else None
+        if ctx["uniform"]:
+            n = len(spans)
+            front, back = (np.broadcast_to(ctx[key][:1], (n,)) for key in ("front", "back"))
+            span = np.full(n, ctx["span"][0], F32)
+        else:
+            front, back, span = (ctx[key][sample_face] for key in ("front", "back", "span"))
         attributes, origin, direction, side = _low_samples(
             low["k0"], low["kx"], low["ky"], spans.face, spans.row, spans.length, spans.column, col0, s,
             cells, cell_rows, cell_cols, ctx["height"] * s, ctx["width"] * s,
@@ -622,8 +629,7 @@ def _project_tile(window, ctx):
         # 2. Embree, and the chosen hit: face (-1: none), barycentrics, signed distance, ray axis
         #    (bake groups: each sample's rays in its low face's group)
         groups = None if ctx["low_groups"] is None else ctx["low_groups"][sample_face]
-        face, b1, b2, signed, axis = _cast(attributes, layout, origin, direction, side, ctx, groups, front, back,
-                                           ctx["span"][sample_face])
+        face, b1, b2, signed, axis = _cast(attributes, layout, origin, direction, side, ctx, groups, front, back, span)
         if ctx["hit_faces"]:
             _store_hit_faces(row0, col0, h, w, s, spans.row, spans.length, spans.column, spans.texel, face, b1, b2,
                              smooth, ctx["out"]["hit_face"], ctx["out"]["hit_bary"])
