@@ -102,23 +102,28 @@ class Projection:
     hit_valid: np.ndarray | None
     covered: np.ndarray
     metrics: dict
+    hit_face: np.ndarray | None = None
+    hit_bary: np.ndarray | None = None
 
 
-def project_points(caster, points, normals, *, front, back, rule="nearest"):
+def project_points(caster, points, normals, *, front, back, rule="nearest", groups=None):
     """The projection's ray rule (RAY RULES: 'nearest' or 'first') at arbitrary low-poly points:
     points, normals (N, 3) (normals unit) -> hit (N,) bool, face (N,) int32, b1, b2, signed
     distance (N,) float32, the same hits a bake's sample there finds. caster : EmbreeCaster over
-    the high-poly; front, back in mesh units."""
+    the high-poly (a GroupedCaster with groups (N,) int32, each point's bake group); front, back in
+    mesh units, each a number or (N,) per point."""
     points, normals = np.asarray(points, F32), np.asarray(normals, F32)
     n = len(points)
+    groups = None if groups is None else np.ascontiguousarray(groups, np.int32)
+    front, back = (np.broadcast_to(np.asarray(d, np.float64), (n,)) for d in (front, back))
     if rule == "first":
-        origin = np.ascontiguousarray(points + F32(front) * normals)
-        face, t, b1, b2 = caster.intersect_raw(origin, np.ascontiguousarray(-normals), np.full(n, front + back, F32))
-        return face >= 0, face, b1, b2, F32(front) - t
+        origin = np.ascontiguousarray(points + front.astype(F32)[:, None] * normals)
+        face, t, b1, b2 = _trace(caster, origin, np.ascontiguousarray(-normals), (front + back).astype(F32), groups)
+        return face >= 0, face, b1, b2, front.astype(F32) - t
     if rule != "nearest":
         raise ValueError(f"project_points: rule must be 'nearest' or 'first' (got {rule!r})")
     attributes = np.ascontiguousarray(np.concatenate([points, normals], axis=1).T)
-    return _nearest_two_rays(attributes, np.arange(n), caster, front, back)
+    return _nearest_two_rays(attributes, np.arange(n), caster, front, back, groups)
 
 
 def shaded(mesh, shading):
@@ -148,7 +153,8 @@ def bake_normal_map(low, high, *, height, width, supersample=2, space="tangent",
 
 def project(low, high, *, height, width, supersample=2, front, back, cage_positions=None, rule=None,
             high_normals="smooth", sharp_angle=None, padding=16, normal=None, distance=False,
-            hits=False, adaptive=0.0, progress=None, threads=None, caster=None, tile=None, low_groups=None):
+            hits=False, hit_faces=False, adaptive=0.0, progress=None, threads=None, caster=None, tile=None,
+            low_groups=None):
     """Project ``high`` onto the UV layout of ``low``: normal map, signed distances, hit points.
 
     low  : dict of arrays: positions (V, 3), faces (F, 3), normals (V, 3) unit, uv (V, 2) bottom-left
@@ -158,7 +164,8 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
            them (default: faces), unit (default: angle-weighted smooth normals,
            baker.mesh.corner_normals, split at ``sharp_angle``).
     height, width : map size in texels. supersample : S, S x S rays per texel.
-    front, back : ray distances in mesh units outside / inside the low-poly surface (see RAY RULES).
+    front, back : ray distances in mesh units outside / inside the low-poly surface (see RAY RULES):
+           numbers, or (F,) arrays, one per low-poly face (per-group distances of bake groups).
     cage_positions : optional (V, 3) cage vertex positions, same topology as low.
     rule : 'nearest' (default) | 'first'; see RAY RULES.
     high_normals : 'smooth' (interpolated vertex normals) | 'face' (faceted high-polys).
@@ -167,6 +174,8 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
     padding : dilation rings (texels) outside the UV islands for the normal and distance maps.
     normal : None (no normal map) or dict(space='tangent' | 'object', convention='opengl' | 'directx').
     distance : bool, bake the signed distance map. hits : bool, return the per-texel hit maps.
+    hit_faces : bool, return each texel's one hit on the high-poly (face and barycentrics), for
+           maps that read the high-poly's own attributes there (material, UVs, vertex colours).
     adaptive : tolerance in degrees (0: S x S rays in every texel): one ray a texel first, then
            S x S rays only in the texels where that map bends by more than this; the others keep
            their centre value, within adaptive / 4 of the S x S mean (see ADAPTIVE SUPERSAMPLING).
@@ -189,7 +198,13 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
       hit_position : (H, W, 3) float32 mean hit point (mesh units), 0 where not hit_valid; or None;
       hit_normal   : (H, W, 3) float32 mean high-poly shading normal at the hits, renormalised,
                      object space, 0 where not hit_valid; or None;
-      hit_valid    : (H, W) bool, texels with at least one hitting sub-sample (None without hits);
+      hit_valid    : (H, W) bool, texels with at least one hitting sub-sample (None without hits
+                     and hit_faces);
+      hit_face     : (H, W) int32 with hit_faces (else None): the high-poly face hit by the texel's
+                     hitting sub-sample nearest its centre (the first in sample order among equally
+                     near ones; at S = 1 the centre's), -1 where none hit; not filled;
+      hit_bary     : (H, W, 2) float32 that hit's barycentrics (b1, b2): the hit point is
+                     (1 - b1 - b2) v0 + b1 v1 + b2 v2 of the face's corners; 0 where hit_face < 0;
       covered      : (H, W) bool, texels the UV layout covers (any sub-sample);
       metrics      : dict covered_texels, overlapping_texels, overlap_fraction (UV texels claimed
                      twice, at any sub-sample), rays (cast into Embree, probes included:
@@ -211,7 +226,9 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
                      bake's; rays counts what was cast.
     """
     began = time.perf_counter()
-    space, convention = _check_options(normal, distance, hits, high_normals, rule, cage_positions,
+    faces_count = len(low["faces"])
+    front, back = (np.array(np.broadcast_to(np.asarray(d, np.float64), (faces_count,))) for d in (front, back))
+    space, convention = _check_options(normal, distance, hits or hit_faces, high_normals, rule, cage_positions,
                                        supersample, padding, front, back, adaptive)
     rule = "cage" if cage_positions is not None else (rule or "nearest")
     s = int(supersample)
@@ -235,22 +252,25 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
         caster = EmbreeCaster(high_positions, high_faces, threads=threads)
     embree_before, rays_before = caster.embree_seconds, caster.rays_cast
     embree_cpu_before = getattr(caster, "embree_cpu_seconds", 0.0)
-    shared = dict(caster=caster, rule=rule, front=float(front), back=float(back), space=space,
+    # per low face, float32 as the rays take them (the whole segment's length rounded once, as one sum)
+    shared = dict(caster=caster, rule=rule, front=front.astype(F32), back=back.astype(F32),
+                  span=(front + back).astype(F32), uniform=bool((front == front[0]).all() and (back == back[0]).all()),
+                  space=space,
                   convention=convention, high_normals=high_table, threads=threads, tile=tile,
-                  height=height, width=width,
+                  height=height, width=width, hit_faces=bool(hit_faces),
                   low_groups=None if low_groups is None else np.ascontiguousarray(low_groups, np.int32))
 
     # 2. adaptive: one ray a texel first, then S x S only where that map is not smooth
     def side_map(samples):  # where 'nearest' casts from (only the cost depends on it)
-        return (_nearest_side_map(low, caster, float(front), float(back), height, width, samples, threads,
+        return (_nearest_side_map(low, caster, shared["front"], shared["back"], height, width, samples, threads,
                                   shared["low_groups"])
                 if rule == "nearest" else None)
 
     centre = smooth = None
-    centre_sides = rule == "nearest" and front > 0 and back > 0
+    centre_sides = rule == "nearest" and bool((front > 0).all() and (back > 0).all())
     if adaptive > 0:
         centre = _bake_pass(low, cage_positions, 1, shared, distance=distance or rule == "nearest",
-                            hits=hits or distance, progress=_part(progress, 0), side=side_map(1),
+                            hits=hits or distance or hit_faces, progress=_part(progress, 0), side=side_map(1),
                             want_sides=centre_sides)
         smooth = _smooth_texels(centre, adaptive, distance, threads)
         del centre["covered"]  # the S x S pass gives it
@@ -319,8 +339,8 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
     metrics["wall_s"] = wall
     metrics["rays_per_s"] = metrics["rays"] / wall if wall > 0 else 0.0
     return Projection(normal=out["normal"], distance=out["distance"], hit_position=out["hit_position"],
-                      hit_normal=out["hit_normal"], hit_valid=valid if hits else None, covered=covered,
-                      metrics=metrics)
+                      hit_normal=out["hit_normal"], hit_valid=valid if hits or hit_faces else None, covered=covered,
+                      metrics=metrics, hit_face=out["hit_face"], hit_bary=out["hit_bary"])
 
 
 def _part(progress, part):
@@ -352,18 +372,20 @@ def _bake_pass(low, cage_positions, s, shared, *, distance, hits, progress, side
     side = side or dict(constant=F32(-1.0))
     low_table["side"] = ((np.array([side["constant"]], np.int8), 1, 1) if "constant" in side
                          else (side["side"], side["rows"], side["cols"]))
-    def image(key, channels):
+    def image(key, channels, dtype=np.float32):
         # adaptive: the S x S pass writes into the centre pass's own images, leaving the smooth
         # texels' values (and hit counts) as the centre pass wrote them
         if centre is not None and centre["out"][key] is not None:
             return centre["out"][key]
-        return np.empty((height, width, channels) if channels > 1 else (height, width), np.float32)
+        return np.empty((height, width, channels) if channels > 1 else (height, width), dtype)
 
     out = dict(
         normal=image("normal", 3) if shared["space"] else None,
         distance=image("distance", 1) if distance else None,
         hit_position=image("hit_position", 3) if hits else None,
-        hit_normal=image("hit_normal", 3) if hits else None)
+        hit_normal=image("hit_normal", 3) if hits else None,
+        hit_face=image("hit_face", 1, np.int32) if shared["hit_faces"] else None,
+        hit_bary=image("hit_bary", 2) if shared["hit_faces"] else None)
     count = centre["count"] if centre is not None else np.zeros((height, width), np.int32)
     covered = np.empty((height, width), bool)
     totals = dict(sample_rays=0, missed_rays=0, texels_with_misses=0, covered_texels=0, overlapping_texels=0,
@@ -484,9 +506,11 @@ def _check_options(normal, distance, hits, high_normals, rule, cage_positions, s
                          f"(got {supersample}, {padding})")
     if not (np.isfinite(adaptive) and 0 <= adaptive < 90):
         raise ValueError(f"project: adaptive must be a tolerance in degrees in [0, 90) (got {adaptive})")
-    if not (np.isfinite(front) and np.isfinite(back)) or front < 0 or back < 0 or front + back <= 0:
+    bad = ~(np.isfinite(front) & np.isfinite(back)) | (front < 0) | (back < 0) | (front + back <= 0)
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
         raise ValueError(f"project: front and back must be finite, >= 0 and not both 0 "
-                         f"(got front={front}, back={back})")
+                         f"(got front={front[k]}, back={back[k]} at low face {k})")
     return space, convention
 
 
@@ -590,14 +614,25 @@ def _project_tile(window, ctx):
         s, low = ctx["supersample"], ctx["low"]
         layout = low["layout"]
         cells, cell_rows, cell_cols = low["side"]
+        # each sample's face's distances (one for all: views of one value, no per-sample copies)
+        sample_face = np.repeat(spans.face, spans.length) if ctx["low_groups"] is not None or not ctx["uniform"] else None
+        if ctx["uniform"]:
+            n = len(spans)
+            front, back = (np.broadcast_to(ctx[key][:1], (n,)) for key in ("front", "back"))
+            span = np.full(n, ctx["span"][0], F32)
+        else:
+            front, back, span = (ctx[key][sample_face] for key in ("front", "back", "span"))
         attributes, origin, direction, side = _low_samples(
             low["k0"], low["kx"], low["ky"], spans.face, spans.row, spans.length, spans.column, col0, s,
             cells, cell_rows, cell_cols, ctx["height"] * s, ctx["width"] * s,
-            F32(ctx["front"]), F32(ctx["back"]), ctx["rule"] != "cage")
+            front, back, ctx["rule"] != "cage")
         # 2. Embree, and the chosen hit: face (-1: none), barycentrics, signed distance, ray axis
         #    (bake groups: each sample's rays in its low face's group)
-        groups = None if ctx["low_groups"] is None else ctx["low_groups"][np.repeat(spans.face, spans.length)]
-        face, b1, b2, signed, axis = _cast(attributes, layout, origin, direction, side, ctx, groups)
+        groups = None if ctx["low_groups"] is None else ctx["low_groups"][sample_face]
+        face, b1, b2, signed, axis = _cast(attributes, layout, origin, direction, side, ctx, groups, front, back, span)
+        if ctx["hit_faces"]:
+            _store_hit_faces(row0, col0, h, w, s, spans.row, spans.length, spans.column, spans.texel, face, b1, b2,
+                             smooth, ctx["out"]["hit_face"], ctx["out"]["hit_bary"])
         # 3. per sample the high-poly's shading normal and the values asked for, summed per texel
         sums, hits_per_texel = _shade_and_sum(
             spans.face, spans.length, spans.texel, face, b1, b2, signed, attributes, axis,
@@ -606,6 +641,10 @@ def _project_tile(window, ctx):
     else:
         values = (3 if space else 0) + ctx["distance"] + 6 * ctx["hits"]
         sums, hits_per_texel = np.zeros((values, h * w)), np.zeros(h * w, np.int64)
+        if ctx["hit_faces"]:
+            _store_hit_faces(row0, col0, h, w, 1, np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64),
+                             np.zeros(0, np.int64), np.zeros(0, np.int32), np.zeros(0, F32), np.zeros(0, F32),
+                             smooth, ctx["out"]["hit_face"], ctx["out"]["hit_bary"])
     # 4. per texel the means (background where nothing hit) into the maps
     out, c = ctx["out"], 0
     with_misses, missed, covered = _store_counts(row0, col0, hits_per_texel, texels.count, smooth, ctx["count"],
@@ -653,37 +692,37 @@ def _rays(*rows):
     return out
 
 
-def _cast(attributes, layout, origin, direction, side, ctx, groups=None):
+def _cast(attributes, layout, origin, direction, side, ctx, groups, front, back, span):
     """Cast the projection rays of N samples and pick one hit each (see RAY RULES).
 
     attributes : (C, N) float32 from `_low_samples` (normal rows unit); origin, direction (N, 3)
     float32 and side (N,) float32 +-1: the one-ray cast of 'first' (side -1) and 'nearest' (see
     _nearest_side_map); empty with a cage, whose rays are built here. groups : (N,) int32 each
-    sample's bake group (ctx's caster a GroupedCaster), or None.
+    sample's bake group (ctx's caster a GroupedCaster), or None. front, back, span (N,) float32:
+    each sample's ray distances and their sum (the whole segment).
     Returns face (N,) int32 (-1: no hit), b1, b2 (N,) float32, signed distance (N,) float32 and
     the ray axis (3, N) float32 (hit point = P + signed * axis); fields undefined where no hit.
     """
-    caster, front, back = ctx["caster"], ctx["front"], ctx["back"]
+    caster = ctx["caster"]
     position, normal = attributes[layout["position"]], attributes[layout["normal"]]
-    n = attributes.shape[1]
     if ctx["rule"] == "cage":
         cage = attributes[layout["cage"]]
         offset = position - cage
         depth = np.sqrt(offset[0] * offset[0] + offset[1] * offset[1] + offset[2] * offset[2])
         ok = depth > 0
         direction = np.where(ok, offset / np.where(ok, depth, F32(1.0)), -normal)
-        tfar = depth + F32(back)
+        tfar = depth + back
         face, t, b1, b2 = _trace(caster, _rays((1.0, cage)), _rays((1.0, direction)), tfar, groups)
         return face, b1, b2, depth - t, -direction
-    face, t, b1, b2 = _trace(caster, origin, direction, np.full(n, front + back, F32), groups)
+    face, t, b1, b2 = _trace(caster, origin, direction, span, groups)
     if ctx["rule"] == "first":  # cast from P + front n inward: d = front - t
-        return face, b1, b2, F32(front) - t, normal
+        return face, b1, b2, front - t, normal
     # nearest: one ray over the whole segment [P - back n, P + front n] from the side where the
     # samples of its cell usually find their nearest hit; two more only where it met the other side
-    signed, other = _signed_on_side(face, t, side, F32(front), F32(back))
+    signed, other = _signed_on_side(face, t, side, front, back)
     if len(other):
         _, face[other], b1[other], b2[other], signed[other] = _nearest_two_rays(
-            attributes, other, caster, front, back, None if groups is None else groups[other])
+            attributes, other, caster, front[other], back[other], None if groups is None else groups[other])
     return face, b1, b2, signed, normal
 
 
@@ -698,44 +737,49 @@ def _nearest_two_rays(attributes, index, caster, front, back, groups=None):
     """The 'nearest' rule by two casts from P: inward (-n) up to back, outward (+n) up to front,
     capped at the inward hit; the smaller distance wins, inward on a tie. attributes (C, N)
     float32 with position rows 0:3 and unit normal rows 3:6; index (M,) the samples to cast;
-    groups (M,) int32 their bake groups (a GroupedCaster) or None.
-    Returns hit (M,) bool, face (M,) int32, b1, b2, signed distance (M,) float32."""
-    origin, direction, t_in = _inward_rays(attributes, index, F32(back))
+    front, back : numbers or (M,) per sample; groups (M,) int32 their bake groups (a GroupedCaster)
+    or None. Returns hit (M,) bool, face (M,) int32, b1, b2, signed distance (M,) float32."""
     m = len(index)
-    if back > 0:
-        face, t_in, b1, b2 = _trace(caster, origin, direction, t_in, groups)
+    front, back = (np.broadcast_to(np.asarray(d, F32), (m,)) for d in (front, back))
+    origin, direction = _inward_rays(attributes, index)
+    inward, outward = back > 0, front > 0  # a side of length 0 casts nothing
+    if inward.any():
+        face, t_in, b1, b2 = _trace(caster, origin, direction, back.copy(), groups)
+        if not inward.all():
+            face[~inward], t_in[~inward], b1[~inward], b2[~inward] = -1, np.inf, 0.0, 0.0
     else:
         face, t_in, b1, b2 = np.full(m, -1, np.int32), np.full(m, np.inf, F32), np.zeros(m, F32), np.zeros(m, F32)
-    if front > 0:
+    if outward.any():
         # an outward hit only wins when closer than the inward one: cap the ray there
-        cap = _outward_rays(direction, face, t_in, F32(front))
+        cap = _outward_rays(direction, face, t_in, front)
         face_out, t_out, b1_out, b2_out = _trace(caster, origin, direction, cap, groups)
+        if not outward.all():
+            face_out[~outward] = -1
         _closer_outward(face, t_in, b1, b2, face_out, t_out, b1_out, b2_out)
     np.negative(t_in, out=t_in)
     return face >= 0, face, b1, b2, t_in
 
 
 @numba.njit(nogil=True, cache=True)
-def _inward_rays(attributes, index, back):
-    """`_nearest_two_rays`' inward rays of the samples ``index``: origin P, direction -n (M, 3),
-    tfar back (M,)."""
+def _inward_rays(attributes, index):
+    """`_nearest_two_rays`' inward rays of the samples ``index``: origin P, direction -n (M, 3)."""
     m = index.shape[0]
     origin, direction = np.empty((m, 3), np.float32), np.empty((m, 3), np.float32)
     for k in range(m):
         i = index[k]
         for c in range(3):
             origin[k, c], direction[k, c] = attributes[c, i], -attributes[3 + c, i]
-    return origin, direction, np.full(m, back, np.float32)
+    return origin, direction
 
 
 @numba.njit(nogil=True, cache=True)
 def _outward_rays(direction, face, t_in, front):
-    """Turns the inward directions outward (in place); returns tfar: front, or the inward hit's
+    """Turns the inward directions outward (in place); returns tfar: front (M,), or the inward hit's
     distance where that is closer."""
     cap = np.empty(face.shape[0], np.float32)
     for k in range(face.shape[0]):
         direction[k, 0], direction[k, 1], direction[k, 2] = -direction[k, 0], -direction[k, 1], -direction[k, 2]
-        cap[k] = min(front, t_in[k]) if face[k] >= 0 else front
+        cap[k] = min(front[k], t_in[k]) if face[k] >= 0 else front[k]
     return cap
 
 
@@ -760,17 +804,18 @@ def _nearest_side_map(low, caster, front, back, height, width, supersample, thre
     from its cell's side and the two-ray rule only where that ray met the other side. On the
     bunny (2048², 4 samples) the samples whose nearest hit is not on their cell's side are 4%
     (8-sample cells) against 26% for one side a low-poly face; the map costs 2 rays a cell,
-    1/32 of a ray a sample. Returns dict side (Hc * Wc,) int8, rows Hc, cols Wc, or a
-    constant side when front or back is 0 (then only one side can hold hits).
+    1/32 of a ray a sample. front, back : (F,) float32 per low face. Returns dict side (Hc * Wc,)
+    int8, rows Hc, cols Wc, or a constant side when every face's back or every face's front is 0
+    (then only one side can hold hits).
     """
-    if back == 0 or front == 0:
-        return dict(constant=F32(1.0 if back == 0 else -1.0))
+    if not back.any() or not front.any():
+        return dict(constant=F32(1.0 if not back.any() else -1.0))
     rows = max(1, -(-height * supersample // SIDE_CELL))
     cols = max(1, -(-width * supersample // SIDE_CELL))
     raster = UVRasterizer(low["uv"], low["faces"], rows, cols, supersample=1)
     table = _low_face_table(low, None, raster.bary_maps, need_frame=False)
     side = np.zeros(rows * cols, F32)
-    no_cells = np.zeros(1, np.int8)  # (no rays: the side map is not read)
+    no_cells, no_distances = np.zeros(1, np.int8), np.zeros(0, F32)  # (no rays: neither is read)
 
     def cells(window):
         row0, col0, h, w = window
@@ -778,9 +823,11 @@ def _nearest_side_map(low, caster, front, back, height, width, supersample, thre
         if len(spans) == 0:
             return None
         values = _low_samples(table["k0"], table["kx"], table["ky"], spans.face, spans.row, spans.length, spans.column,
-                              col0, 1, no_cells, 1, 1, rows, cols, F32(front), F32(back), False)[0]
-        groups = None if low_groups is None else low_groups[np.repeat(spans.face, spans.length)]
-        hit, _, _, _, signed = _nearest_two_rays(values, np.arange(values.shape[1]), caster, front, back, groups)
+                              col0, 1, no_cells, 1, 1, rows, cols, no_distances, no_distances, False)[0]
+        sample_face = np.repeat(spans.face, spans.length)
+        groups = None if low_groups is None else low_groups[sample_face]
+        hit, _, _, _, signed = _nearest_two_rays(values, np.arange(values.shape[1]), caster, front[sample_face],
+                                                 back[sample_face], groups)
         index = (np.repeat(spans.row, spans.length)) * cols + col0 + spans.column
         return index[hit], np.where(signed[hit] >= 0, F32(1.0), F32(-1.0))
 
@@ -814,7 +861,8 @@ def _low_samples(k0, kx, ky, face, row, length, column, col0, s, cells, cell_row
     3:6); face, row, length : (P,) the spans, column (N,) each sample's tile-local sample column
     (baker.texels.SampleSpans); cells (Hc * Wc,) int8 +-1 the side map
     of Hc = cell_rows x Wc = cell_cols cells over the sample grid of sample_rows x sample_cols
-    (one cell -1 for 'first'); front, back : float32; rays : whether to build the rays.
+    (one cell -1 for 'first'); front, back : (N,) float32 each sample's distances (read only with
+    rays); rays : whether to build the rays.
     Returns attributes (C, N) float32, a = k0 + py ky (rounded to float32) + px kx with
     px = (global column + 0.5) / S, py = (row + 0.5) / S, the normal rows normalised; and with
     rays origin, direction (N, 3) float32 (P + start n, side n with start = -back on side +1,
@@ -863,7 +911,7 @@ def _low_samples(k0, kx, ky, face, row, length, column, col0, s, cells, cell_row
         x, y, z = attributes[0], attributes[1], attributes[2]
         for i in range(n):
             sd = side[i]
-            begin = -back if sd > 0 else front
+            begin = -back[i] if sd > 0 else front[i]
             origin[i, 0], origin[i, 1], origin[i, 2] = nx[i] * begin + x[i], ny[i] * begin + y[i], nz[i] * begin + z[i]
             direction[i, 0], direction[i, 1], direction[i, 2] = nx[i] * sd, ny[i] * sd, nz[i] * sd
     return attributes, origin, direction, side
@@ -879,7 +927,7 @@ def _signed_on_side(face, t, side, front, back):
     other = np.empty(n, np.int64)
     k = 0
     for i in range(n):
-        start = -back if side[i] > 0 else front
+        start = -back[i] if side[i] > 0 else front[i]
         d = side[i] * t[i] + start
         signed[i] = d
         if face[i] >= 0 and side[i] * d < 0:
@@ -1048,6 +1096,42 @@ def _store_mean(row0, col0, h, w, sums, count, smooth, unit, image):
             else:
                 for c in range(channels):
                     out[j, c] = sums[c, t] / k[j]
+
+
+@numba.njit(nogil=True, cache=True)
+def _store_hit_faces(row0, col0, h, w, s, span_row, span_length, column, texel, face, b1, b2, smooth,
+                     face_map, bary_map):
+    """Each texel's one hit (`project`'s hit_face, hit_bary): of its hitting sub-samples the one
+    nearest its centre, the first in sample order among equally near ones; -1 and 0 where none
+    hit. span_row, span_length : (P,) the spans' global sample rows and lengths; column, texel (N,)
+    (baker.texels.SampleSpans); face, b1, b2 (N,) the chosen hits; face_map (H, W) int32,
+    bary_map (H, W, 2) float32 the full-size maps."""
+    best = np.full(h * w, np.iinfo(np.int64).max, np.int64)
+    chosen = np.full(h * w, -1, np.int64)
+    start = 0
+    for p in range(span_row.shape[0]):
+        dy = 2 * (span_row[p] % s) - (s - 1)  # twice the sub-sample's offset from the texel centre
+        for i in range(start, start + span_length[p]):
+            if face[i] >= 0:
+                dx = 2 * ((col0 * s + column[i]) % s) - (s - 1)
+                rank = dx * dx + dy * dy
+                if rank < best[texel[i]]:
+                    best[texel[i]], chosen[texel[i]] = rank, i
+        start += span_length[p]
+    for i in range(h):
+        for j in range(w):
+            t = i * w + j
+            if smooth[t]:
+                continue
+            k = chosen[t]
+            if k < 0:
+                face_map[row0 + i, col0 + j] = -1
+                bary_map[row0 + i, col0 + j, 0] = 0.0
+                bary_map[row0 + i, col0 + j, 1] = 0.0
+            else:
+                face_map[row0 + i, col0 + j] = face[k]
+                bary_map[row0 + i, col0 + j, 0] = b1[k]
+                bary_map[row0 + i, col0 + j, 1] = b2[k]
 
 
 @numba.njit(nogil=True, cache=True)

@@ -15,6 +15,7 @@ from baker.errors import BakerError
 from baker.io.gltf import read_glb
 from baker.io.images import read_image, read_metadata, write_image
 from baker.io.mesh import load_meshes
+from baker.groups import group_caster, match_groups
 from baker.mesh import weld
 
 
@@ -34,20 +35,26 @@ class VerifyContext:
 
     job, base_dir (the config's folder), out_dir (the job's), report (its report.json), result
     ({passed, checks, metrics, images, errors, notes?}); shading: for bake jobs, the high-poly
-    shading of the bake's projections (baker.mesh.Shading, set by the job type).
+    shading of the bake's projections (baker.mesh.Shading, set by the job type); ray_distances: for
+    bake jobs, the projection's (front, back) as the bake resolved them (numbers, or per low face
+    with bake groups' ray overrides; set by the job type).
     """
 
     def __init__(self, job, *, base_dir: Path, out_dir: Path, report: dict, result: dict):
         self.job, self.base_dir, self.out_dir, self.report, self.result = job, Path(base_dir), Path(out_dir), report, result
         self.shading = None
+        self.ray_distances = None
         self._covered = {}
 
     # ------------------------------------------------------------------------------- what is checked
-    def read_map(self, name):
-        """(pixels (H, W, C) float32, metadata dict) of the output report.json lists as ``name``."""
+    def read_map(self, name, stem=None):
+        """(pixels (H, W, C) float32, metadata dict) of the output report.json lists as ``name``
+        (of a map of several files, its file ``stem``)."""
         file = self.report["outputs"].get(name)
+        if stem is not None:
+            file = file.get(stem) if isinstance(file, dict) else None
         if file is None:
-            raise BakerError(f"{self.job.name}: report.json lists no {name} map output")
+            raise BakerError(f"{self.job.name}: report.json lists no {name} map output{'' if stem is None else ' ' + stem}")
         return read_image(self.out_dir / file), read_metadata(self.out_dir / file)
 
     @cached_property
@@ -58,9 +65,30 @@ class VerifyContext:
     @cached_property
     def target_loaded(self):
         """What the bake projected from, as loaded (before welding: the file's normals kept): the
-        high-poly input, else the low-poly input."""
+        high-poly input, else the low-poly input; with bake groups with its parts (their face
+        order, as the bake loads it)."""
         files = self.job.mesh_files("high") or self.job.mesh_files("low")
-        return load_meshes([self.base_dir / path for path in files])
+        return load_meshes([self.base_dir / path for path in files], parts=self._grouped)
+
+    @property
+    def _grouped(self):
+        groups = getattr(self.job, "groups", None)
+        return groups is not None and groups.match != "none"
+
+    @cached_property
+    def groups(self):
+        """The bake groups as the bake matched them (baker.groups.GroupMatch: ``low`` over
+        mesh.glb's faces, ``high`` over ``high``'s), or None without bake groups."""
+        if not self._grouped:
+            return None
+        low = load_meshes([self.base_dir / path for path in self.job.mesh_files("low")], parts=True)
+        high = self.target_loaded
+        return match_groups(low.part, low.part_names, high.part, high.part_names, self.job.groups)
+
+    @cached_property
+    def group_caster(self):
+        """With bake groups, the Embree scenes of ``high`` per group (baker.groups.group_caster); else None."""
+        return None if self.groups is None else group_caster(self.high, self.groups)
 
     @cached_property
     def high(self):

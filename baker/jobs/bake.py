@@ -15,7 +15,8 @@ from pydantic import Field, create_model, model_validator
 
 from baker.bakes import MAP_TYPES
 from baker.errors import MeshError
-from baker.groups import GroupBudgets, Groups, match_groups
+from baker.groups import (GroupBudgets, Groups, check_overrides, group_caster, group_shading, match_groups,
+                          ray_distances)
 from baker.io.gltf import write_glb
 from baker.io.html import write_thumbnail
 from baker.io.images import EXTENSIONS, write_image
@@ -150,23 +151,27 @@ def present_maps(job):
 
 def shared_projection(job) -> dict:
     """What the maps ask of the one shared projection (baker.projection.project keywords: normal,
-    distance, hits) merged, and the high-poly shading options every projection of the job uses
-    (high_normals, sharp_angle of baker.mesh.shading: a map's request, else None = its default).
-    No normal and distance = hits = False when no map asks."""
-    request = {"distance": False, "hits": False, "high_normals": None, "sharp_angle": None}
+    distance, hits, hit_faces) merged, the high-poly shading options every projection of the job uses
+    (high_normals, sharp_angle of baker.mesh.shading: a map's request, else None = its default), and
+    high_parts: whether the high-poly loads with its parts (a map reads their names).
+    No normal and distance = hits = hit_faces = high_parts = False when no map asks."""
+    request = {"distance": False, "hits": False, "hit_faces": False, "high_parts": False,
+               "high_normals": None, "sharp_angle": None}
     for _, map_type, options in present_maps(job):
         asked = map_type.projection(options) if map_type.projection else {}
-        for flag in ("distance", "hits"):  # one map asking is enough
+        for flag in ("distance", "hits", "hit_faces", "high_parts"):  # one map asking is enough
             asked[flag] = request[flag] or asked.get(flag, False)
         request.update(asked)
     return request
 
 
-def high_shading(job, mesh):
+def high_shading(job, mesh, groups=None):
     """The shading (baker.mesh.Shading) of every projection of the job onto ``mesh``, the target as
-    loaded (before welding): the maps' high_normals and sharp_angle (``shared_projection``'s)."""
+    loaded (before welding): the maps' high_normals and sharp_angle (``shared_projection``'s), and
+    with bake groups (baker.groups.GroupMatch) each group's own high_normals override."""
     request = shared_projection(job)
-    return shading(mesh, request["high_normals"], request["sharp_angle"])
+    default = shading(mesh, request["high_normals"], request["sharp_angle"])
+    return group_shading(mesh, default, job.groups, groups, request["sharp_angle"])
 
 
 # ------------------------------------------------------------------------------------------- the bake
@@ -207,6 +212,12 @@ class BakeState:
         return self.job.ray.back.resolve(self.diagonal)
 
     @cached_property
+    def ray_distances(self):
+        """The projection's (front, back): the job's, or with bake groups' ray overrides (F,) per
+        low face (baker.groups.ray_distances)."""
+        return ray_distances(self.job.groups, self.groups, self.front, self.back, self.diagonal)
+
+    @cached_property
     def caster(self):
         """The Embree scene over the target, shared by every map's rays."""
         from baker.raycast import EmbreeCaster  # numba kernels: off the config-loading path
@@ -217,13 +228,7 @@ class BakeState:
     def group_caster(self):
         """With bake groups, the projection's Embree scenes: one per group over its high-poly faces
         (the unmatched high parts in one more, which no ray is cast into); else None."""
-        if self.groups is None:
-            return None
-        from baker.raycast import GroupedCaster
-
-        count = len(self.groups.names)
-        return GroupedCaster(self.target.positions, self.target.faces,
-                             np.where(self.groups.high < 0, count, self.groups.high), count=count + 1)
+        return None if self.groups is None else group_caster(self.target, self.groups)
 
     @cached_property
     def cage(self):
@@ -269,22 +274,28 @@ def run(job, run):
     request = shared_projection(job)
     if maps:
         run.counts.update(ray_front=state.front, ray_back=state.back)
+        if state.groups is not None and job.groups.overrides:  # each group's own, resolved (mesh units)
+            fronts, backs = (np.broadcast_to(d, (len(state.groups.low),)) for d in state.ray_distances)
+            run.metrics["groups"]["ray"] = {
+                name: [float(fronts[k][0]), float(backs[k][0])] for name in job.groups.overrides
+                for k in [state.groups.low == state.groups.names.index(name)] if k.any()}
         with run.stage("bvh"):  # the Embree scene over the target, shared by every map's rays
             if state.groups is None:
                 state.caster
             else:  # the projection's, one scene per group (the whole target's is built if a map asks)
                 state.group_caster
-    if request.get("normal") or request["distance"] or request["hits"]:
+    if request.get("normal") or request["distance"] or request["hits"] or request["hit_faces"]:
         with run.stage("project"):
             state.projection = _project(state, request)
     for name, map_type, options in maps:
         with run.stage(name):
             result = map_type.bake(options, state)
-            image = result.image
-            file = image.stem + EXTENSIONS[image.fmt]
-            write_image(run.out_dir / file, image.pixels, fmt=image.fmt, metadata=image.metadata)
-            write_thumbnail(run.out_dir, file, image.pixels)  # from memory: the report need not read the map back
-            run.outputs[name] = file
+            files = {}
+            for image in result.image if isinstance(result.image, tuple) else (result.image,):
+                file = files[image.stem] = image.stem + EXTENSIONS[image.fmt]
+                write_image(run.out_dir / file, image.pixels, fmt=image.fmt, metadata=image.metadata)
+                write_thumbnail(run.out_dir, file, image.pixels)  # from memory: the report need not read the map back
+            run.outputs[name] = files if isinstance(result.image, tuple) else file
             if result.metrics is not None:
                 run.metrics[name] = result.metrics
             for warning in result.warnings:
@@ -303,7 +314,8 @@ def _load(state):
     run = state.run
     parts = state.job.groups.match != "none"
     low = state.low_mesh = load_meshes(_mesh_inputs(run, "low"), parts=parts)
-    high = load_meshes(_mesh_inputs(run, "high"), parts=parts) if state.job.high is not None else None
+    high = (load_meshes(_mesh_inputs(run, "high"), parts=parts or shared_projection(state.job)["high_parts"])
+            if state.job.high is not None else None)
     run.counts.update(low_vertices_loaded=len(low.positions), low_faces=len(low.faces),
                       removed_degenerate_faces=low.counts["degenerate_faces"],
                       removed_duplicate_faces=low.counts["duplicate_faces"])
@@ -319,6 +331,7 @@ def _match_groups(state, high):
     unmatched parts."""
     run, low = state.run, state.low_mesh
     match = state.groups = match_groups(low.part, low.part_names, high.part, high.part_names, state.job.groups)
+    check_overrides(state.job.groups, match)
     run.counts.update(groups=len(match.names), low_parts=len(low.part_names), high_parts=len(high.part_names))
     run.metrics["groups"] = dict(unmatched_parts=match.unmatched_parts, names=list(match.names),
                                  unmatched_low=list(match.unmatched_low), unmatched_high=list(match.unmatched_high))
@@ -340,7 +353,7 @@ def _shade(state, high):
     """The shading normals of what the rays hit (the high-poly as loaded, else the low-poly)."""
     run = state.run
     target = high if high is not None else state.low_mesh
-    state.shading = high_shading(state.job, target)
+    state.shading = high_shading(state.job, target, state.groups)
     run.counts["high_normals"] = state.shading.label
     if state.shading.label == "file" and faceted_fraction(target.positions, target.faces, state.shading.corners) > 0.99:
         run.warn(f"{target.source}: the file's normals are its face normals (faceted), and the maps follow them; "
@@ -355,9 +368,10 @@ def _project(state, request):
     width, height = job.width_height
     high, high_normals = shaded(state.target, state.shading)
     result = project(state.low, high, height=height, width=width, supersample=job.supersample, adaptive=job.adaptive,
-                     front=state.front, back=state.back, cage_positions=state.cage,
+                     front=state.ray_distances[0], back=state.ray_distances[1], cage_positions=state.cage,
                      rule=None if state.cage is not None else job.ray.rule, padding=job.padding,
                      normal=request.get("normal"), distance=request["distance"], hits=request["hits"],
+                     hit_faces=request["hit_faces"],
                      high_normals=high_normals, progress=state.progress,
                      caster=state.caster if state.groups is None else state.group_caster,
                      low_groups=None if state.groups is None else state.groups.low)
@@ -382,7 +396,11 @@ def _load_cage(path, low, vertex_map):
 # ------------------------------------------------------------------------------------------- verify
 def verify(job, ctx):
     """The UV budgets from report.json, then each map type's own checks (baker.verify.VerifyContext)."""
-    ctx.shading = high_shading(job, ctx.target_loaded)
+    ctx.shading = high_shading(job, ctx.target_loaded, ctx.groups)
+    counts = ctx.report["counts"]
+    if "ray_front" in counts:
+        ctx.ray_distances = ray_distances(job.groups, ctx.groups, counts["ray_front"], counts["ray_back"],
+                                          ctx.high_mesh.diagonal)
     ctx.check("uv", ctx.report["metrics"], job.verify.uv, record=False)
     if job.groups.match != "none":
         groups = ctx.report["metrics"]["groups"]
