@@ -8,6 +8,8 @@
                                         exit 0 within budgets, 1 a budget exceeded, 2 usage
     baker validate CONFIG.yaml                                     exit 0 valid, 2 invalid
     baker schema                                                   JSON Schema of the config
+    baker view OUTDIR [--job NAME] [--print]                       open report.html (its 3D viewers);
+                                        exit 0 opened, 1 no browser, 2 no report (or no such viewer)
 """
 
 import argparse
@@ -110,6 +112,13 @@ def _parser():
 
     schema = commands.add_parser("schema", help="print the JSON Schema of the config")
     schema.set_defaults(handler=cmd_schema)
+
+    view = commands.add_parser("view", help="open an output folder's report.html, with its 3D viewers, in a web browser")
+    view.add_argument("outdir", type=Path, help="the output folder (the config's output:, or --out)")
+    view.add_argument("--job", metavar="NAME", help="open this job's 3D viewer")
+    view.add_argument("--print", dest="print_only", action="store_true",
+                      help="print the report's file:// URL instead of opening it")
+    view.set_defaults(handler=cmd_view)
     return parser
 
 
@@ -251,6 +260,31 @@ def cmd_verify(args) -> int:
         executor.close()
     reports = {job.name: _read_report(output / job.name) for job in jobs}
     return _finish(jobs, reports, verified, output, console, started, times=times)
+
+
+def cmd_view(args) -> int:
+    import webbrowser
+    from urllib.parse import quote
+
+    from baker.io.viewer import DATA_FILE
+
+    console = Console(stderr=True, soft_wrap=True)
+    report = args.outdir / "report.html"
+    if not report.is_file():
+        return _usage_error(console, f"{report}: no report.html (baker run writes it into the output folder)")
+    url = report.resolve().as_uri()
+    if args.job is not None:
+        if not (args.outdir / args.job / DATA_FILE).is_file():
+            return _usage_error(console, f"{args.outdir / args.job}: no 3D viewer data ({DATA_FILE}): "
+                                         "not a job of this report, or it has no mesh to show")
+        url += f"#view={quote(args.job)}"
+    print(url)
+    if args.print_only:
+        return EXIT_OK
+    if not webbrowser.open(url):
+        console.print("no web browser could be started; open the URL above", highlight=False)
+        return EXIT_JOB_FAILED
+    return EXIT_OK
 
 
 def _executor(args, tasks, started=()):

@@ -55,6 +55,9 @@ class MapType:
     error      : error(image, reference, covered) -> float, the difference ``baker chart`` plots
                  between two bakes of this map ((H, W, C) stored values, (H, W) bool); default RMSE.
     error_units : what ``error`` measures, for the chart's legend.
+    relief     : how the report's 3D viewer (baker.io.viewer) reads this map for parallax occlusion and
+                 cone stepping: 'height' (channel 0 = height, 1 = highest, range in baker:height_min /
+                 baker:height_max), 'cone' (R = depth, G = sqrt cone ratio, baker.bakes.cone), or None.
     """
 
     name: str
@@ -65,6 +68,7 @@ class MapType:
     verify: Callable[[Any, Any, Any], dict] | None = None
     error: Callable[[np.ndarray, np.ndarray, np.ndarray], float] | None = None
     error_units: str = "RMSE"
+    relief: str | None = None
 
 
 @dataclass(frozen=True)
@@ -80,6 +84,9 @@ class JobType:
                    BakerError naming the file.
     covered      : covered(job, out_dir, report) -> (H, W) bool: the texels the job's maps cover,
                    over which ``baker chart`` measures each map's error; None: not chartable.
+    environment  : environment(out_dir, report) -> (H, W, 3) float32 equirect radiance (row 0 the
+                   zenith, baker.envmap.projections) or None: what the report's 3D viewer lights the
+                   other jobs' meshes with; None: the job gives no environment.
     """
 
     name: str
@@ -88,3 +95,4 @@ class JobType:
     verify: Callable[[Any, Any], None]
     check_input: Callable[[str, Any], None]
     covered: Callable[[Any, Any, dict], np.ndarray] | None = None
+    environment: Callable[[Any, dict], np.ndarray | None] | None = None

@@ -131,9 +131,7 @@ def rerender_normal_check(low, high, normal_map, *, space, convention, max_gap, 
     """
     from baker.raycast import EmbreeCaster  # numba kernels: off the config-loading path
 
-    everything = np.concatenate([low["positions"], high["positions"]])
-    center = 0.5 * (everything.min(axis=0) + everything.max(axis=0))
-    radius = 0.5 * float(np.linalg.norm(np.ptp(everything, axis=0)))
+    center, radius = rerender_frame(low["positions"], high["positions"])
     low_caster = EmbreeCaster(low["positions"], low["faces"])
     high_caster = EmbreeCaster(high["positions"], high["faces"])
     ticks = ((np.arange(resolution) + 0.5) / resolution * 2.0 - 1.0) * radius
@@ -176,6 +174,14 @@ def rerender_normal_check(low, high, normal_map, *, space, convention, max_gap, 
                "rerender_max_deg": float(error.max()), "rerender_pixels": compared,
                "rerender_compared_fraction": compared / max(pixels_on_mesh, 1)}
     return metrics, views
+
+
+def rerender_frame(low_positions, high_positions):
+    """(centre (3,), radius): the re-render cameras' frame, the bounding box of both meshes; each
+    camera is orthographic over [-radius, radius]^2 around the centre (the report's 3D viewer takes
+    the same frame to look from the same cameras)."""
+    everything = np.concatenate([low_positions, high_positions])
+    return 0.5 * (everything.min(axis=0) + everything.max(axis=0)), 0.5 * float(np.linalg.norm(np.ptp(everything, axis=0)))
 
 
 def normal_texel_check(normal_map, covered, *, space, convention, fmt):

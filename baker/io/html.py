@@ -1,7 +1,9 @@
-"""report.html for a run: per job its status, maps (thumbnails), re-render views, metrics against
-budgets, timings and warnings. Viewable offline: images are files beside it, paths are relative."""
+"""report.html for a run: per job its status, a 3D viewer (baker.io.viewer), maps (thumbnails),
+re-render views, metrics against budgets, timings and warnings. Viewable offline as a file: images
+and the viewers' data are files beside it, paths are relative, the viewer's script is inlined once."""
 
 import html
+import json
 from pathlib import Path
 
 import numpy as np
@@ -9,6 +11,7 @@ import numpy as np
 from baker.errors import BakerError
 from baker.io.files import write_bytes_atomic
 from baker.io.images import read_image, write_image
+from baker.io.viewer import viewer_script, write_viewer_data
 
 THUMBNAIL = 256  # pixels on the longest side
 MAX_THUMBNAILS = 24  # per job (a specular chain has dozens of files)
@@ -23,6 +26,8 @@ table { border-collapse: collapse; margin: 8px 0; } td, th { padding: 3px 10px; 
 figure { display: inline-block; margin: 4px 8px 8px 0; } figcaption { font-size: 12px; color: #555; }
 img { image-rendering: pixelated; border: 1px solid #ccc; background: #888; }
 .warning { color: #8a5a00; }
+.baker-viewer canvas { display: block; border: 1px solid #ccc; } .baker-viewer-panel { margin: 4px 0; }
+.baker-viewer-panel label { margin-right: 10px; white-space: nowrap; }
 """
 
 
@@ -34,14 +39,36 @@ def write_html_report(output_dir: Path, entries, *, name="report.html"):
     """
     output_dir = Path(output_dir)
     failed = [e["job"] for e in entries if _status(e) != "ok"]
+    viewers = _write_viewers(output_dir, entries)
+    environment = next((v["data"] for v in viewers.values() if v["environment"]), None)
     parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>baker report</title><style>{STYLE}</style></head><body>",
              "<h1>baker report</h1>",
              f"<p>{len(entries) - len(failed)} of {len(entries)} jobs passed"
              + (f"; failed: {_e(', '.join(failed))}" if failed else "") + "</p>"]
     for entry in entries:
-        parts.append(_job_section(output_dir, entry))
+        parts.append(_job_section(output_dir, entry, viewers.get(entry["job"]), environment))
+    if any(v["models"] for v in viewers.values()):  # the viewer's script, once per report
+        init = json.dumps({"environment": environment}).replace("</", "<\\/")
+        parts.append(f"<script>{viewer_script()}</script><script>bakerViewer.init({init});</script>")
     parts.append("</body></html>")
     write_bytes_atomic(output_dir / name, "\n".join(parts).encode())
+
+
+def _write_viewers(output_dir, entries):
+    """{job: viewer description} for the successful jobs with a GLB or an environment (their
+    <job>/viewer.js written); a job whose data cannot be made gets none, with a warning on the page."""
+    viewers = {}
+    for entry in entries:
+        if entry["report"].get("status") != "ok":
+            continue
+        try:
+            viewer = write_viewer_data(output_dir / entry["job"], entry["job"], entry["report"])
+        except (BakerError, OSError) as exc:
+            entry.setdefault("viewer_error", str(exc))
+            continue
+        if viewer is not None:
+            viewers[entry["job"]] = viewer
+    return viewers
 
 
 def _status(entry):
@@ -51,7 +78,7 @@ def _status(entry):
     return "ok" if verify is None or verify["passed"] else "failed"
 
 
-def _job_section(output_dir, entry):
+def _job_section(output_dir, entry, viewer, environment):
     name, report, verify = entry["job"], entry["report"], entry.get("verify")
     job_dir = output_dir / name
     status = _status(entry)
@@ -60,6 +87,15 @@ def _job_section(output_dir, entry):
         out.append(f"<p class='failed'>bake failed in stage {_e(report.get('stage'))}: {_e(report.get('error'))}</p>")
     for error in (verify or {}).get("errors", []):
         out.append(f"<p class='failed'>verify: {_e(error)}</p>")
+
+    # the 3D viewer (opened on demand: one WebGL context per opened job)
+    if viewer and viewer["models"]:
+        lighting = f"lit by {_e(environment.split('/')[0])}'s environment" if environment else "neutral lighting"
+        out += [f"<h3>3D viewer: {_e(', '.join(viewer['models']))} ({lighting})</h3>",
+                f"<div class='baker-viewer' data-job='{_e(name)}' data-src='{_e(viewer['data'])}'>"
+                f"<button type='button' onclick='bakerViewer.open(this.parentNode.dataset.job)'>open the 3D viewer</button></div>"]
+    if entry.get("viewer_error"):
+        out.append(f"<p class='warning'>3D viewer: {_e(entry['viewer_error'])}</p>")
 
     # maps
     figures = []

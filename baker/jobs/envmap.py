@@ -634,4 +634,22 @@ def _relative_difference(a, b):
     return np.abs(a - b) / np.maximum(0.5 * (np.abs(a) + np.abs(b)), 1e-12)
 
 
-JOB_TYPE = JobType(name="envmap", config=EnvmapJob, run=run, verify=verify, check_input=check_input)
+# ------------------------------------------------------------------------------------------- report viewer
+VIEWER_HEIGHT = 128  # rows of the equirect the report's 3D viewer lights with (image-based lighting)
+
+
+def environment(out_dir, report):
+    """The job's radiance as a small equirect (VIEWER_HEIGHT x 2 VIEWER_HEIGHT, 3 channels, row 0 the
+    zenith), area-resampled from its equirect output, else its cube; None when it wrote neither."""
+    outputs, out_dir = report.get("outputs", {}), Path(out_dir)
+    if outputs.get("equirect"):
+        env = EquirectMap(read_image(out_dir / outputs["equirect"][0])[..., :3])
+    elif outputs.get("cube"):
+        env = CubeMap(read_cube(out_dir, outputs["cube"], "cube/")[..., :3])
+    else:
+        return None
+    return resample(env, "equirect", VIEWER_HEIGHT, 2 * VIEWER_HEIGHT)[0][..., :3]
+
+
+JOB_TYPE = JobType(name="envmap", config=EnvmapJob, run=run, verify=verify, check_input=check_input,
+                   environment=environment)
