@@ -133,3 +133,136 @@ def read_primitive(path, mesh=0, primitive=0):
            for name, index in prim.attributes.__dict__.items() if index is not None}
     out["indices"] = read_accessor(gltf, prim.indices).reshape(-1, 3).astype(np.int64)
     return gltf, out
+
+
+# ----------------------------------------------------------------------------------------------
+# headless Chromium, driven over the DevTools protocol
+
+CHROMIUM_FLAGS = ["--headless", "--no-sandbox", "--no-first-run", "--disable-background-networking",
+                  "--disable-component-update", "--disable-sync", "--force-device-scale-factor=1",
+                  # WebGL on the CPU: ANGLE over SwiftShader (no GPU on CI runners)
+                  "--use-gl=angle", "--use-angle=swiftshader", "--enable-unsafe-swiftshader"]
+
+
+class Chromium:
+    """Headless Chromium driven over --remote-debugging-pipe (the DevTools protocol: JSON messages,
+    each ended by a NUL byte, on the child's fd 3 (in) and fd 4 (out)); no websocket, no extra package.
+
+    ``page(url, width, height)`` opens a tab and returns its session; ``send(method, session, **params)``
+    a command's result; every event received is kept in ``events`` (``problems`` lists the console
+    errors and warnings, uncaught exceptions and browser log errors among them).
+    """
+
+    def __init__(self, executable, profile):
+        import os
+        import subprocess
+
+        child_in, self._to_child = os.pipe()
+        self._from_child, child_out = os.pipe()
+
+        def pipes_on_3_and_4():
+            os.dup2(child_in, 3)
+            os.dup2(child_out, 4)
+
+        self.process = subprocess.Popen([executable, *CHROMIUM_FLAGS, "--remote-debugging-pipe",
+                                         f"--user-data-dir={profile}", "about:blank"],
+                                        preexec_fn=pipes_on_3_and_4, pass_fds=(3, 4),
+                                        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        os.close(child_in)
+        os.close(child_out)
+        self._buffer, self._id, self.events = b"", 0, []
+
+    def _receive(self, timeout):
+        import json
+        import os
+        import select
+
+        while b"\0" not in self._buffer:
+            if not select.select([self._from_child], [], [], timeout)[0]:
+                raise TimeoutError(f"chromium sent nothing for {timeout} s")
+            chunk = os.read(self._from_child, 1 << 20)
+            if not chunk:
+                raise RuntimeError("chromium closed its DevTools pipe (did it start?)")
+            self._buffer += chunk
+        message, self._buffer = self._buffer.split(b"\0", 1)
+        return json.loads(message)
+
+    def send(self, method, session=None, *, timeout=120, **params):
+        import json
+        import os
+
+        self._id += 1
+        message = {"id": self._id, "method": method, "params": params}
+        if session:
+            message["sessionId"] = session
+        os.write(self._to_child, json.dumps(message).encode() + b"\0")
+        while True:
+            reply = self._receive(timeout)
+            if reply.get("id") == self._id:
+                if "error" in reply:
+                    raise RuntimeError(f"{method}: {reply['error']}")
+                return reply["result"]
+            self.events.append(reply)
+
+    def wait_for(self, method, *, timeout=120):
+        while True:
+            for event in self.events:
+                if event.get("method") == method:
+                    self.events.remove(event)
+                    return event
+            self.events.append(self._receive(timeout))
+
+    def page(self, url, width, height):
+        target = self.send("Target.createTarget", url="about:blank")["targetId"]
+        session = self.send("Target.attachToTarget", targetId=target, flatten=True)["sessionId"]
+        for method in ("Runtime.enable", "Log.enable", "Page.enable"):
+            self.send(method, session)
+        self.send("Emulation.setDeviceMetricsOverride", session, width=width, height=height, deviceScaleFactor=1,
+                  mobile=False)
+        self.send("Page.navigate", session, url=url)
+        self.wait_for("Page.loadEventFired")
+        return session
+
+    def evaluate(self, session, expression):
+        """The value of a JavaScript expression (a promise is awaited); a thrown error raises."""
+        result = self.send("Runtime.evaluate", session, expression=expression, awaitPromise=True, returnByValue=True)
+        if "exceptionDetails" in result:
+            details = result["exceptionDetails"]
+            raise RuntimeError(details.get("exception", {}).get("description", details.get("text")))
+        return result["result"].get("value")
+
+    def screenshot(self, session, x, y, width, height):
+        """(height, width, 3) float32 in [0, 1]: the page's pixels in that rectangle (CSS pixels, scale 1)."""
+        import base64
+        import tempfile
+
+        from baker.io.images import read_image
+
+        data = self.send("Page.captureScreenshot", session, format="png",
+                         clip={"x": x, "y": y, "width": width, "height": height, "scale": 1},
+                         captureBeyondViewport=True)["data"]
+        with tempfile.NamedTemporaryFile(suffix=".png") as file:
+            file.write(base64.b64decode(data))
+            file.flush()
+            return read_image(file.name)[..., :3]
+
+    def problems(self):
+        found = []
+        for event in self.events:
+            method, params = event.get("method"), event.get("params", {})
+            if method == "Runtime.consoleAPICalled" and params["type"] in ("error", "warning", "assert"):
+                found.append(f"console.{params['type']}: "
+                             + " ".join(str(a.get("value", a.get("description"))) for a in params["args"]))
+            elif method == "Runtime.exceptionThrown":
+                details = params["exceptionDetails"]
+                found.append(f"uncaught: {details.get('exception', {}).get('description', details['text'])}")
+            elif method == "Log.entryAdded" and params["entry"]["level"] in ("error", "warning"):
+                found.append(f"log {params['entry']['level']}: {params['entry']['text']} {params['entry'].get('url', '')}")
+        return found
+
+    def close(self):
+        try:
+            self.send("Browser.close", timeout=30)
+        except (RuntimeError, TimeoutError, OSError):
+            self.process.kill()
+        self.process.wait(timeout=30)
