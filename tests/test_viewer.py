@@ -11,6 +11,7 @@ a green-flipped normal map does not.
 import base64
 import hashlib
 import json
+import os
 import re
 import shutil
 import subprocess
@@ -22,9 +23,11 @@ import pytest
 from scipy.ndimage import binary_erosion
 
 from baker.bakes.normal import rerender_frame
+from baker.envmap.projections import equirect_dir_to_uv
 from baker.io.gltf import read_glb, write_glb
 from baker.io.images import read_image, write_image
 from baker.io.mesh import load_meshes
+from baker.io.viewer import three_equirect, write_viewer_data
 from fixtures import HDRI, ROOT, SAMPLES, Chromium
 
 SPOT = {"name": "spot", "type": "bake", "low": str(SAMPLES / "spot" / "spot_triangulated.obj"),
@@ -84,15 +87,49 @@ def test_report_inlines_three_once_and_embeds_each_glb_unchanged(baked):
     assert "<script type=\"module\"" not in page and "import(" not in page  # no ES modules from file://
     assert set(re.findall(r"class='baker-viewer' data-job='(\w+)'", page)) == {"spot", "court"}
     for job, glb in (("spot", "mesh.glb"), ("court", "scene.glb")):
-        script = (baked / job / "viewer.js").read_text()
-        data = json.loads(script[script.index(", ") + 2:script.rindex(");")])
+        data = _viewer_data(baked / job / "viewer.js")
         assert base64.b64decode(data["models"][0]["glb"]) == (baked / job / glb).read_bytes()
-    spot = json.loads((baked / "spot" / "viewer.js").read_text().split(", ", 1)[1].rsplit(");", 1)[0])
+    spot = _viewer_data(baked / "spot" / "viewer.js")
     assert spot["relief"]["kind"] == "cone" and spot["relief"]["depth"] > 0  # the cone map serves both methods
-    sky = json.loads((baked / "sky" / "viewer.js").read_text().split(", ", 1)[1].rsplit(");", 1)[0])
-    environment = sky["environment"]
+    environment = _viewer_data(baked / "sky" / "viewer.js")["environment"]
     assert (environment["width"], environment["height"]) == (256, 128)
     assert len(base64.b64decode(environment["rgba16f"])) == 256 * 128 * 4 * 2
+
+
+def _viewer_data(path):
+    """The data a job's viewer.js registers (its second line: bakerViewer.register(name, data);)."""
+    line = path.read_text().splitlines()[1]
+    return json.loads(line[line.index(", ") + 2:line.rindex(");")])
+
+
+def test_viewer_data_is_kept_while_up_to_date_and_remade_after_a_bake(baked, tmp_path):
+    out = tmp_path / "out"
+    shutil.copytree(baked / "spot", out / "spot")
+    report = json.loads((out / "spot" / "report.json").read_text())
+    first = write_viewer_data(out / "spot", "spot", report)
+    stamp = (out / "spot" / "viewer.js").stat().st_mtime_ns
+    assert write_viewer_data(out / "spot", "spot", report) == first  # read back from its first line
+    assert (out / "spot" / "viewer.js").stat().st_mtime_ns == stamp
+    os.utime(out / "spot" / "mesh.glb", ns=(stamp + 10**9, stamp + 10**9))  # a newer GLB: remade
+    assert write_viewer_data(out / "spot", "spot", report) == first
+    assert (out / "spot" / "viewer.js").stat().st_mtime_ns > stamp
+
+
+def test_environment_reaches_three_in_its_equirect_layout():
+    """three.js reads an equirect DataTexture at u = atan2(z, x) / 2 pi + 1/2, v = asin(y) / pi + 1/2
+    with data row 0 at v = 0 (three's common.glsl equirectUv, flipY false): at each of its texel
+    centres the converted image holds baker's texel for that direction (baker.envmap.projections)."""
+    height, width = 16, 32
+    pixels = np.random.default_rng(3).random((height, width, 3)).astype(np.float32)
+    converted = three_equirect(pixels)
+    rgba = np.frombuffer(base64.b64decode(converted["rgba16f"]), "<f2").reshape(height, width, 4)
+    i, j = np.meshgrid(np.arange(height), np.arange(width), indexing="ij")
+    phi, latitude = ((j + 0.5) / width - 0.5) * 2 * np.pi, ((i + 0.5) / height - 0.5) * np.pi
+    directions = np.stack([np.cos(phi) * np.cos(latitude), np.sin(latitude), np.sin(phi) * np.cos(latitude)], -1)
+    u, v = equirect_dir_to_uv(directions)
+    expected = pixels[np.floor(v * height).astype(int), np.floor(u * width).astype(int) % width]
+    np.testing.assert_allclose(rgba[..., :3], expected, rtol=1e-3)  # half floats
+    assert (rgba[..., 3] == 1).all()
 
 
 def test_vendored_three_matches_its_recorded_hashes():
@@ -132,6 +169,21 @@ def test_viewers_load_without_console_errors_and_draw(baked, browser):
                                       f"{json.dumps(state)}); v.apply(); return true; }})")
         pixels = browser.screenshot(session, round(rect["x"]), round(rect["y"]), 300, 300)
         assert pixels.std() > 0.05, f"{job}: the canvas is blank"
+    assert browser.problems() == []
+
+
+def test_viewer_without_an_environment_job_lights_with_a_neutral_sky(baked, browser, tmp_path):
+    from baker.io.html import write_html_report
+
+    shutil.copytree(baked / "spot", tmp_path / "spot")
+    write_html_report(tmp_path, [{"job": "spot", "report": json.loads((tmp_path / "spot" / "report.json").read_text()),
+                                  "verify": None}])
+    assert "neutral lighting" in (tmp_path / "report.html").read_text()
+    session = _open(browser, f"{(tmp_path / 'report.html').as_uri()}#view=spot")
+    assert browser.evaluate(session, "bakerViewer.ready") is True
+    rect = browser.evaluate(session, """bakerViewer.open('spot').then((v) => {
+        const r = v.renderer.domElement.getBoundingClientRect(); return {x: r.left + scrollX, y: r.top + scrollY}; })""")
+    assert browser.screenshot(session, round(rect["x"]), round(rect["y"]), 300, 300).std() > 0.05
     assert browser.problems() == []
 
 

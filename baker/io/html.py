@@ -40,7 +40,7 @@ def write_html_report(output_dir: Path, entries, *, name="report.html"):
     output_dir = Path(output_dir)
     failed = [e["job"] for e in entries if _status(e) != "ok"]
     viewers = _write_viewers(output_dir, entries)
-    environment = next((v["data"] for v in viewers.values() if v["environment"]), None)
+    environment = next((v["data"] for v in viewers.values() if v["environment"]), None)  # the first envmap job's
     parts = [f"<!doctype html><html><head><meta charset='utf-8'><title>baker report</title><style>{STYLE}</style></head><body>",
              "<h1>baker report</h1>",
              f"<p>{len(entries) - len(failed)} of {len(entries)} jobs passed"

@@ -35,19 +35,56 @@ def viewer_script() -> str:
     return "\n".join((ASSETS / name).read_text() for name in ("three.min.js", "viewer.js"))
 
 
-def write_viewer_data(job_dir, name, report, *, environment_job=None) -> dict | None:
-    """Write ``<job_dir>/viewer.js`` for a successful job with a GLB or an environment.
+def write_viewer_data(job_dir, name, report) -> dict | None:
+    """Write ``<job_dir>/viewer.js`` for a successful job with a GLB or an environment (kept when it
+    is newer than every file it is made of), and return what the page needs to know of it: {data
+    (its path relative to the report), models (GLB files), relief (kind or None), environment
+    (bool)}; None when the job has nothing to show."""
+    job_dir = Path(job_dir)
+    path = job_dir / DATA_FILE
+    sources = [job_dir / file for file in _sources(report)] + [job_dir / "report.json"]
+    existing = [source for source in sources if source.is_file()]
+    summary = None
+    if path.is_file() and existing and path.stat().st_mtime_ns >= max(s.stat().st_mtime_ns for s in existing):
+        with path.open() as file:  # up to date: its first line is the description
+            try:
+                summary = json.loads(file.readline().removeprefix("// "))
+            except ValueError:  # not one this baker wrote: made again
+                summary = None
+    if summary is None:
+        data = _viewer_data(job_dir, report)
+        if not data:
+            path.unlink(missing_ok=True)
+            return None
+        summary = {"models": [m["file"] for m in data.get("models", [])],
+                   "relief": data.get("relief", {}).get("kind"), "environment": "environment" in data}
+        script = (f"// {json.dumps(summary)}\n"
+                  f"bakerViewer.register({json.dumps(name)}, {json.dumps(data, separators=(',', ':'))});\n")
+        write_bytes_atomic(path, script.encode())
+    return {"data": f"{name}/{DATA_FILE}", **summary}
 
-    environment_job : the name of the job whose viewer.js gives the environment (its own name when
-    it gives one), or None. Returns the viewer's description for the page ({data, environment,
-    models}), or None when the job has nothing to show.
-    """
-    from baker.bakes import MAP_TYPES  # the registry: numba-free to import, but kept off `baker --help`
+
+def _sources(report):
+    """The output files a job's viewer data is made of: every output file (the GLB, the relief maps,
+    the environment's images)."""
+    found, stack = [], [report.get("outputs", {})]
+    while stack:
+        value = stack.pop()
+        if isinstance(value, dict):
+            stack += value.values()
+        elif isinstance(value, list):
+            stack += value
+        elif isinstance(value, str):
+            found.append(value)
+    return found
+
+
+def _viewer_data(job_dir, report):
+    """{models: [{file, glb (base64)}], relief: {...}, environment: {...}}, the keys the job has."""
+    from baker.bakes import MAP_TYPES  # the tables: imported here, off `baker --help`'s path
     from baker.jobs import JOB_TYPES
 
-    job_dir = Path(job_dir)
-    outputs = report.get("outputs", {})
-    data = {}
+    outputs, data = report.get("outputs", {}), {}
     glb = outputs.get(GLB_OUTPUT)
     if isinstance(glb, str) and glb.endswith(".glb") and (job_dir / glb).is_file():
         data["models"] = [{"file": glb, "glb": _base64((job_dir / glb).read_bytes())}]
@@ -55,23 +92,17 @@ def write_viewer_data(job_dir, name, report, *, environment_job=None) -> dict | 
                    if key in MAP_TYPES and MAP_TYPES[key].relief and isinstance(file, str) and file.endswith(".png")}
         for kind in ("cone", "height"):  # a cone map holds the depth too, so it serves both methods
             if kind in reliefs and (job_dir / reliefs[kind]).is_file():
-                data["relief"] = _relief(job_dir, reliefs[kind], kind)
+                data["relief"] = _relief(job_dir, reliefs[kind], kind, glb)
                 break
     job_type = JOB_TYPES.get(report.get("type"))
     if job_type is not None and job_type.environment is not None:
         pixels = job_type.environment(job_dir, report)
         if pixels is not None:
             data["environment"] = three_equirect(pixels)
-            environment_job = name
-    if not data:
-        return None
-    script = f"bakerViewer.register({json.dumps(name)}, {json.dumps(data, separators=(',', ':'))});\n"
-    write_bytes_atomic(job_dir / DATA_FILE, script.encode())
-    return {"data": f"{name}/{DATA_FILE}", "models": [m["file"] for m in data.get("models", [])],
-            "environment": environment_job, "relief": data.get("relief", {}).get("kind")}
+    return data
 
 
-def _relief(job_dir, file, kind):
+def _relief(job_dir, file, kind, glb):
     """The relief map for parallax occlusion / cone stepping: the PNG, which channel is depth, its
     depth in mesh units, and the mesh's scale (mesh units per uv unit) to turn it into uv units."""
     from baker.io.gltf import read_glb
@@ -84,7 +115,7 @@ def _relief(job_dir, file, kind):
                          "the viewer cannot scale its relief") from exc
     return {"kind": kind, "file": file, "png": _base64((job_dir / file).read_bytes()),
             "cone": metadata.get("baker:kind") if kind == "cone" else None,
-            "depth": depth, "mesh_per_uv": mesh_per_uv(read_glb(job_dir / "mesh.glb"))}
+            "depth": depth, "mesh_per_uv": mesh_per_uv(read_glb(job_dir / glb))}
 
 
 def mesh_per_uv(mesh) -> float:

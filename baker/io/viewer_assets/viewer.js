@@ -231,7 +231,7 @@ vec2 bakerRelief() {
       this.options = options;
       this.state = { shading: options.shading || "lit", normalMap: options.normalmap !== "0", ao: true,
                      tbn: false, checker: false, wireframe: false, background: true,
-                     relief: 0, steps: 32, depth: 1, azimuth: 45, elevation: 40, light: 2, exposure: 1 };
+                     relief: 0, steps: 32, depth: 1, azimuth: 45, elevation: 40, light: 1, exposure: 0.5 };
       this.ready = this.build(name);
     }
 
