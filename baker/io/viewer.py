@@ -31,8 +31,12 @@ GLB_OUTPUT = "mesh"      # the output key of a job's GLB (bake: mesh.glb, lightm
 
 
 def viewer_script() -> str:
-    """The page's script: three.js (global THREE) and the viewer (global bakerViewer)."""
-    return "\n".join((ASSETS / name).read_text() for name in ("three.min.js", "viewer.js"))
+    """The page's script: three.js (global THREE) and the viewer (global bakerViewer), for an inline
+    <script> element (which the text must not close early)."""
+    script = "\n".join((ASSETS / name).read_text() for name in ("three.min.js", "viewer.js"))
+    if "</script" in script.lower():
+        raise BakerError(f"{ASSETS}: the viewer's script contains '</script' and cannot be inlined")
+    return script
 
 
 def write_viewer_data(job_dir, name, report) -> dict | None:
