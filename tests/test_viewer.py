@@ -167,8 +167,7 @@ def test_viewers_load_without_console_errors_and_draw(baked, browser):
                        "normalMap": True, "ao": True, "azimuth": 200, "elevation": 10}):
             browser.evaluate(session, f"bakerViewer.open({json.dumps(job)}).then((v) => {{ Object.assign(v.state, "
                                       f"{json.dumps(state)}); v.apply(); return true; }})")
-        pixels = browser.screenshot(session, round(rect["x"]), round(rect["y"]), 300, 300)
-        assert pixels.std() > 0.05, f"{job}: the canvas is blank"
+        assert _model_share(browser, session, job) > 0.02, f"{job}: the canvas is blank"
     assert browser.problems() == []
 
 
@@ -181,10 +180,19 @@ def test_viewer_without_an_environment_job_lights_with_a_neutral_sky(baked, brow
     assert "neutral lighting" in (tmp_path / "report.html").read_text()
     session = _open(browser, f"{(tmp_path / 'report.html').as_uri()}#view=spot")
     assert browser.evaluate(session, "bakerViewer.ready") is True
-    rect = browser.evaluate(session, """bakerViewer.open('spot').then((v) => {
-        const r = v.renderer.domElement.getBoundingClientRect(); return {x: r.left + scrollX, y: r.top + scrollY}; })""")
-    assert browser.screenshot(session, round(rect["x"]), round(rect["y"]), 300, 300).std() > 0.05
+    assert _model_share(browser, session, "spot") > 0.02
     assert browser.problems() == []
+
+
+def _model_share(browser, session, job):
+    """The share of the job's canvas the model covers: pixels not black with the background off
+    (Spot from the default camera: 13%)."""
+    rect = browser.evaluate(session, f"""bakerViewer.open({json.dumps(job)}).then((v) => {{
+        v.state.background = false; v.apply();
+        const r = v.renderer.domElement.getBoundingClientRect();
+        return {{x: r.left + scrollX, y: r.top + scrollY, width: r.width, height: r.height}}; }})""")
+    pixels = browser.screenshot(session, round(rect["x"]), round(rect["y"]), int(rect["width"]), int(rect["height"]))
+    return float((pixels.max(axis=-1) > 0.05).mean())
 
 
 def _fixed_view(browser, report, center, radius, size, extra=""):
