@@ -142,6 +142,13 @@ def unique_rows(keys):
     return _kernels().unique_rows(keys.view(np.uint64) if keys.dtype.itemsize == 8 else keys.astype(np.int64).view(np.uint64))
 
 
+def connected_components(count, a, b):
+    """Connected components of the undirected graph on ``count`` nodes with edges a[e] - b[e] ((E,)
+    ints each): (number of components, (count,) int64 labels numbered in the order of each
+    component's smallest node, as scipy.sparse.csgraph.connected_components numbers them)."""
+    return _kernels().component_labels(int(count), np.ascontiguousarray(a, np.int64), np.ascontiguousarray(b, np.int64))
+
+
 def _kernels():
     """baker.mesh_kernels, imported on first use (numba: off the config-loading path)."""
     from baker import mesh_kernels
@@ -247,13 +254,8 @@ def group_normals(positions, faces, groups):
 def _group_means(positions, faces, links_from, links_to):
     """Corners linked (corner ids 3 f + k, pairs links_from[i] - links_to[i]) share the angle-weighted
     mean of their faces' normals: (F, 3, 3) unit (the face normal where a mean vanishes)."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     normals_of_faces = face_normals(positions, faces)
-    n_corners = 3 * len(faces)
-    graph = coo_matrix((np.ones(len(links_from), np.int8), (links_from, links_to)), shape=(n_corners,) * 2)
-    groups, group = connected_components(graph, directed=False)
+    groups, group = connected_components(3 * len(faces), links_from, links_to)
     weighted = (normals_of_faces[:, None, :] * corner_angles(positions, faces)[:, :, None]).reshape(-1, 3)
     sums = np.stack([np.bincount(group, weights=weighted[:, c], minlength=groups) for c in range(3)], axis=1)
     normals = sums[group]
@@ -296,13 +298,8 @@ def smooth_patches(positions, faces, normals):
     """The faces grouped into patches that no hard edge crosses (connected through edges that are
     not hard, see hard_edges): (F,) int64 patch labels. A hard edge that does not close a loop
     leaves its patch in one piece."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     corners_a, corners_b, hard = _hard(positions, faces, normals, HARD_EDGE_ANGLE)
-    a, b = corners_a[~hard, 0] // 3, corners_b[~hard, 0] // 3
-    graph = coo_matrix((np.ones(len(a), np.int8), (a, b)), shape=(len(faces),) * 2)
-    return connected_components(graph, directed=False)[1].astype(np.int64)
+    return connected_components(len(faces), corners_a[~hard, 0] // 3, corners_b[~hard, 0] // 3)[1]
 
 
 def faceted_fraction(positions, faces, corners):

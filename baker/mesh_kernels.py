@@ -1,6 +1,6 @@
-"""The compiled loops of baker.mesh (numba), in a module of their own so that loading a config,
-which imports baker.mesh for its constants and types, does not import numba; baker.mesh imports
-this on first use.
+"""The compiled loops of baker.mesh and of baker.unwrap's face clustering (numba), in a module of
+their own so that loading a config, which imports baker.mesh and baker.unwrap for their constants
+and types, does not import numba; they import this on first use.
 """
 
 import numba
@@ -128,3 +128,85 @@ def angle_weighted_sums(positions, faces, vertex, count):
             sums[v, 1] += y * angle
             sums[v, 2] += z * angle
     return sums
+
+
+@numba.njit(cache=True, nogil=True)
+def component_labels(count, a, b):
+    """Connected components of the undirected graph on ``count`` nodes with edges a[e] - b[e]
+    ((E,) int64 each): (number of components, (count,) int64 labels), components numbered in the
+    order of their smallest node (as scipy.sparse.csgraph.connected_components numbers them).
+
+    Union-find; each root is the smallest node of its set (the larger root is linked below the
+    smaller), so one pass in node order labels every node after its root."""
+    parent = np.arange(count)
+    for e in range(len(a)):
+        ra, rb = _root(parent, a[e]), _root(parent, b[e])
+        if ra < rb:
+            parent[rb] = ra
+        elif rb < ra:
+            parent[ra] = rb
+    labels = np.empty(count, np.int64)
+    n = 0
+    for i in range(count):
+        r = _root(parent, i)
+        if r == i:
+            labels[i] = n
+            n += 1
+        else:
+            labels[i] = labels[r]
+    return n, labels
+
+
+@numba.njit(cache=True, nogil=True)
+def _root(parent, i):
+    """The root of node i's set, halving the path on the way."""
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]
+        i = parent[i]
+    return i
+
+
+@numba.njit(cache=True, nogil=True)
+def nearest_centre(points, centres):
+    """(P,) int64 index of the nearest of ``centres`` (K, 3) to each of ``points`` (P, 3) float64:
+    the squared distance summed axis by axis, x then y then z, the first of equal distances (the
+    sums and the choice of numpy's ``argmin`` over those sums, so the labels are the same)."""
+    labels = np.empty(len(points), np.int64)
+    for p in range(len(points)):
+        best, label = np.inf, 0
+        for k in range(len(centres)):
+            dx, dy, dz = points[p, 0] - centres[k, 0], points[p, 1] - centres[k, 1], points[p, 2] - centres[k, 2]
+            d = dx * dx
+            d += dy * dy
+            d += dz * dz
+            if d < best or k == 0:
+                best, label = d, k
+        labels[p] = label
+    return labels
+
+
+@numba.njit(cache=True, nogil=True)
+def farthest_points(points, first, count):
+    """Farthest-point sampling: (count,) int64 indices into ``points`` (P, 3) float64, starting at
+    ``first``, each next the point whose squared distance (summed x, y, z) to the chosen ones is
+    largest (the first of equal ones, as numpy's ``argmax``)."""
+    chosen = np.empty(count, np.int64)
+    chosen[0] = first
+    nearest = np.empty(len(points))
+    for p in range(len(points)):
+        nearest[p] = _squared(points, p, first)
+    for c in range(1, count):
+        far = 0
+        for p in range(1, len(points)):
+            if nearest[p] > nearest[far]:
+                far = p
+        chosen[c] = far
+        for p in range(len(points)):
+            nearest[p] = min(nearest[p], _squared(points, p, far))
+    return chosen
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _squared(points, p, q):
+    dx, dy, dz = points[p, 0] - points[q, 0], points[p, 1] - points[q, 1], points[p, 2] - points[q, 2]
+    return dx * dx + dy * dy + dz * dz

@@ -239,13 +239,40 @@ def run_task(task, job, base_dir, out_dir, *, events):
 
 def warm_up():
     """In a new worker, before its first job (baker.isolate.Worker's ``warm``): import what a bake
-    needs (trimesh, numba and the compiled kernels' modules) and make numba's first
-    dispatch, which sets up its type system (0.3-1 s). The parent is meanwhile
-    loading the config and checking the inputs, so the two overlap."""
-    import numpy as np
-    import trimesh  # noqa: F401
+    needs (trimesh, numba and the compiled kernels' modules) and make numba's first dispatch,
+    which sets up its type system. The parent is meanwhile loading the config and checking the
+    inputs, so the two overlap. Both happen with scipy hidden (``scipy_hidden``): a bake job does
+    not use scipy, and importing it was about half the worker's start-up."""
+    with scipy_hidden():
+        import numpy as np
+        import trimesh  # noqa: F401
 
-    from baker import lowpoly, projection, raycast, texels  # noqa: F401
-    from baker.mesh import unique_rows
+        from baker import lowpoly, projection, raycast, texels  # noqa: F401
+        from baker.mesh import unique_rows
 
-    unique_rows(np.zeros((1, 1), np.int64))
+        unique_rows(np.zeros((1, 1), np.int64))
+
+
+@contextmanager
+def scipy_hidden():
+    """While inside, ``import scipy`` (and its submodules) raises ImportError; after, scipy imports
+    as usual. Two libraries import scipy only for features baker does not use:
+    - trimesh treats scipy as optional: each of its modules that uses it (convex hulls, k-d trees,
+      sparse graphs) binds the scipy names on import and, without scipy, binds an error raised when
+      one of them is used. Mesh loading (``trimesh.load(..., process=False)``, baker.io.mesh) uses
+      none of them; a job that did would fail with trimesh's "scipy" error, not bake differently.
+    - numba's first dispatch imports scipy.linalg to know whether BLAS is there for ``np.dot``,
+      ``np.linalg`` and ``np.inner`` inside compiled code; baker's kernels use none of them
+      (``np.dot`` and ``np.linalg`` still import scipy themselves when they are compiled).
+    Measured (2 cores, loaded): scipy.spatial and scipy.optimize 0.7-1.0 s of ``import trimesh``,
+    scipy.linalg 0.4 s of numba's first dispatch. Does nothing when scipy is already imported.
+    """
+    if "scipy" in sys.modules:
+        yield
+        return
+    sys.modules["scipy"] = None  # the import system's "not importable" marker
+    try:
+        yield
+    finally:
+        if sys.modules.get("scipy", 0) is None:
+            del sys.modules["scipy"]

@@ -14,8 +14,9 @@ import numpy as np
 from pydantic import Field
 
 from baker.errors import UnwrapError
+from baker import xatlas_child
 from baker.isolate import ChildFailed, run_isolated
-from baker.mesh import smooth_patches
+from baker.mesh import connected_components, smooth_patches
 from baker.options import Strict
 
 # spherical projection: |direction_xz| below this (relative) is "on the axis": u is undefined there
@@ -168,8 +169,8 @@ def unwrap_xatlas(positions, faces, *, chart, pack, timeout_s, source="<mesh>", 
     for attempt in range(2):
         labels = _cluster_groups(positions, faces, groups, counts_per_group)
         try:
-            result = run_isolated(_xatlas_child, _cluster_meshes(apart_positions * scale, apart_faces, labels), chart,
-                                  pack, timeout_s=timeout_s)
+            result = run_isolated(xatlas_child.generate, _cluster_meshes(apart_positions * scale, apart_faces, labels),
+                                  chart, pack, timeout_s=timeout_s)
             break
         except ChildFailed as failure:
             crashed = not failure.how.startswith("timed out")
@@ -234,19 +235,17 @@ def cluster_faces(positions, faces, count, *, iterations=20, smoothing=8):
     area = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
     weight = area + 1e-30 * (area.sum() + 1.0)  # zero-area faces still belong somewhere
 
-    # seeds: farthest-point sampling (a loop over clusters)
+    from baker import mesh_kernels  # numba: off the config-loading path
+
+    # seeds: farthest-point sampling from the face farthest from the centre
     centre = (centroids * weight[:, None]).sum(0) / weight.sum()
-    seeds = [int(np.argmax(((centroids - centre) ** 2).sum(1)))]
-    nearest = ((centroids - centroids[seeds[0]]) ** 2).sum(1)
-    for _ in range(count - 1):
-        seeds.append(int(np.argmax(nearest)))
-        nearest = np.minimum(nearest, ((centroids - centroids[seeds[-1]]) ** 2).sum(1))
-    centres = centroids[seeds]
+    first = int(np.argmax(((centroids - centre) ** 2).sum(1)))
+    centres = centroids[mesh_kernels.farthest_points(centroids, first, count)]
 
     # Lloyd iterations: nearest centre, then each centre the area-weighted mean of its faces
     labels = np.full(len(faces), -1, np.int64)
     for _ in range(iterations):
-        new = _nearest_centre(centroids, centres)
+        new = mesh_kernels.nearest_centre(centroids, centres)
         if np.array_equal(new, labels):
             break
         labels = new
@@ -291,18 +290,6 @@ def cluster_faces(positions, faces, count, *, iterations=20, smoothing=8):
     rank = np.empty(len(first_face), np.int64)
     rank[np.argsort(first_face, kind="stable")] = np.arange(len(first_face))
     return rank[inverse.reshape(-1)]
-
-
-def _nearest_centre(points, centres, chunk=65536):
-    """(P,) index of the nearest of ``centres`` (K, 3) to each of ``points`` (P, 3), in chunks (bounded memory)."""
-    labels = np.empty(len(points), np.int64)
-    for lo in range(0, len(points), chunk):  # squared distances axis by axis (no BLAS threads for a K x 3 product)
-        block = points[lo:lo + chunk]
-        distance = (block[:, 0, None] - centres[None, :, 0]) ** 2
-        distance += (block[:, 1, None] - centres[None, :, 1]) ** 2
-        distance += (block[:, 2, None] - centres[None, :, 2]) ** 2
-        labels[lo:lo + chunk] = np.argmin(distance, axis=1)
-    return labels
 
 
 def _cluster_groups(positions, faces, groups, counts):
@@ -365,30 +352,6 @@ def _xatlas_failure(source, faces, how, clusters, retried):
     return (f"{source}: xatlas {how} while unwrapping {len(faces)} faces{tried}. Alternatives: a larger "
             "uv.clusters, uv.method: spherical, authored UVs with uv.method: keep, or a lighter mesh "
             "(xatlas 0.0.11 is known to crash in PackCharts on some meshes of ~80k faces)")
-
-
-def _xatlas_child(meshes, chart, pack):
-    """Runs in the child process: ([(xref, faces, uv)] per mesh, (atlas width, height, count, charts,
-    utilization)), or an error string."""
-    import xatlas  # in the child only: the parent never loads xatlas
-
-    try:
-        atlas = xatlas.Atlas()
-        for positions, faces in meshes:
-            atlas.add_mesh(positions, faces)
-        chart_options, pack_options = xatlas.ChartOptions(), xatlas.PackOptions()
-        for options, values in ((chart_options, chart), (pack_options, pack)):
-            for name, value in values.items():
-                setattr(options, name, value)
-        cpu = time.process_time()
-        atlas.generate(chart_options=chart_options, pack_options=pack_options)
-        cpu = time.process_time() - cpu
-        utilization = float(np.mean([atlas.get_utilization(k) for k in range(atlas.atlas_count)] or [0.0]))
-        return ([atlas[m] for m in range(len(meshes))],
-                (int(atlas.width), int(atlas.height), int(atlas.atlas_count), int(atlas.chart_count), utilization,
-                 cpu))
-    except Exception as exc:  # noqa: BLE001 - reported to the parent as text
-        return f"{type(exc).__name__}: {exc}"
 
 
 # ------------------------------------------------------------------------------------------- spherical
@@ -455,19 +418,17 @@ def unwrap_spherical(positions, faces, *, center=None, projection="longlat"):
 # ----------------------------------------------------------------------------------------------- metrics
 def count_uv_charts(faces, uv):
     """Number of UV charts: connected components of faces sharing an edge with the same UVs."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
-
     # weld vertices by UV as well as index, so a seam (same position, different UV) separates charts
     _, welded = np.unique(np.round(np.asarray(uv, np.float64), 9), axis=0, return_inverse=True)
     corners = welded.reshape(-1)[faces]
     edges = np.sort(np.concatenate([corners[:, [0, 1]], corners[:, [1, 2]], corners[:, [2, 0]]]), axis=1)
     face_of_edge = np.tile(np.arange(len(faces)), 3)
     _, edge_id = np.unique(edges, axis=0, return_inverse=True)
-    edge_id = edge_id.reshape(-1)
-    incidence = coo_matrix((np.ones(len(edge_id)), (face_of_edge, edge_id)))
-    adjacency = incidence @ incidence.T
-    n, _ = connected_components(adjacency, directed=False)
+    # faces that share an edge id are linked: consecutive faces in edge-id order
+    order = np.argsort(edge_id.reshape(-1), kind="stable")
+    shared = edge_id.reshape(-1)[order][1:] == edge_id.reshape(-1)[order][:-1]
+    linked = face_of_edge[order]
+    n, _ = connected_components(len(faces), linked[:-1][shared], linked[1:][shared])
     return int(n)
 
 

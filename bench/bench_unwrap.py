@@ -136,11 +136,11 @@ def targets():
     rows = []
     # the baseline: the bunny as the unwrap was before clusters: one xatlas mesh, positions unscaled
     from baker.isolate import run_isolated
-    from baker.unwrap import _xatlas_child
+    from baker.xatlas_child import generate
 
     start = time.perf_counter()
     meshes = [(bunny.vertices.astype(np.float32), bunny.faces.astype(np.uint32))]
-    result = run_isolated(_xatlas_child, meshes, {}, {"resolution": 2048, "padding": 4}, timeout_s=900)
+    result = run_isolated(generate, meshes, {}, {"resolution": 2048, "padding": 4}, timeout_s=900)
     before = {"target": "bunny, one unscaled mesh (before)", "faces": len(bunny.faces),
               "unwrap_s": round(time.perf_counter() - start, 1),
               **({"error": result} if isinstance(result, str) else {"xatlas_cpu_s": round(result[1][5], 3),
