@@ -1,6 +1,7 @@
 """report.json: what a job did (status, config, input hashes, versions, timings, counts, metrics,
 warnings, outputs, and its verify result), written atomically."""
 
+import functools
 import json
 import platform
 from importlib import metadata
@@ -13,6 +14,13 @@ DEPENDENCIES = ("numpy", "trimesh", "xatlas", "libigl", "embreex", "OpenImageIO"
 
 def versions() -> dict:
     """baker's, Python's and each dependency's version (None when not installed)."""
+    return dict(_versions())
+
+
+@functools.cache
+def _versions():
+    """versions(), looked up once per process (each lookup scans the installed packages' metadata:
+    0.1 s for all of them, which a worker paid again for every job)."""
     found = {"baker": baker.__version__, "python": platform.python_version()}
     for name in DEPENDENCIES:
         try:
