@@ -25,6 +25,7 @@ with every row.
 import argparse
 import json
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -43,23 +44,29 @@ def load():
     return os.getloadavg()[0]
 
 
+def children_cpu():
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
 def run_baker(tree, config, *args):
-    """(wall s, seconds from the process start to the first job's call in its worker) of one `baker run`
-    (``python -m baker``: the `baker` command's entry point, which starts the first worker before
-    the command line's own imports)."""
+    """(wall s, seconds from the process start to the first job's call in its worker, CPU s of the
+    whole process tree) of one `baker run` (``python -m baker``: the `baker` command's entry point,
+    which starts the first worker before the command line's own imports)."""
     out = config.parent / "out"
+    cpu = children_cpu()
     began_epoch, began = time.time(), time.perf_counter()
     done = subprocess.run([sys.executable, "-m", "baker", "run", str(config), "--quiet", "--force", *args],
                           env={**os.environ, "PYTHONPATH": str(tree)}, capture_output=True, text=True,
                           cwd=config.parent, check=False)
-    wall = time.perf_counter() - began
+    wall, cpu = time.perf_counter() - began, children_cpu() - cpu
     if done.returncode:
         sys.exit(f"baker run failed ({tree}):\n{done.stderr[-3000:]}")
     starts = []
     for log in out.glob("*/bake.log"):
         header = log.read_text().splitlines()[0]
         starts.append(datetime.fromisoformat(header.split("call started ")[1]).timestamp() - began_epoch)
-    return wall, min(starts)
+    return wall, min(starts), cpu
 
 
 def reports(config):
@@ -93,12 +100,12 @@ def whole_case(paths, repeats, work):
     for _ in range(repeats):
         for name, tree in paths.items():
             config = work / f"whole-{name}" / "bake.yaml"
-            wall, before = run_baker(tree, config)
+            wall, before, cpu = run_baker(tree, config)
             report = reports(config)[0]
-            rows[name].append({"wall": wall, "before_job": before, "stages": sum(report["timings_s"].values()),
+            rows[name].append({"wall": wall, "before_job": before, "cpu": cpu, "stages": sum(report["timings_s"].values()),
                                "rays": report["metrics"]["projection"]["rays"], "load_stage": report["timings_s"]["load"],
                                "loadavg": load()})
-            print(f"whole {name:8s}: {wall:5.2f} s, job started at {before:4.2f} s, stages "
+            print(f"whole {name:8s}: {wall:5.2f} s ({cpu:5.2f} s CPU), job started at {before:4.2f} s, stages "
                   f"{rows[name][-1]['stages']:5.2f} s  (load avg {load():.1f})", flush=True)
     rate = float(subprocess.run([sys.executable, str(ROOT / "bench" / "bench_scale.py"), "--bare-rate", str(high)],
                                 capture_output=True, text=True, check=True).stdout)
@@ -117,11 +124,11 @@ def batch_case(paths, repeats, work):
     for _ in range(repeats):
         for name, tree in paths.items():
             config = write_config(work / f"batch-{name}" / "bake.yaml", 10)
-            wall, before = run_baker(tree, config, "--jobs", "2")
+            wall, before, cpu = run_baker(tree, config, "--jobs", "2")
             stages = sum(sum(r["timings_s"].values()) for r in reports(config))
-            rows[name].append({"wall": wall, "before_job": before, "stages": stages,
+            rows[name].append({"wall": wall, "before_job": before, "stages": stages, "cpu": cpu,
                                "overhead": (wall * 2 - stages) / 10, "loadavg": load()})
-            print(f"batch {name:8s}: {wall:5.2f} s, stages {stages:5.2f} s, overhead "
+            print(f"batch {name:8s}: {wall:5.2f} s ({cpu:5.2f} s CPU), stages {stages:5.2f} s, overhead "
                   f"{rows[name][-1]['overhead']:.2f} s/job  (load avg {load():.1f})", flush=True)
     return rows
 
@@ -134,11 +141,12 @@ def unwrap_child():
     from baker.unwrap import unwrap_xatlas
 
     mesh = load_mesh(BUNNY)
-    began = time.perf_counter()
+    began, cpu = time.perf_counter(), os.times()
     result = unwrap_xatlas(mesh.positions, mesh.faces, chart={}, pack={"resolution": 2048, "padding": 4},
                            timeout_s=900, clusters="auto")
-    wall = time.perf_counter() - began
-    print(json.dumps({"wall": wall, "cpu": result.counts["xatlas_cpu_s"], "clusters": result.counts["xatlas_clusters"],
+    wall, end = time.perf_counter() - began, os.times()
+    total_cpu = sum(end[:4]) - sum(cpu[:4])  # this process and the xatlas child, user + system
+    print(json.dumps({"wall": wall, "cpu": result.counts["xatlas_cpu_s"], "total_cpu": total_cpu, "clusters": result.counts["xatlas_clusters"],
                       "charts": result.counts["xatlas_charts"], "utilization": result.counts["xatlas_utilization"],
                       "uv_sha": __import__("hashlib").sha256(np.ascontiguousarray(result.uv).tobytes()).hexdigest()[:16]}))
 
@@ -166,7 +174,8 @@ def unwrap_case(paths, repeats, single):
                                   env={**os.environ, "PYTHONPATH": str(tree)}, check=True)
             rows[name].append({**json.loads(done.stdout.splitlines()[-1]), "loadavg": load()})
             r = rows[name][-1]
-            print(f"unwrap {name:8s}: {r['wall']:5.2f} s wall, xatlas CPU {r['cpu']:5.2f} s, {r['clusters']} clusters, "
+            print(f"unwrap {name:8s}: {r['wall']:5.2f} s wall, CPU {r['total_cpu']:5.2f} s (xatlas {r['cpu']:5.2f} s), "
+                  f"{r['clusters']} clusters, "
                   f"uv {r['uv_sha']}  (load avg {load():.1f})", flush=True)
     before = None
     if single:
@@ -202,26 +211,31 @@ def main():
             rows, rate = whole_case(paths, args.repeats, work)
             bare = median(rows["this"], "rays") / rate + median(rows["this"], "load_stage")
             for name in paths:
-                summary.append(f"whole run, 70k -> 1k at 2048²: {name:8s} {median(rows[name], 'wall'):5.2f} s "
+                summary.append(f"whole run, 70k -> 1k at 2048²: {name:8s} {median(rows[name], 'wall'):5.2f} s, "
+                               f"{median(rows[name], 'cpu'):5.2f} s CPU "
                                f"(job starts at {median(rows[name], 'before_job'):.2f} s, stages "
                                f"{median(rows[name], 'stages'):.2f} s) = {median(rows[name], 'wall') / bare:.2f}x bare rays "
                                f"+ load ({bare:.2f} s)")
-            summary.append(f"  this / baseline: {median(rows['this'], 'wall') / median(rows['baseline'], 'wall'):.3f}")
+            summary.append(f"  this / baseline: wall {median(rows['this'], 'wall') / median(rows['baseline'], 'wall'):.3f}, "
+                           f"CPU {median(rows['this'], 'cpu') / median(rows['baseline'], 'cpu'):.3f}")
         if "batch" in cases:
             rows = batch_case(paths, max(1, args.repeats // 2), work)
             for name in paths:
-                summary.append(f"batch of 10, --jobs 2: {name:8s} {median(rows[name], 'wall'):5.2f} s, overhead "
+                summary.append(f"batch of 10, --jobs 2: {name:8s} {median(rows[name], 'wall'):5.2f} s, "
+                               f"{median(rows[name], 'cpu'):5.2f} s CPU, overhead "
                                f"{median(rows[name], 'overhead'):.2f} s/job (first job starts at "
                                f"{median(rows[name], 'before_job'):.2f} s)")
-            summary.append(f"  this / baseline wall: {median(rows['this'], 'wall') / median(rows['baseline'], 'wall'):.3f}")
+            summary.append(f"  this / baseline: wall {median(rows['this'], 'wall') / median(rows['baseline'], 'wall'):.3f}, "
+                           f"CPU {median(rows['this'], 'cpu') / median(rows['baseline'], 'cpu'):.3f}")
         if "unwrap" in cases:
             rows, before = unwrap_case(paths, max(1, args.repeats // 2), args.single)
             for name in paths:
                 summary.append(f"bunny unwrap, clusters auto: {name:8s} {median(rows[name], 'wall'):5.2f} s wall, "
-                               f"xatlas CPU {median(rows[name], 'cpu'):.2f} s"
+                               f"CPU {median(rows[name], 'total_cpu'):.2f} s (xatlas {median(rows[name], 'cpu'):.2f} s)"
                                + (f" = {median(rows[name], 'wall') / before:.3f}x the one-mesh unwrap's wall" if before else ""))
             same = {r["uv_sha"] for name in paths for r in rows[name]}
-            summary.append(f"  this / baseline wall: {median(rows['this'], 'wall') / median(rows['baseline'], 'wall'):.3f}; "
+            summary.append(f"  this / baseline: wall {median(rows['this'], 'wall') / median(rows['baseline'], 'wall'):.3f}, "
+                           f"CPU {median(rows['this'], 'total_cpu') / median(rows['baseline'], 'total_cpu'):.3f}; "
                            f"UVs identical in every run: {len(same) == 1}")
     print("\nmedians:")
     print("\n".join(summary))
