@@ -149,3 +149,28 @@ def test_the_xatlas_child_imports_only_numpy_and_xatlas():
             "print(','.join(m for m in ('pydantic', 'numba', 'trimesh', 'scipy', 'baker.unwrap') if m in sys.modules))")
     loaded = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert loaded == ""
+
+
+def test_no_kernel_depends_on_numba_probing_blas():
+    """A worker sets numba up with scipy hidden, so numba's BLAS probe says "none": ``np.inner`` in a
+    kernel compiled there would take numba's loop instead of BLAS (other sums), and ``np.dot``,
+    ``np.vdot``, ``np.linalg`` or ``@`` would import scipy again. No baker kernel uses them."""
+    import importlib
+    import inspect
+    import pkgutil
+    import re
+
+    import baker
+    from numba.core.registry import CPUDispatcher
+
+    kernels, uses = 0, []
+    for info in pkgutil.walk_packages(baker.__path__, "baker."):
+        module = importlib.import_module(info.name)
+        for name, value in vars(module).items():
+            if isinstance(value, CPUDispatcher) and value.py_func.__module__ == module.__name__:
+                kernels += 1
+                body = inspect.getsource(value.py_func).split('"""')[-1]  # the code after the docstring
+                if re.search(r"np\.(inner|dot|vdot|linalg)\b|\w\s*@\s*\w", body):
+                    uses.append(f"{info.name}.{name}")
+    assert kernels >= 40  # the walk found the kernels (54 when this was written)
+    assert uses == []
