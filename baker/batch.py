@@ -232,7 +232,7 @@ def run_on_dask_worker(task, job, base_dir, out_dir, stop_name, timeout_s):
     with _idle_lock:
         worker = _idle_workers.pop() if _idle_workers else None
     if worker is None:
-        worker = Worker(env={THREADS_VARIABLE: str(threads_per_worker(get_worker().state.nthreads))})
+        worker = Worker(env={THREADS_VARIABLE: str(threads_per_worker(get_worker().state.nthreads))}, warm=WARM_UP)
     worker.submit(run_task, task, job, base_dir, out_dir, trace_path=out_dir / TRACE_FILE,
                   log_path=out_dir / f"{task}.log", timeout_s=timeout_s)
     result = None
