@@ -13,8 +13,8 @@ from typing import Annotated, Literal
 import numpy as np
 from pydantic import Field
 
-from baker.errors import UnwrapError
 from baker import xatlas_child
+from baker.errors import UnwrapError
 from baker.isolate import ChildFailed, run_isolated
 from baker.mesh import connected_components, smooth_patches
 from baker.options import Strict
