@@ -13,7 +13,8 @@ from pydantic import BaseModel
 
 @dataclass(frozen=True)
 class MapImage:
-    """One file a map writes: ``<stem><extension of fmt>`` in the job folder (baker.io.images formats).
+    """One file a map writes: in the job folder, named by the job's ``naming`` (baker.delivery.output_stem)
+    with the extension of ``fmt`` (baker.io.images formats); ``stem`` is the map's name.
 
     pixels : (H, W) or (H, W, C) float32; metadata : written into the file (PNG text, EXR header).
     """
@@ -55,6 +56,9 @@ class MapType:
     error      : error(image, reference, covered) -> float, the difference ``baker chart`` plots
                  between two bakes of this map ((H, W, C) stored values, (H, W) bool); default RMSE.
     error_units : what ``error`` measures, for the chart's legend.
+    channels   : the channels of the stored image (``pack`` picks one of a map with several).
+    painter    : the identifier Substance Painter's mesh-map slots auto-assign from a file name
+                 (``naming: painter``), or None (the map's name is used).
     """
 
     name: str
@@ -65,6 +69,8 @@ class MapType:
     verify: Callable[[Any, Any, Any], dict] | None = None
     error: Callable[[np.ndarray, np.ndarray, np.ndarray], float] | None = None
     error_units: str = "RMSE"
+    channels: int = 1
+    painter: str | None = None
 
 
 @dataclass(frozen=True)

@@ -92,7 +92,7 @@ class VerifyContext:
     def add_view(self, name, view, kind, pixels):
         """A re-render image for the report: verify/<name>_<view>_<kind>.png (8-bit)."""
         path = f"verify/{name}_{view}_{kind}.png"
-        write_image(self.out_dir / path, pixels, fmt="png8")
+        write_image(self.out_dir / path, pixels, fmt="png8", colour="srgb")  # a display image
         self.result["images"].setdefault(name, {}).setdefault(view, {})[kind] = path
 
     def note(self, text):

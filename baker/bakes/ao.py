@@ -101,4 +101,5 @@ def verify(options, budgets, ctx):
     return metrics
 
 
-MAP_TYPE = MapType(name="ao", options=AOMap, budgets=AOBudgets, bake=bake, verify=verify)
+MAP_TYPE = MapType(name="ao", options=AOMap, budgets=AOBudgets, bake=bake, verify=verify,
+                   painter="ambient_occlusion")

@@ -152,4 +152,5 @@ def verify(options, budgets, ctx):
     return {"invalid_fraction": invalid_fraction(ctx, "bent_normal", options.format)}
 
 
-MAP_TYPE = MapType(name="bent_normal", options=BentNormalMap, budgets=BentNormalBudgets, bake=bake, verify=verify)
+MAP_TYPE = MapType(name="bent_normal", options=BentNormalMap, budgets=BentNormalBudgets, bake=bake, verify=verify,
+                   channels=3, painter="bent_normals_base")

@@ -153,4 +153,5 @@ def tunnel_check(depth, green, *, kind, tiling, seed=0):
             "mean_error_texels": float(np.mean(np.abs(found - reference) * scale))}
 
 
-MAP_TYPE = MapType(name="cone", options=ConeMap, budgets=ConeBudgets, projection=projection, bake=bake, verify=verify)
+MAP_TYPE = MapType(name="cone", options=ConeMap, budgets=ConeBudgets, projection=projection, bake=bake, verify=verify,
+                   channels=3)

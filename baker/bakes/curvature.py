@@ -132,4 +132,4 @@ def verify(options, budgets, ctx):
 
 
 MAP_TYPE = MapType(name="curvature", options=CurvatureMap, budgets=CurvatureBudgets, projection=projection,
-                   bake=bake, verify=verify)
+                   bake=bake, verify=verify, painter="curvature")

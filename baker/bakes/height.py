@@ -187,4 +187,4 @@ def height_normal_angle(low, distance, normal_map, *, convention):
 
 
 MAP_TYPE = MapType(name="height", options=HeightMap, budgets=HeightBudgets, projection=projection, bake=bake,
-                   verify=verify)
+                   verify=verify, painter="height_base")

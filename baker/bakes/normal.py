@@ -284,4 +284,5 @@ def _split_corners(high, normals):
 
 
 MAP_TYPE = MapType(name="normal", options=NormalMap, budgets=NormalBudgets, projection=projection, bake=bake,
-                   verify=verify, error=angle_error, error_units="mean angle (deg)")
+                   verify=verify, error=angle_error, error_units="mean angle (deg)", channels=3,
+                   painter="normal_base")

@@ -104,4 +104,4 @@ def verify(options, budgets, ctx):
 
 
 MAP_TYPE = MapType(name="position", options=PositionMap, budgets=PositionBudgets, projection=projection,
-                   bake=bake, verify=verify)
+                   bake=bake, verify=verify, channels=3, painter="position")

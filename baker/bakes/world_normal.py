@@ -70,4 +70,5 @@ def invalid_fraction(ctx, name, fmt):
 
 
 MAP_TYPE = MapType(name="world_normal", options=WorldNormalMap, budgets=WorldNormalBudgets,
-                   projection=projection, bake=bake, verify=verify)
+                   projection=projection, bake=bake, verify=verify, channels=3,
+                   painter="world_space_normals")

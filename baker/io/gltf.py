@@ -1,5 +1,6 @@
 """GLB (binary glTF 2.0) writers: the baked low-poly (POSITION, NORMAL, TEXCOORD_0, TANGENT, indices,
-and one PBR material whose textures (normal, occlusion...) are PNG files embedded in the GLB), and a
+and one PBR material whose textures (normal, occlusion, metallic-roughness...) are PNGs embedded in the
+GLB, one image for a PNG several slots share), and a
 light-mapped scene (one node and mesh per object, unlit materials reading one atlas PNG by TEXCOORD_1).
 
 glTF conventions applied here: UVs are stored with a top-left origin (v -> 1 - v), TANGENT is a vec4
@@ -18,8 +19,9 @@ from baker.io.files import write_bytes_atomic
 
 FLOAT, UINT32 = 5126, 5125
 ARRAY_BUFFER, ELEMENT_ARRAY_BUFFER = 34962, 34963
-# material slot -> how glTF names the texture reference
-TEXTURE_SLOTS = ("normalTexture", "occlusionTexture", "emissiveTexture")
+# material slots (glTF's texture reference names); metallicRoughnessTexture lives in pbrMetallicRoughness
+TEXTURE_SLOTS = ("normalTexture", "occlusionTexture", "emissiveTexture", "metallicRoughnessTexture")
+PBR_SLOTS = ("metallicRoughnessTexture",)
 UNLIT = "KHR_materials_unlit"
 LINEAR, LINEAR_MIPMAP_LINEAR, CLAMP_TO_EDGE = 9729, 9987, 33071
 
@@ -53,8 +55,9 @@ class _Binary:
         return len(self.accessors) - 1
 
     def add_png(self, png):
-        """Embed a PNG file; returns the glTF image dict that references it."""
-        return {"bufferView": self.add_view(Path(png).read_bytes()), "mimeType": "image/png", "name": Path(png).stem}
+        """Embed a PNG: a file path, or (name, PNG bytes); returns the glTF image dict that references it."""
+        name, data = (png[0], png[1]) if isinstance(png, tuple) else (Path(png).stem, Path(png).read_bytes())
+        return {"bufferView": self.add_view(data), "mimeType": "image/png", "name": name}
 
 
 def _glb_bytes(document, binary: _Binary) -> bytes:
@@ -71,7 +74,10 @@ def write_glb(path, *, positions, faces, normals, uv, tangents, textures=None, n
     """Write a GLB file atomically.
 
     positions (V, 3), normals (V, 3) unit, uv (V, 2) bottom-left origin, tangents (V, 4),
-    faces (F, 3). textures: {slot: png path} with slot in TEXTURE_SLOTS; each PNG is embedded.
+    faces (F, 3). textures: {slot: PNG} with slot in TEXTURE_SLOTS, a PNG a file path or (name, bytes);
+    each PNG is embedded once (slots given the same one share its image and texture). With a
+    metallicRoughnessTexture the metallic and roughness factors are 1 (glTF multiplies the texture's
+    B and G channels by them); without, the material is non-metallic, roughness 0.5.
     """
     binary = _Binary()
     attributes = {
@@ -84,13 +90,20 @@ def write_glb(path, *, positions, faces, normals, uv, tangents, textures=None, n
 
     material = {"name": name, "pbrMetallicRoughness": {"baseColorFactor": [1, 1, 1, 1], "metallicFactor": 0.0,
                                                        "roughnessFactor": 0.5}}
-    images, gltf_textures = [], []
+    images, gltf_textures, texture_of = [], [], {}
     for slot, png in sorted((textures or {}).items()):
         if slot not in TEXTURE_SLOTS:
             raise ValueError(f"unknown texture slot {slot!r}")
-        images.append(binary.add_png(png))
-        gltf_textures.append({"source": len(images) - 1, "sampler": 0})
-        material[slot] = {"index": len(gltf_textures) - 1}
+        key = png if isinstance(png, tuple) else str(png)
+        if key not in texture_of:
+            images.append(binary.add_png(png))
+            gltf_textures.append({"source": len(images) - 1, "sampler": 0})
+            texture_of[key] = len(gltf_textures) - 1
+        if slot in PBR_SLOTS:
+            material["pbrMetallicRoughness"].update({slot: {"index": texture_of[key]}, "metallicFactor": 1.0,
+                                                     "roughnessFactor": 1.0})
+        else:
+            material[slot] = {"index": texture_of[key]}
 
     document = {
         "asset": {"version": "2.0", "generator": f"baker {baker.__version__}"},
@@ -209,8 +222,9 @@ def read_glb(path) -> dict:
         primitive = document["meshes"][0]["primitives"][0]
         attributes = primitive["attributes"]
         material = document.get("materials", [{}])[primitive.get("material", 0)] if document.get("materials") else {}
-        textures = {slot: view_bytes(document["images"][document["textures"][material[slot]["index"]]["source"]]["bufferView"])
-                    for slot in TEXTURE_SLOTS if slot in material}
+        slots = {**material, **material.get("pbrMetallicRoughness", {})}
+        textures = {slot: view_bytes(document["images"][document["textures"][slots[slot]["index"]]["source"]]["bufferView"])
+                    for slot in TEXTURE_SLOTS if slot in slots}
         return {
             "positions": accessor(attributes["POSITION"]).astype(np.float64),
             "normals": accessor(attributes["NORMAL"]).astype(np.float64),

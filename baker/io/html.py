@@ -143,7 +143,7 @@ def thumbnail_name(file):
 
 
 def write_thumbnail(job_dir, file, pixels):
-    """A small linear PNG preview of the map ``file`` (EXR/HDR tone-mapped by clamping to [0, 1]),
+    """A small PNG preview of the map ``file`` (EXR/HDR tone-mapped by clamping to [0, 1]),
     from its pixels (H, W) or (H, W, C): thumbs/<file>.png in the job folder, for report.html."""
     pixels = np.asarray(pixels, np.float32)
     pixels = pixels[..., None] if pixels.ndim == 2 else pixels
@@ -153,7 +153,8 @@ def write_thumbnail(job_dir, file, pixels):
     small = small.reshape(height // step, step, width // step, step, -1).mean(axis=(1, 3))  # box filter
     if small.shape[2] == 2:  # two-channel maps (e.g. a BRDF LUT): show as RG
         small = np.concatenate([small, np.zeros_like(small[..., :1])], axis=2)
-    write_image(job_dir / thumbnail_name(file), np.clip(small[..., :4], 0.0, 1.0), fmt="png8")
+    # a display image: the stored values shown as they are (tagged sRGB, no curve applied)
+    write_image(job_dir / thumbnail_name(file), np.clip(small[..., :4], 0.0, 1.0), fmt="png8", colour="srgb")
 
 
 def _e(text):

@@ -1,7 +1,17 @@
 """Image reading and writing. Pixels are float32 (H, W, C), row 0 at the top.
 
-Everything is stored linear (no sRGB transfer); ``metadata`` becomes image attributes (EXR header
-fields, PNG text chunks) so a map says what it holds (space, convention, range, roughness...).
+Colour spaces: every file says how its values are encoded. ``colour="linear"`` (maps: normals,
+heights, AO, ...) and ``"srgb"`` (display images: values already sRGB-encoded); both Rec. 709 /
+sRGB primaries with a D65 white. A PNG carries cICP (ITU-T H.273 codes: primaries 1, transfer 8
+linear or 13 sRGB, matrix 0, full range), gAMA (1.0 or 1/2.2), cHRM (the primaries) and, for sRGB,
+the sRGB chunk (perceptual intent); the set libpng/OpenImageIO write for sRGB. An EXR carries the
+standard ``chromaticities`` attribute (EXR is linear by definition). ``metadata`` becomes image
+attributes (EXR header fields, PNG text chunks) so a map says what it holds (space, convention,
+range, roughness...).
+
+Deliverables: ``dither_to_8bit`` turns a map into 8-bit values with a 16 x 16 Bayer ordered dither
+(deterministic; exact where the values are already 8-bit), for the 8-bit PNGs a GLB embeds next to
+the 16-bit / EXR masters (viewers truncate 16-bit PNGs to 8 bits, which bands).
 Reading, and writing EXR and HDR, go through OpenImageIO. PNG is written here (``_png``): the
 rows Paeth-filtered in a compiled loop and deflated in pieces on the thread pool, joined into one
 zlib stream (each piece but the last ends in a full flush, so the pieces concatenate, as pigz
@@ -29,6 +39,12 @@ EXTENSIONS = {"png8": ".png", "png16": ".png", "exr": ".exr", "exr32": ".exr", "
 # for the higher levels to find (see PNG_LEVELS in docs/speed.md)
 PNG_LEVELS = {"png8": 6, "png16": 1}
 PNG_PIECE_BYTES = 1 << 22  # filtered bytes per deflate piece (rounded to whole rows)
+COLOUR_SPACES = ("linear", "srgb")
+# Rec. 709 / sRGB primaries and D65 white point: red x, y, green x, y, blue x, y, white x, y
+REC709_CHROMATICITIES = (0.64, 0.33, 0.30, 0.60, 0.15, 0.06, 0.3127, 0.3290)
+# cICP (ITU-T H.273): colour primaries, transfer characteristics, matrix coefficients, full range flag
+CICP = {"linear": (1, 8, 0, 1), "srgb": (1, 13, 0, 1)}
+PNG_GAMMA = {"linear": 100000, "srgb": 45455}  # gAMA: the encoding gamma x 100000 (1.0, 1/2.2)
 
 
 def _oiio():
@@ -75,12 +91,13 @@ def read_metadata(path) -> dict:
         inp.close()
 
 
-def write_image(path, pixels, *, fmt=None, metadata=None):
+def write_image(path, pixels, *, fmt=None, metadata=None, colour="linear"):
     """Write float ``pixels`` (H, W) or (H, W, C) to ``path`` atomically.
 
     fmt : one of PIXEL_TYPES; default from the extension (.png -> png16, .exr -> exr, .hdr -> hdr).
-    Integer formats clip to [0, 1] and round to nearest; values are linear (no sRGB curve).
-    metadata : {name: str | int | float} attributes written into the file.
+    Integer formats clip to [0, 1] and round to nearest; the values are written as given (no curve
+    applied here). colour : how they are encoded, one of COLOUR_SPACES, tagged in the file ("srgb"
+    only for PNG). metadata : {name: str | int | float} attributes written into the file.
     """
     path = Path(path)
     pixels = np.asarray(pixels, dtype=np.float32)
@@ -90,6 +107,9 @@ def write_image(path, pixels, *, fmt=None, metadata=None):
         fmt = {".png": "png16", ".exr": "exr", ".hdr": "hdr"}.get(path.suffix.lower())
     if fmt not in PIXEL_TYPES:
         raise ImageError(f"{path}: unsupported image format {fmt!r} (one of {', '.join(PIXEL_TYPES)})")
+    if colour not in COLOUR_SPACES or (colour != "linear" and not fmt.startswith("png")):
+        raise ImageError(f"{path}: colour space {colour!r} cannot be written as {fmt} "
+                         f"(PNG: {', '.join(COLOUR_SPACES)}; EXR and HDR: linear)")
     height, width, channels = pixels.shape
     pixel_type = PIXEL_TYPES[fmt]
     if fmt.startswith("png"):
@@ -97,13 +117,15 @@ def write_image(path, pixels, *, fmt=None, metadata=None):
             raise ImageError(f"{path}: a PNG holds 1 to 4 channels, not {channels}")
         scale = 255.0 if pixel_type == "uint8" else 65535.0
         data = np.rint(np.clip(pixels, 0.0, 1.0) * scale).astype(np.uint8 if scale == 255.0 else np.uint16)
-        encoded = _png(data, {"Software": "baker", **(metadata or {})}, PNG_LEVELS[fmt])
+        encoded = png_bytes(data, metadata=metadata, colour=colour)
         with atomic_path(path) as tmp:
             Path(tmp).write_bytes(encoded)
         return
     oiio = _oiio()
     spec = oiio.ImageSpec(width, height, channels, pixel_type)
     spec.attribute("oiio:ColorSpace", "Linear")
+    if fmt.startswith("exr"):  # OpenEXR's standard attribute: the primaries of the linear values
+        spec.attribute("chromaticities", oiio.TypeDesc("float[8]"), REC709_CHROMATICITIES)
     spec.attribute("Software", "baker")
     spec.attribute("DateTime", "")  # no timestamp: reruns must give bit-identical files
     for name, value in (metadata or {}).items():
@@ -121,9 +143,44 @@ def write_image(path, pixels, *, fmt=None, metadata=None):
 _PNG_COLOUR = {1: 0, 2: 4, 3: 2, 4: 6}  # channels -> PNG colour type (grey, grey + alpha, RGB, RGBA)
 
 
-def _png(data, text, level):
-    """PNG file bytes of ``data`` (H, W, C) uint8 or uint16: IHDR, gAMA 1.0 (linear), a tEXt chunk
-    per ``text`` item, the IDAT pieces, IEND."""
+def png_bytes(data, *, metadata=None, colour="linear"):
+    """The PNG file bytes of ``data`` (H, W, C) uint8 or uint16 (C 1..4), tagged ``colour``, with
+    ``metadata`` (and Software: baker) as text chunks; what ``write_image`` writes."""
+    level = PNG_LEVELS["png8" if data.dtype == np.uint8 else "png16"]
+    return _png(data, {"Software": "baker", **(metadata or {})}, level, colour)
+
+
+def dither_to_8bit(pixels):
+    """8-bit values of ``pixels`` (H, W) or (H, W, C) float in [0, 1] (clipped): the 16-bit master's
+    values (rounded to 1/65535 first, so the result depends only on the stored master) scaled to
+    [0, 255] and rounded down after adding the 16 x 16 Bayer threshold (m + 0.5) / 256 of the texel
+    (row % 16, column % 16), the same for every channel. Deterministic; a value already on the
+    8-bit grid is kept exactly; over any 16 x 16 tile of a constant the mean is within 1/512 of a
+    step of the value, and every texel within one step (tests/test_images.py measures both).
+
+    Returns (H, W, C) uint8.
+    """
+    pixels = np.asarray(pixels, np.float64)
+    pixels = pixels[:, :, None] if pixels.ndim == 2 else pixels
+    height, width = pixels.shape[:2]
+    master = np.rint(np.clip(pixels, 0.0, 1.0) * 65535.0) / 65535.0
+    thresholds = np.tile(_bayer(), (height // 16 + 1, width // 16 + 1))[:height, :width, None]
+    return np.clip(np.floor(master * 255.0 + thresholds), 0, 255).astype(np.uint8)
+
+
+@functools.cache
+def _bayer():
+    """(16, 16) float64 thresholds (m + 0.5) / 256, m the Bayer index matrix 0..255
+    (M_2n = [[4 M_n, 4 M_n + 2], [4 M_n + 3, 4 M_n + 1]])."""
+    index = np.zeros((1, 1), np.int64)
+    while index.shape[0] < 16:
+        index = np.block([[4 * index, 4 * index + 2], [4 * index + 3, 4 * index + 1]])
+    return (index + 0.5) / 256.0
+
+
+def _png(data, text, level, colour):
+    """PNG file bytes of ``data`` (H, W, C) uint8 or uint16: IHDR, the colour chunks of ``colour``
+    (cICP, sRGB for sRGB, gAMA, cHRM), a tEXt chunk per ``text`` item, the IDAT pieces, IEND."""
     from baker.parallel import map_chunks
 
     height, width, channels = data.shape
@@ -149,8 +206,13 @@ def _png(data, text, level):
         return struct.pack(">I", len(body)) + tag + body + struct.pack(">I", zlib.crc32(body, zlib.crc32(tag)))
 
     header = struct.pack(">IIBBBBB", width, height, depth, _PNG_COLOUR[channels], 0, 0, 0)
+    colour_chunks = [chunk(b"cICP", bytes(CICP[colour]))]
+    if colour == "srgb":
+        colour_chunks.append(chunk(b"sRGB", b"\0"))  # rendering intent 0: perceptual
+    colour_chunks += [chunk(b"gAMA", struct.pack(">I", PNG_GAMMA[colour])),
+                      chunk(b"cHRM", struct.pack(">8I", *(round(c * 100000) for c in REC709_CHROMATICITIES)))]
     text_chunks = [chunk(b"tEXt", f"{name}\0{value}".encode("latin-1", "replace")) for name, value in text.items()]
-    return b"".join([b"\x89PNG\r\n\x1a\n", chunk(b"IHDR", header), chunk(b"gAMA", struct.pack(">I", 100000)),
+    return b"".join([b"\x89PNG\r\n\x1a\n", chunk(b"IHDR", header), *colour_chunks,
                      *text_chunks, *(chunk(b"IDAT", p) for p in pieces), chunk(b"IEND", b"")])
 
 

@@ -1,18 +1,21 @@
 """The ``type: bake`` job: the low-poly's UVs and tangent frames, the maps asked for (every map type
-in baker.bakes.MAP_TYPES), and the low-poly written as a GLB whose material references them.
+in baker.bakes.MAP_TYPES), and the low-poly written as a GLB whose material references them (file
+names, channel packs and the GLB's 8-bit textures: baker.delivery).
 
 Stages, over one BakeState:
     load -> normals -> uv -> tangents -> uv_metrics (baker.lowpoly.prepare_low)
-         -> project (one shared projection, when a map asks for it) -> one stage per map -> write_mesh
+         -> project (one shared projection, when a map asks for it) -> one stage per map
+         -> pack (when ``pack`` asks) -> write_mesh
 """
 
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import Literal
+from typing import Annotated, Literal
 
 import numpy as np
-from pydantic import Field, create_model, model_validator
+from pydantic import AfterValidator, Field, create_model, model_validator
 
+from baker import delivery
 from baker.bakes import MAP_TYPES
 from baker.errors import MeshError
 from baker.groups import GroupBudgets, Groups, match_groups
@@ -104,6 +107,12 @@ class BakeJob(Strict):
         "low part's rays see only its own group's high parts; match: none (default) bakes them as one mesh."))
     seed: int = Field(0, ge=0, description="Seed for every random choice; equal seeds give bit-identical outputs.")
     maps: BakeMaps = BakeMaps()
+    naming: Annotated[str, AfterValidator(delivery.check_naming)] = Field("{map}", description=(
+        "Output file names (without extension): a template over {job}, {map} (the map's or pack's name) and "
+        "{painter} (the name Substance Painter auto-assigns), or the preset painter = {job}_{painter}."))
+    pack: dict[str, delivery.Pack] = Field({}, description=(
+        "Channel-packed PNGs: {name: {r: map | map.channel | number, g: ..., b: ..., a: ...}}; one whose r is the "
+        "GLB's occlusion map and which gives g and b is its occlusion and metallicRoughness texture (glTF ORM)."))
     verify: Verify = Verify()
 
     @model_validator(mode="after")
@@ -115,6 +124,7 @@ class BakeJob(Strict):
                 raise ValueError(f"{key}: an empty list; give a mesh file or a list of them")
         if self.groups.match != "none" and self.high is None:
             raise ValueError(f"groups: match: {self.groups.match} pairs the low-poly's parts with a high-poly's; give high:")
+        delivery.check_packs(self, MAP_TYPES)
         return self
 
     def mesh_files(self, key) -> list[str]:
@@ -277,24 +287,47 @@ def run(job, run):
     if request.get("normal") or request["distance"] or request["hits"]:
         with run.stage("project"):
             state.projection = _project(state, request)
+    packed = {value.partition(".")[0] for pack in job.pack.values() for _, value in pack.sources()
+              if isinstance(value, str)}
+    kept, slot_of = {}, {}  # the pixels of the maps a pack reads; each map's glTF slot
     for name, map_type, options in maps:
         with run.stage(name):
             result = map_type.bake(options, state)
             image = result.image
-            file = image.stem + EXTENSIONS[image.fmt]
-            write_image(run.out_dir / file, image.pixels, fmt=image.fmt, metadata=image.metadata)
-            write_thumbnail(run.out_dir, file, image.pixels)  # from memory: the report need not read the map back
-            run.outputs[name] = file
+            _write_output(state, name, image.pixels, image.fmt, image.metadata, result.slot)
             if result.metrics is not None:
                 run.metrics[name] = result.metrics
             for warning in result.warnings:
                 run.warn(warning)
-            if result.slot and file.endswith(".png"):
-                state.textures[result.slot] = run.out_dir / file
+            slot_of[name] = result.slot
+            if name in packed:
+                kept[name] = image.pixels
+    if job.pack:
+        with run.stage("pack"):
+            for pack_name, pack in job.pack.items():
+                pixels = delivery.pack_pixels(pack, {name: kept[name] for name in kept})
+                metadata = {"baker:map": pack_name, "baker:encoding": "linear; " + ", ".join(
+                    f"{channel} = {value}" for channel, value in pack.sources())}
+                _write_output(state, pack_name, pixels, pack.format, metadata, delivery.orm_slots(pack, slot_of))
+    del kept
 
     with run.stage("write_mesh"):
         write_glb(run.out_dir / "mesh.glb", **state.low, textures=state.textures, name=job.name)
         run.outputs["mesh"] = "mesh.glb"
+
+
+def _write_output(state, name, pixels, fmt, metadata, slots):
+    """Write output ``name`` (a map or a pack) under the job's file name, its thumbnail, and its
+    8-bit deliverable into ``state.textures`` for each glTF slot in ``slots`` (one slot, a tuple, or None)."""
+    run = state.run
+    file = delivery.output_stem(state.job, name) + EXTENSIONS[fmt]
+    write_image(run.out_dir / file, pixels, fmt=fmt, metadata=metadata)
+    write_thumbnail(run.out_dir, file, pixels)  # from memory: the report need not read the map back
+    run.outputs[name] = file
+    slots = (slots,) if isinstance(slots, str) else slots or ()
+    if slots:
+        png = delivery.glb_png(file.rsplit(".", 1)[0], pixels, fmt, metadata, run.out_dir / file)
+        state.textures.update({slot: png for slot in slots})
 
 
 def _load(state):

@@ -362,7 +362,8 @@ def _write(job, run, parts, atlas, baked):
                              "world position of the texel's sample point, A = coverage"),
             "display.png": (_srgb(baked["albedo"] * baked["E"] / np.pi), "png8", "albedo x E / pi, sRGB")}
     for file, (pixels, fmt, encoding) in maps.items():
-        write_image(out / file, pixels, fmt=fmt, metadata={"baker:map": Path(file).stem, "baker:encoding": encoding})
+        write_image(out / file, pixels, fmt=fmt, metadata={"baker:map": Path(file).stem, "baker:encoding": encoding},
+                    colour="srgb" if file == "display.png" else "linear")
         write_thumbnail(out, file, pixels)  # from memory: the report need not read the map back
     write_scene_glb(out / "scene.glb", _glb_objects(parts, atlas), texture=out / "display.png", name=job.name)
     run.outputs.update(lightmap="lightmap.exr", position="position.exr", display="display.png", mesh="scene.glb")
