@@ -17,8 +17,10 @@ with it RGBA. A pack whose ``r`` is the map the GLB uses as occlusionTexture and
 and ``b`` follows glTF's occlusion-roughness-metallic convention: the GLB references it as both
 occlusionTexture (R) and metallicRoughnessTexture (G roughness, B metallic).
 
-Deliverables. The GLB's textures are 8-bit PNGs: the master's own bytes when it is an 8-bit PNG,
-else the master's values ordered-dithered to 8 bits (baker.io.images.dither_to_8bit), tagged linear.
+Deliverables. The GLB's textures are 8-bit PNGs: the master's own values when it is an 8-bit PNG,
+else the master's values ordered-dithered to 8 bits (baker.io.images.dither_to_8bit); without
+colour chunks (glTF says how each slot is encoded and viewers must ignore PNG colour information;
+the Khronos validator warns of it), the master's text metadata kept.
 """
 
 import string
@@ -142,10 +144,12 @@ def orm_slots(pack, slot_of) -> tuple[str, ...]:
     return ()
 
 
-def glb_png(stem, pixels, fmt, metadata, master_path):
-    """(name, 8-bit PNG bytes) the GLB embeds for a map: the master file's bytes when it is an
-    8-bit PNG, else its values dithered to 8 bits (tagged linear, the master's metadata kept)."""
+def glb_png(stem, pixels, fmt, metadata):
+    """(name, 8-bit PNG bytes) the GLB embeds for a map stored as ``fmt``: an 8-bit master's values
+    as they are, else the master's values dithered to 8 bits; untagged, the master's metadata kept."""
     if fmt == "png8":
-        return stem, master_path.read_bytes()
+        pixels = np.asarray(pixels, np.float32)
+        data = np.rint(np.clip(pixels[..., None] if pixels.ndim == 2 else pixels, 0.0, 1.0) * 255.0).astype(np.uint8)
+        return stem, png_bytes(data, metadata=metadata, colour=None)
     data = dither_to_8bit(pixels)
-    return stem, png_bytes(data, metadata={**metadata, "baker:dither": "16x16 Bayer, from the master"})
+    return stem, png_bytes(data, metadata={**metadata, "baker:dither": "16x16 Bayer, from the master"}, colour=None)

@@ -202,17 +202,20 @@ def decode_png(data):
 
 def test_glb_embeds_8_bit_dithered_textures_of_the_masters(meshes):
     """The 16-bit normal map's GLB texture is its master dithered to 8 bits (decoded: exactly
-    dither_to_8bit of the master read back); the 8-bit AO master is embedded byte for byte."""
+    dither_to_8bit of the master read back); the 8-bit AO master's values are embedded as they are.
+    Neither carries colour chunks (glTF's slot says the encoding)."""
     job, report = bake_job(meshes, "plain")
     out = meshes / "plain"
     textures = read_glb(out / "mesh.glb")["textures"]
     assert png_chunks((out / "normal.png").read_bytes())[0][1][8] == 16  # the master stays 16-bit
     embedded, depth = decode_png(textures["normalTexture"])
-    assert depth == 8 and png_colour(textures["normalTexture"])["cICP"] == (1, 8, 0, 1)
+    assert depth == 8 and png_colour(textures["normalTexture"]) == {}
     assert np.array_equal(embedded, dither_to_8bit(read_image(out / "normal.png")))
     master = read_image(out / "normal.png")[..., :3] * 255.0
     assert np.abs(embedded - master).max() < 1.0 and 0 < np.mean(embedded != np.rint(master))
-    assert textures["occlusionTexture"] == (out / "ao.png").read_bytes()
+    ao, depth = decode_png(textures["occlusionTexture"])
+    assert depth == 8 and png_colour(textures["occlusionTexture"]) == {}
+    assert np.array_equal(ao, decode_png((out / "ao.png").read_bytes())[0])
 
 
 def test_orm_pack_is_one_png_referenced_as_occlusion_and_metallic_roughness(meshes):

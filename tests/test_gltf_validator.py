@@ -141,7 +141,24 @@ def glbs(tmp_path_factory):
 
     broken = _repack(folder / "scene.glb", folder / "broken.glb", drop_floor_texcoord_0)
     return {"mesh": folder / "mesh.glb", "scene": folder / "scene.glb", "broken": broken,
-            "lightmap": _lightmap_scene(folder), "objects": objects, "texture": texture}
+            "lightmap": _lightmap_scene(folder), "baked": _packed_bake(folder), "objects": objects, "texture": texture}
+
+
+def _packed_bake(folder):
+    """mesh.glb of a small bake job: its 16-bit normal map embedded as an 8-bit dithered PNG, and an
+    ORM pack (r = AO, g, b constants) as both occlusion and metallicRoughness texture."""
+    from baker.config import Config
+    from baker.pipeline import run_job
+    from fixtures import write_obj
+
+    low, high = grid(4), grid(16, sines)
+    write_obj(folder / "low.obj", low["positions"], low["faces"], low["uv"])
+    write_obj(folder / "high.obj", high["positions"], high["faces"], high["uv"])
+    job = Config.model_validate({"jobs": [{
+        "name": "baked", "type": "bake", "low": "low.obj", "high": "high.obj", "size": 32, "supersample": 1,
+        "maps": {"normal": {}, "ao": {"samples": 4}}, "pack": {"orm": {"r": "ao", "g": 0.6, "b": 0.0}}}]}).jobs[0]
+    run_job(job, base_dir=folder, out_dir=folder / "baked")
+    return folder / "baked" / "mesh.glb"
 
 
 def _lightmap_scene(folder):
@@ -166,7 +183,7 @@ def _lightmap_scene(folder):
 def reports(glbs):
     """{name: the validator's report} for the three GLBs, from one node run."""
     package = _validator_package()
-    names = ["mesh", "scene", "broken", "lightmap"]
+    names = ["mesh", "scene", "broken", "lightmap", "baked"]
     script = glbs["mesh"].with_name("validate.js")
     script.write_text(SCRIPT)
     run = subprocess.run(["node", str(script), str(package)] + [str(glbs[n]) for n in names],
@@ -180,16 +197,21 @@ def reports(glbs):
 # ----------------------------------------------------------------------------------------------
 # the tests
 
-@pytest.mark.parametrize("name", ["mesh", "scene", "lightmap"])
+@pytest.mark.parametrize("name", ["mesh", "scene", "lightmap", "baked"])
 def test_validator_finds_no_errors(reports, name):
     report = reports[name]
     _print_issues(name, report)
     assert report["issues"]["numErrors"] == 0, json.dumps(_errors(report), indent=1)
-    # the validator read the whole file: every mesh, and the embedded PNG decoded
+    # the validator read the whole file: every mesh, and the embedded PNGs decoded
     info = report["info"]
-    assert info["drawCallCount"] == {"mesh": 1, "scene": 2, "lightmap": 2}[name]
+    assert info["drawCallCount"] == {"mesh": 1, "scene": 2, "lightmap": 2, "baked": 1}[name]
     images = [r for r in info["resources"] if r["pointer"].startswith("/images/")]
-    assert len(images) == 1 and images[0]["mimeType"] == "image/png" and images[0]["image"]["width"] > 0
+    assert len(images) == {"baked": 2}.get(name, 1)
+    assert all(i["mimeType"] == "image/png" and i["image"]["width"] > 0 for i in images)
+    if name == "baked":  # both 8-bit (the dithered normal map, the ORM pack), the ORM texture used twice
+        assert [i["image"]["bits"] for i in images] == [8, 8], images
+        codes = {m["code"] for m in report["issues"]["messages"]}
+        assert "IMAGE_FEATURES_UNSUPPORTED" not in codes, codes  # no PNG colour chunks inside the GLB
 
 
 def test_validator_reports_errors(reports):

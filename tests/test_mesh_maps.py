@@ -247,6 +247,28 @@ def test_sphere_thickness_is_its_radius_and_reruns_are_bit_identical(sphere_file
     assert not np.array_equal(read_image(other / "thickness.png"), read_image(out / "thickness.png"))
 
 
+def test_thickness_verify_measures_the_seed_noise_against_its_budget(sphere_files, tmp_path):
+    """verify.thickness.noise_rmse is the RMS difference to the seed + 1 bake / sqrt 2: equal (to
+    float32 rounding) to that of the two baked files; 64 rays pass the 0.02 budget, 2 rays fail it."""
+    _, low, high = sphere_files
+    maps = {"thickness": {"distance": 3 * RADIUS}}
+    job, out = bake(tmp_path / "a", low, high, maps, uv={"method": "spherical"}, size=64)
+    _, other = bake(tmp_path / "b", low, high, maps, uv={"method": "spherical"}, size=64, seed=1)
+    result = verify_job(job, base_dir=Path("/"), out_dir=out)
+    measured = result["metrics"]["thickness"]
+    a, b = (read_image(folder / "thickness.png")[..., 0].astype(np.float64) for folder in (out, other))
+    covered = covered_texels(out, a.shape)
+    expected = np.sqrt(np.mean((a - b)[covered] ** 2) / 2)
+    assert measured["noise_rmse"] == pytest.approx(expected, rel=1e-5) and 0 < expected < 0.02
+    assert measured["nan_fraction"] == 0 and measured["out_of_range_fraction"] == 0
+    assert result["passed"], result
+    job, out = bake(tmp_path / "c", low, high, {"thickness": {"distance": 3 * RADIUS, "samples": 2}},
+                    uv={"method": "spherical"}, size=64)
+    result = verify_job(job, base_dir=Path("/"), out_dir=out)
+    check = next(c for c in result["checks"] if c["map"] == "thickness" and c["metric"] == "noise_rmse")
+    assert not check["passed"] and check["value"] > 0.02 and not result["passed"]
+
+
 def quads(*corners):
     """Two triangles per quad (four corners each, counter-clockwise seen from the front)."""
     positions = np.concatenate([np.asarray(c, float) for c in corners])

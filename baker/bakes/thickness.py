@@ -20,8 +20,12 @@ mean r: a sphere reads r / distance.
 The rays' unit-square samples and their seeds are baker.occlusion's (sample_unit_square over
 point_keys(seed, texel id)), so reruns are bit-identical and do not depend on chunking or threads.
 Rays that start on an open high-poly and escape count as thick.
+
+Verified (``verify.thickness``) on the stored map, as ``maps.ao``: NaN and out-of-range texels, and
+the noise: the same bake with seed + 1, RMS difference / sqrt 2 (docs/mesh_maps.md: the budget).
 """
 
+from types import SimpleNamespace
 from typing import Literal
 
 import numpy as np
@@ -43,6 +47,15 @@ class ThicknessMap(Strict):
     method: Literal["sobol", "r2", "jittered", "random"] = Field(
         "sobol", description="Sample pattern, as maps.ao.method.")
     format: Literal["png8", "png16"] = Field("png16", description="8- or 16-bit grey, linear.")
+
+
+class ThicknessBudgets(Strict):
+    """Budgets for thickness maps."""
+
+    nan_fraction: float = Field(0.0, ge=0, le=1, description="Share of covered texels that are NaN.")
+    out_of_range_fraction: float = Field(0.0, ge=0, le=1, description="Share of covered texels outside [0, 1].")
+    noise_rmse: float = Field(0.02, ge=0, description=(
+        "Per-texel noise: RMS difference to a bake with seed + 1, divided by sqrt 2 (in units of distance)."))
 
 
 def thickness_at(points, normals, caster, *, samples, distance, seed, texel_ids, method="sobol", offset=None,
@@ -138,4 +151,30 @@ def bake(options, state):
     return MapResult(MapImage("thickness", image, options.format, metadata), metrics=metrics, warnings=warnings)
 
 
-MAP_TYPE = MapType(name="thickness", options=ThicknessMap, bake=bake)
+def verify(options, budgets, ctx):
+    """Range and NaN of the stored thickness, and its noise: the same bake with seed + 1 (the bake's
+    ray distances from report.json, the projection by ray.rule), RMS difference / sqrt 2."""
+    from baker.raycast import EmbreeCaster  # numba kernels: off the config-loading path
+
+    stored, _ = ctx.read_map("thickness")
+    thickness = stored[..., 0].astype(np.float64)
+    covered = ctx.covered(thickness.shape)
+    values = thickness[covered]
+    metrics = {"nan_fraction": float((~np.isfinite(values)).mean()) if len(values) else 0.0,
+               "out_of_range_fraction": float(((values < 0) | (values > 1)).mean()) if len(values) else 0.0}
+    if ctx.job.cage:  # the GLB does not keep the map back to the cage's vertices
+        ctx.note("thickness noise: the seed + 1 re-bake projects by ray.rule, not the cage")
+    target, counts = ctx.high_mesh, ctx.report["counts"]
+    state = SimpleNamespace(job=ctx.job.model_copy(update={"seed": ctx.job.seed + 1}), low=ctx.low, target=target,
+                            shading=ctx.shading, diagonal=target.diagonal, front=counts["ray_front"],
+                            back=counts["ray_back"], cage=None, caster=EmbreeCaster(target.positions, target.faces),
+                            progress=None)
+    other, _ = thickness_texels(options, state)
+    step = 1.0 / (255.0 if options.format == "png8" else 65535.0)
+    difference = (thickness - np.round(other / step) * step)[covered]
+    metrics["noise_rmse"] = float(np.sqrt(np.mean(difference ** 2) / 2.0)) if len(difference) else 0.0
+    return metrics
+
+
+MAP_TYPE = MapType(name="thickness", options=ThicknessMap, budgets=ThicknessBudgets, bake=bake, verify=verify,
+                   painter="thickness")

@@ -145,7 +145,9 @@ _PNG_COLOUR = {1: 0, 2: 4, 3: 2, 4: 6}  # channels -> PNG colour type (grey, gre
 
 def png_bytes(data, *, metadata=None, colour="linear"):
     """The PNG file bytes of ``data`` (H, W, C) uint8 or uint16 (C 1..4), tagged ``colour``, with
-    ``metadata`` (and Software: baker) as text chunks; what ``write_image`` writes."""
+    ``metadata`` (and Software: baker) as text chunks; what ``write_image`` writes. colour None: no
+    colour chunks, for a PNG inside a glTF file (whose texture slot says how it is encoded: glTF
+    viewers must ignore PNG colour chunks, and the Khronos validator warns of them)."""
     level = PNG_LEVELS["png8" if data.dtype == np.uint8 else "png16"]
     return _png(data, {"Software": "baker", **(metadata or {})}, level, colour)
 
@@ -180,7 +182,7 @@ def _bayer():
 
 def _png(data, text, level, colour):
     """PNG file bytes of ``data`` (H, W, C) uint8 or uint16: IHDR, the colour chunks of ``colour``
-    (cICP, sRGB for sRGB, gAMA, cHRM), a tEXt chunk per ``text`` item, the IDAT pieces, IEND."""
+    (cICP, sRGB for sRGB, gAMA, cHRM; none for None), a tEXt chunk per ``text`` item, the IDAT pieces, IEND."""
     from baker.parallel import map_chunks
 
     height, width, channels = data.shape
@@ -206,11 +208,13 @@ def _png(data, text, level, colour):
         return struct.pack(">I", len(body)) + tag + body + struct.pack(">I", zlib.crc32(body, zlib.crc32(tag)))
 
     header = struct.pack(">IIBBBBB", width, height, depth, _PNG_COLOUR[channels], 0, 0, 0)
-    colour_chunks = [chunk(b"cICP", bytes(CICP[colour]))]
-    if colour == "srgb":
-        colour_chunks.append(chunk(b"sRGB", b"\0"))  # rendering intent 0: perceptual
-    colour_chunks += [chunk(b"gAMA", struct.pack(">I", PNG_GAMMA[colour])),
-                      chunk(b"cHRM", struct.pack(">8I", *(round(c * 100000) for c in REC709_CHROMATICITIES)))]
+    colour_chunks = []
+    if colour is not None:
+        colour_chunks.append(chunk(b"cICP", bytes(CICP[colour])))
+        if colour == "srgb":
+            colour_chunks.append(chunk(b"sRGB", b"\0"))  # rendering intent 0: perceptual
+        colour_chunks += [chunk(b"gAMA", struct.pack(">I", PNG_GAMMA[colour])),
+                          chunk(b"cHRM", struct.pack(">8I", *(round(c * 100000) for c in REC709_CHROMATICITIES)))]
     text_chunks = [chunk(b"tEXt", f"{name}\0{value}".encode("latin-1", "replace")) for name, value in text.items()]
     return b"".join([b"\x89PNG\r\n\x1a\n", chunk(b"IHDR", header), *colour_chunks,
                      *text_chunks, *(chunk(b"IDAT", p) for p in pieces), chunk(b"IEND", b"")])

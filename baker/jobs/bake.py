@@ -326,7 +326,7 @@ def _write_output(state, name, pixels, fmt, metadata, slots):
     run.outputs[name] = file
     slots = (slots,) if isinstance(slots, str) else slots or ()
     if slots:
-        png = delivery.glb_png(file.rsplit(".", 1)[0], pixels, fmt, metadata, run.out_dir / file)
+        png = delivery.glb_png(file.rsplit(".", 1)[0], pixels, fmt, metadata)
         state.textures.update({slot: png for slot in slots})
 
 
