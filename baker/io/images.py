@@ -162,22 +162,22 @@ def dither_to_8bit(pixels):
 
     Returns (H, W, C) uint8.
     """
-    pixels = np.asarray(pixels, np.float64)
+    pixels = np.asarray(pixels, np.float32)
     pixels = pixels[:, :, None] if pixels.ndim == 2 else pixels
-    height, width = pixels.shape[:2]
-    master = np.rint(np.clip(pixels, 0.0, 1.0) * 65535.0) / 65535.0
-    thresholds = np.tile(_bayer(), (height // 16 + 1, width // 16 + 1))[:height, :width, None]
-    return np.clip(np.floor(master * 255.0 + thresholds), 0, 255).astype(np.uint8)
+    master = np.rint(np.clip(pixels, 0.0, 1.0) * 65535.0).astype(np.uint16)  # the 16-bit values v
+    out = np.empty(master.shape, np.uint8)
+    _dither()(master, _bayer(), out)
+    return out
 
 
 @functools.cache
 def _bayer():
-    """(16, 16) float64 thresholds (m + 0.5) / 256, m the Bayer index matrix 0..255
-    (M_2n = [[4 M_n, 4 M_n + 2], [4 M_n + 3, 4 M_n + 1]])."""
+    """(16, 16) int64 Bayer index matrix m, 0..255 (M_2n = [[4 M_n, 4 M_n + 2], [4 M_n + 3, 4 M_n + 1]]);
+    the thresholds are (m + 0.5) / 256."""
     index = np.zeros((1, 1), np.int64)
     while index.shape[0] < 16:
         index = np.block([[4 * index, 4 * index + 2], [4 * index + 3, 4 * index + 1]])
-    return (index + 0.5) / 256.0
+    return index
 
 
 def _png(data, text, level, colour):
@@ -218,6 +218,27 @@ def _png(data, text, level, colour):
     text_chunks = [chunk(b"tEXt", f"{name}\0{value}".encode("latin-1", "replace")) for name, value in text.items()]
     return b"".join([b"\x89PNG\r\n\x1a\n", chunk(b"IHDR", header), *colour_chunks,
                      *text_chunks, *(chunk(b"IDAT", p) for p in pieces), chunk(b"IEND", b"")])
+
+
+@functools.cache
+def _dither():
+    """The compiled ordered dither (numba imported on first use: off the `baker schema` path)."""
+    import numba
+
+    @numba.njit(cache=True, nogil=True)
+    def dither(master, index, out):
+        """out[y, x, c] = floor(v / 65535 * 255 + (2 m + 1) / 512), v = master[y, x, c] (H, W, C) uint16,
+        m = index[y % 16, x % 16], in exact integer arithmetic: with v * 255 = 65535 k + r, it is k,
+        plus 1 where 512 r + 65535 (2 m + 1) >= 65535 * 512."""
+        for y in range(master.shape[0]):
+            for x in range(master.shape[1]):
+                bias = np.int64(65535) * (2 * index[y % 16, x % 16] + 1)
+                for c in range(master.shape[2]):
+                    scaled = np.int64(master[y, x, c]) * 255
+                    k = scaled // 65535
+                    out[y, x, c] = k + (1 if 512 * (scaled - 65535 * k) + bias >= 65535 * 512 else 0)
+
+    return dither
 
 
 @functools.cache
