@@ -118,11 +118,15 @@ def check_packs(job, map_types) -> None:
         raise ValueError(f"naming: {job.naming!r} gives two outputs the file name {twice[0]!r}; rename the pack")
 
 
-def pack_pixels(pack, images) -> np.ndarray:
+def packed_maps(job) -> set[str]:
+    """The names of the maps the job's packs read."""
+    return {value.partition(".")[0] for pack in job.pack.values() for _, value in pack.sources()
+            if isinstance(value, str)}
+
+
+def pack_pixels(pack, images, *, height, width) -> np.ndarray:
     """(H, W, 3 or 4) float32 of ``pack``: images {map name: (H, W) or (H, W, C) float pixels} of
-    the maps it reads (every one the same size), constants broadcast, clipped to [0, 1]."""
-    first = next(iter(images.values()))
-    height, width = first.shape[:2]
+    the maps it reads (the job's size), constants broadcast, clipped to [0, 1]."""
     out = np.zeros((height, width, 4 if pack.a is not None else 3), np.float32)
     for channel, value in pack.sources():
         if isinstance(value, float):

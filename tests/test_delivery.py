@@ -222,7 +222,7 @@ def test_orm_pack_is_one_png_referenced_as_occlusion_and_metallic_roughness(mesh
     import pygltflib
 
     pack = {"orm": {"r": "ao", "g": 0.5, "b": 0}, "mix": {"r": "normal.g", "g": "ao", "b": 1, "a": 0.25,
-                                                       "format": "png8"}}
+                                                       "format": "png8"}, "flat": {"g": 0.25}}
     job, report = bake_job(meshes, "packed", pack=pack)
     out = meshes / "packed"
     assert report["outputs"]["orm"] == "orm.png" and report["outputs"]["mix"] == "mix.png"
@@ -236,6 +236,8 @@ def test_orm_pack_is_one_png_referenced_as_occlusion_and_metallic_roughness(mesh
     assert depth == 8 and mix.shape[2] == 4
     assert np.abs(mix[..., 0] / 255.0 - normal[..., 1]).max() <= 0.5 / 255 + 0.5 / 65535 + 1e-6
     assert (mix[..., 2] == 255).all() and (mix[..., 3] == 64).all()
+    flat, _ = decode_png((out / "flat.png").read_bytes())  # constants only: the job's size, r = b = 0
+    assert flat.shape == (64, 64, 3) and (flat[..., 1] == 16384).all() and not flat[..., [0, 2]].any()
     gltf = pygltflib.GLTF2().load(str(out / "mesh.glb"))
     material = gltf.materials[0]
     pbr = material.pbrMetallicRoughness

@@ -287,8 +287,7 @@ def run(job, run):
     if request.get("normal") or request["distance"] or request["hits"]:
         with run.stage("project"):
             state.projection = _project(state, request)
-    packed = {value.partition(".")[0] for pack in job.pack.values() for _, value in pack.sources()
-              if isinstance(value, str)}
+    packed = delivery.packed_maps(job)
     kept, slot_of = {}, {}  # the pixels of the maps a pack reads; each map's glTF slot
     for name, map_type, options in maps:
         with run.stage(name):
@@ -305,7 +304,8 @@ def run(job, run):
     if job.pack:
         with run.stage("pack"):
             for pack_name, pack in job.pack.items():
-                pixels = delivery.pack_pixels(pack, {name: kept[name] for name in kept})
+                width, height = job.width_height
+                pixels = delivery.pack_pixels(pack, kept, height=height, width=width)
                 metadata = {"baker:map": pack_name, "baker:encoding": "linear; " + ", ".join(
                     f"{channel} = {value}" for channel, value in pack.sources())}
                 _write_output(state, pack_name, pixels, pack.format, metadata, delivery.orm_slots(pack, slot_of))
