@@ -124,9 +124,10 @@ def packed_maps(job) -> set[str]:
             if isinstance(value, str)}
 
 
-def pack_pixels(pack, images, *, height, width) -> np.ndarray:
-    """(H, W, 3 or 4) float32 of ``pack``: images {map name: (H, W) or (H, W, C) float pixels} of
-    the maps it reads (the job's size), constants broadcast, clipped to [0, 1]."""
+def pack_pixels(pack, images, *, height, width):
+    """(pixels (H, W, 3 or 4) float32, clipped {channel: texels}) of ``pack``: images {map name:
+    (H, W) or (H, W, C) float pixels} of the maps it reads (the job's size), constants broadcast;
+    values outside [0, 1] (a map in mesh units, such as displacement) are clipped and counted."""
     out = np.zeros((height, width, 4 if pack.a is not None else 3), np.float32)
     for channel, value in pack.sources():
         if isinstance(value, float):
@@ -136,7 +137,9 @@ def pack_pixels(pack, images, *, height, width) -> np.ndarray:
         pixels = images[map_name]
         pixels = pixels[..., None] if pixels.ndim == 2 else pixels
         out[..., CHANNELS.index(channel)] = pixels[..., CHANNELS.index(picked) if picked else 0]
-    return np.clip(out, 0.0, 1.0)
+    outside = (out < 0.0) | (out > 1.0)
+    clipped = {c: int(outside[..., k].sum()) for k, c in enumerate(CHANNELS[:out.shape[2]]) if outside[..., k].any()}
+    return np.clip(out, 0.0, 1.0), clipped
 
 
 def orm_slots(pack, slot_of) -> tuple[str, ...]:

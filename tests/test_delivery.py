@@ -5,10 +5,10 @@ preset) through the bake, verify, up-to-date and chart paths; and the config err
 
 import struct
 import zlib
-from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 from PIL import Image
 
 from baker.chart import sweep_job
@@ -238,6 +238,8 @@ def test_orm_pack_is_one_png_referenced_as_occlusion_and_metallic_roughness(mesh
     assert (mix[..., 2] == 255).all() and (mix[..., 3] == 64).all()
     flat, _ = decode_png((out / "flat.png").read_bytes())  # constants only: the job's size, r = b = 0
     assert flat.shape == (64, 64, 3) and (flat[..., 1] == 16384).all() and not flat[..., [0, 2]].any()
+    assert report["metrics"]["pack"] == {"orm": {"clipped_texels": {}}, "mix": {"clipped_texels": {}},
+                                         "flat": {"clipped_texels": {}}}
     gltf = pygltflib.GLTF2().load(str(out / "mesh.glb"))
     material = gltf.materials[0]
     pbr = material.pbrMetallicRoughness
@@ -247,6 +249,15 @@ def test_orm_pack_is_one_png_referenced_as_occlusion_and_metallic_roughness(mesh
     embedded, depth = decode_png(read_glb(out / "mesh.glb")["textures"]["occlusionTexture"])
     assert depth == 8 and np.array_equal(embedded, dither_to_8bit(orm / 65535.0))
     assert embedded[..., 1].mean() == pytest.approx(127.5, abs=0.01)  # 0.5 dithered: half 127, half 128
+
+
+def test_a_pack_of_a_map_in_mesh_units_is_clipped_counted_and_warned_of(meshes):
+    """displacement is in mesh units (here within +-0.05 around 0): its negative half clips to 0."""
+    job, report = bake_job(meshes, "clipped", maps={"displacement": {}}, pack={"d": {"r": "displacement"}})
+    displacement = read_image(meshes / "clipped" / "displacement.exr")[..., 0]
+    count = report["metrics"]["pack"]["d"]["clipped_texels"]["r"]
+    assert count == int(((displacement < 0) | (displacement > 1)).sum()) > 0
+    assert any(w.startswith(f"pack.d.r: {count} texels of displacement lie outside [0, 1]") for w in report["warnings"])
 
 
 def test_painter_naming_through_bake_verify_up_to_date_and_chart(meshes):
@@ -299,8 +310,6 @@ def test_naming_templates_render_each_output_apart(meshes):
 def test_delivery_config_errors_name_the_field(tmp_path, fields, message):
     lines = ["jobs:", "  - name: a", "    type: bake", "    low: low.obj", "    maps: {normal: {}, ao: {}}"]
     path = tmp_path / "bake.yaml"
-    import yaml
-
     path.write_text("\n".join(lines) + "\n" + yaml.safe_dump(fields, default_flow_style=False).replace(
         "\n", "\n    ").join(["    ", ""]).rstrip() + "\n")
     with pytest.raises(ConfigError) as error:

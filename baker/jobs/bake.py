@@ -305,7 +305,11 @@ def run(job, run):
         with run.stage("pack"):
             for pack_name, pack in job.pack.items():
                 width, height = job.width_height
-                pixels = delivery.pack_pixels(pack, kept, height=height, width=width)
+                pixels, clipped = delivery.pack_pixels(pack, kept, height=height, width=width)
+                run.metrics.setdefault("pack", {})[pack_name] = {"clipped_texels": clipped}
+                for channel, count in clipped.items():
+                    run.warn(f"pack.{pack_name}.{channel}: {count} texels of {getattr(pack, channel)} lie outside "
+                             "[0, 1] and were clipped")
                 metadata = {"baker:map": pack_name, "baker:encoding": "linear; " + ", ".join(
                     f"{channel} = {value}" for channel, value in pack.sources())}
                 _write_output(state, pack_name, pixels, pack.format, metadata, delivery.orm_slots(pack, slot_of))
