@@ -7,7 +7,6 @@ with its native stack trace and the batch goes on; the worker is replaced. Each 
 ``<job>/verify.log``.
 """
 
-import os
 import socket
 import threading
 import time
@@ -19,7 +18,7 @@ from pathlib import Path
 from baker.errors import ConfigError
 from baker.io.report import failure_report
 from baker.isolate import Worker
-from baker.parallel import THREADS_VARIABLE
+from baker.parallel import THREADS_VARIABLE, cores
 from baker.pipeline import crash_report, record_failure, run_task
 
 TRACE_FILE = ".crash-trace.txt"
@@ -55,7 +54,7 @@ def shard_jobs(jobs, k: int, n: int):
 def threads_per_worker(workers: int) -> int:
     """Ray/tile threads each of ``workers`` concurrent jobs gets so that workers x threads <= cores
     (at least 1)."""
-    return max(1, (os.cpu_count() or 1) // max(1, workers))
+    return max(1, cores() // max(1, workers))
 
 
 def _sweep_temporary(out_dir: Path, pid: int):
@@ -198,8 +197,10 @@ class DaskExecutor:
             stop.set()  # each task stops its job (or does not start it), removes its temporary files, returns
             unfinished = [f for f in futures if futures[f].name not in results]
             wait_futures(unfinished, timeout=30)
+            started = {futures[f].name for f in unfinished if f.status == "finished" and f.result()[0].get("started")}
             self.client.cancel(unfinished)
-            raise Interrupted(results, [futures[f].name for f in unfinished], []) from None
+            names = [futures[f].name for f in unfinished]
+            raise Interrupted(results, [n for n in names if n in started], [n for n in names if n not in started]) from None
         return results
 
     def close(self):
@@ -255,7 +256,7 @@ def run_on_dask_worker(task, job, base_dir, out_dir, stop_name, timeout_s):
             worker.kill()
             _sweep_temporary(out_dir, worker.pid)
             (out_dir / TRACE_FILE).unlink(missing_ok=True)
-            return {"status": "cancelled"}, time.perf_counter() - started
+            return {"status": "cancelled", "started": True}, time.perf_counter() - started
     if worker.process.poll() is None:
         with _idle_lock:
             _idle_workers.append(worker)
