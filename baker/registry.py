@@ -13,7 +13,8 @@ from pydantic import BaseModel
 
 @dataclass(frozen=True)
 class MapImage:
-    """One file a map writes: ``<stem><extension of fmt>`` in the job folder (baker.io.images formats).
+    """One file a map writes: in the job folder, named by the job's ``naming`` (baker.delivery.output_stem)
+    with the extension of ``fmt`` (baker.io.images formats); ``stem`` is the map's name.
 
     pixels : (H, W) or (H, W, C) float32; metadata : written into the file (PNG text, EXR header).
     """
@@ -61,6 +62,9 @@ class MapType:
     relief     : how the report's 3D viewer (baker.io.viewer) reads this map for parallax occlusion and
                  cone stepping: 'height' (channel 0 = height, 1 = highest, range in baker:height_min /
                  baker:height_max), 'cone' (R = depth, G = sqrt cone ratio, baker.bakes.cone), or None.
+    channels   : the channels of the stored image (``pack`` picks one of a map with several).
+    painter    : the identifier Substance Painter's mesh-map slots auto-assign from a file name
+                 (``naming: painter``), or None (the map's name is used).
     """
 
     name: str
@@ -72,6 +76,8 @@ class MapType:
     error: Callable[[np.ndarray, np.ndarray, np.ndarray], float] | None = None
     error_units: str = "RMSE"
     relief: str | None = None
+    channels: int = 1
+    painter: str | None = None
 
 
 @dataclass(frozen=True)

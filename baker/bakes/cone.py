@@ -154,4 +154,4 @@ def tunnel_check(depth, green, *, kind, tiling, seed=0):
 
 
 MAP_TYPE = MapType(name="cone", options=ConeMap, budgets=ConeBudgets, projection=projection, bake=bake, verify=verify,
-                   relief="cone")
+                   relief="cone", channels=3)
