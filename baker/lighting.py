@@ -589,14 +589,11 @@ def denoise(energy, covered, charts, *, margin=DENOISE_MARGIN):
 def chart_labels(faces, face):
     """(H, W) int chart of each texel of an xatlas layout (charts own their vertices, so a chart is a
     connected set of faces sharing vertices), -1 where ``face`` (H, W) is -1."""
-    from scipy.sparse import coo_matrix
-    from scipy.sparse.csgraph import connected_components
+    from baker.mesh import connected_components
 
     faces = np.asarray(faces, np.int64)
-    vertices = int(faces.max(initial=-1)) + 1
     edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]]])
-    graph = coo_matrix((np.ones(len(edges)), (edges[:, 0], edges[:, 1])), shape=(vertices, vertices))
-    _, vertex_chart = connected_components(graph, directed=False)
+    _, vertex_chart = connected_components(int(faces.max(initial=-1)) + 1, edges[:, 0], edges[:, 1])
     return np.where(face >= 0, vertex_chart[faces[np.maximum(face, 0), 0]], -1)
 
 

@@ -143,12 +143,13 @@ def write_image(path, pixels, *, fmt=None, metadata=None, colour="linear"):
 _PNG_COLOUR = {1: 0, 2: 4, 3: 2, 4: 6}  # channels -> PNG colour type (grey, grey + alpha, RGB, RGBA)
 
 
-def png_bytes(data, *, metadata=None, colour="linear"):
+def png_bytes(data, *, metadata=None, colour="linear", level=None):
     """The PNG file bytes of ``data`` (H, W, C) uint8 or uint16 (C 1..4), tagged ``colour``, with
     ``metadata`` (and Software: baker) as text chunks; what ``write_image`` writes. colour None: no
     colour chunks, for a PNG inside a glTF file (whose texture slot says how it is encoded: glTF
-    viewers must ignore PNG colour chunks, and the Khronos validator warns of them)."""
-    level = PNG_LEVELS["png8" if data.dtype == np.uint8 else "png16"]
+    viewers must ignore PNG colour chunks, and the Khronos validator warns of them). level: zlib's
+    (default PNG_LEVELS by bit depth)."""
+    level = PNG_LEVELS["png8" if data.dtype == np.uint8 else "png16"] if level is None else level
     return _png(data, {"Software": "baker", **(metadata or {})}, level, colour)
 
 
