@@ -129,7 +129,7 @@ def keep_uv(uv, faces, *, source="<mesh>"):
 
 # ---------------------------------------------------------------------------------------------- xatlas
 def unwrap_xatlas(positions, faces, *, chart, pack, timeout_s, source="<mesh>", patches=None, clusters=1,
-                  groups=None):
+                  groups=None, fit=None):
     """Unwrap with xatlas in a child process (baker.isolate), so a native crash or a hang becomes an
     UnwrapError.
 
@@ -150,6 +150,9 @@ def unwrap_xatlas(positions, faces, *, chart, pack, timeout_s, source="<mesh>", 
     counts: xatlas_clusters (N in all), xatlas_charts, xatlas_utilization (chart texels / atlas texels),
     atlas_width, atlas_height, atlas_count; xatlas_s (wall time, the child's start included) and
     xatlas_cpu_s (the child's CPU time in xatlas, all its threads: steadier on a loaded machine).
+    fit : optional (width, height) the atlas must fit: an atlas more than 3% larger (xatlas sizes it
+    by an estimate) is generated again at the resolution that fits, in the same child
+    (baker.xatlas_child.generate; counted as xatlas_refit).
     """
     start = time.perf_counter()
     positions, faces = np.asarray(positions, np.float64), np.asarray(faces, np.int64)
@@ -170,7 +173,7 @@ def unwrap_xatlas(positions, faces, *, chart, pack, timeout_s, source="<mesh>", 
         labels = _cluster_groups(positions, faces, groups, counts_per_group)
         try:
             result = run_isolated(xatlas_child.generate, _cluster_meshes(apart_positions * scale, apart_faces, labels),
-                                  chart, pack, timeout_s=timeout_s)
+                                  chart, pack, fit, timeout_s=timeout_s)
             break
         except ChildFailed as failure:
             crashed = not failure.how.startswith("timed out")
@@ -182,7 +185,7 @@ def unwrap_xatlas(positions, faces, *, chart, pack, timeout_s, source="<mesh>", 
             raise UnwrapError(_xatlas_failure(source, faces, how, int(labels.max()) + 1, attempt)) from None
     if isinstance(result, str):
         raise UnwrapError(_xatlas_failure(source, faces, f"failed: {result}", int(labels.max()) + 1, 0))
-    parts, (width, height, atlases, charts, utilization, cpu) = result
+    parts, (width, height, atlases, charts, utilization, cpu, refit) = result
     uv, new_faces, vertex_map = _join_clusters(parts, labels, apart_faces)
     if split is not None:
         vertex_map = split[vertex_map]
@@ -190,6 +193,8 @@ def unwrap_xatlas(positions, faces, *, chart, pack, timeout_s, source="<mesh>", 
     counts.update(xatlas_clusters=int(labels.max()) + 1, xatlas_charts=charts, xatlas_utilization=round(utilization, 4),
                   atlas_width=width, atlas_height=height, atlas_count=atlases,
                   xatlas_s=round(time.perf_counter() - start, 3), xatlas_cpu_s=round(cpu, 3))
+    if refit:
+        counts["xatlas_refit"] = 1
     return Unwrap(uv, new_faces, vertex_map, counts)
 
 

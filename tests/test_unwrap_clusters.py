@@ -170,3 +170,19 @@ def test_groups_are_separate_xatlas_meshes():
         np.testing.assert_array_equal(result.vertex_map[result.faces], faces)
         assert not np.intersect1d(np.unique(result.faces[groups == 0]), np.unique(result.faces[groups == 1])).size
         assert uv_overlap_stats(result.uv, result.faces, 512, 512)["overlap_fraction"] == 0.0
+
+
+def test_a_fit_packs_again_in_the_same_child_as_two_unwraps_would():
+    """xatlas sizes its atlas by an estimate and overshoots the asked resolution: with ``fit`` the child
+    packs a fresh atlas at the resolution that fits, the same UVs as a second unwrap asked for it (the
+    light map scales what is left over uniformly)."""
+    sphere = trimesh.creation.icosphere(subdivisions=3)
+    pack = {"resolution": 256, "padding": 2}
+    first = unwrap_xatlas(sphere.vertices, sphere.faces, chart={}, pack=pack, timeout_s=120)
+    scale = min(256 / first.counts["atlas_width"], 256 / first.counts["atlas_height"])
+    assert scale < 0.97, first.counts  # the overshoot this is for
+    second = unwrap_xatlas(sphere.vertices, sphere.faces, chart={}, pack=dict(pack, resolution=int(256 * scale)),
+                           timeout_s=120)
+    fitted = unwrap_xatlas(sphere.vertices, sphere.faces, chart={}, pack=pack, timeout_s=120, fit=(256, 256))
+    assert fitted.counts["xatlas_refit"] == 1 and "xatlas_refit" not in second.counts
+    assert np.array_equal(fitted.uv, second.uv) and np.array_equal(fitted.faces, second.faces)

@@ -260,27 +260,19 @@ def _atlas(job, parts):
     pack = {"resolution": max(width, height), "padding": job.padding, "texels_per_unit": job.texels_per_unit,
             "bilinear": True, "blockAlign": False, "bruteForce": False, "rotate_charts": True}
 
-    def unwrap(pack):
-        layout = unwrap_xatlas(parts["positions"], parts["faces"], chart={}, pack=pack, timeout_s=300.0,
-                               source=f"{job.name} (the scene)", groups=parts["face_object"], clusters="auto")
-        if layout.counts["atlas_count"] > 1:
-            raise BakerError(f"{job.name}: at texels_per_unit {job.texels_per_unit:g} the charts need "
-                             f"{layout.counts['atlas_count']} atlases of {max(width, height)} texels; "
-                             "lower texels_per_unit or raise size")
+    fit = None if job.texels_per_unit > 0 else (width, height)
+    layout = unwrap_xatlas(parts["positions"], parts["faces"], chart={}, pack=pack, timeout_s=300.0,
+                           source=f"{job.name} (the scene)", groups=parts["face_object"], clusters="auto", fit=fit)
+    if layout.counts["atlas_count"] > 1:
+        raise BakerError(f"{job.name}: at texels_per_unit {job.texels_per_unit:g} the charts need "
+                         f"{layout.counts['atlas_count']} atlases of {max(width, height)} texels; "
+                         "lower texels_per_unit or raise size")
+    if fit is None:
         return layout
-
-    layout = unwrap(pack)
-    if job.texels_per_unit > 0:
-        return layout
-    # xatlas sizes its atlas by an estimate (304 x 303 asked for 256): pack once more at the size
-    # that fits, then scale what is left uniformly (charts keep their shape, and the padding its
-    # texels but for that remainder) into the job's width x height, top-left corner kept
+    # xatlas packed at the size that fits (``fit``); what is left is scaled uniformly (charts keep
+    # their shape, and the padding its texels but for that remainder) into the job's width x height,
+    # top-left corner kept
     scale = min(width / layout.counts["atlas_width"], height / layout.counts["atlas_height"])
-    if scale < 0.97:
-        first = layout.counts["xatlas_s"]
-        layout = unwrap(dict(pack, resolution=max(1, int(max(width, height) * scale))))
-        layout.counts["xatlas_s"] += first
-        scale = min(width / layout.counts["atlas_width"], height / layout.counts["atlas_height"])
     u = layout.uv[:, 0] * layout.counts["atlas_width"] * scale / width
     v = 1.0 - (1.0 - layout.uv[:, 1]) * layout.counts["atlas_height"] * scale / height
     layout.uv = np.stack([u, v], axis=1)
