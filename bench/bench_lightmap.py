@@ -10,7 +10,8 @@ light_samples, seed (and denoise) overridden. Work files go to /tmp/baker_lightm
 1. Reference: one bake at the same size, seed 1: 1024 samples / 64 light samples (default, 1024^2),
    4096 / 256 with --quick (256^2); see FULL and QUICK.
 2. Sweep: 16, 64, 256 samples (+ 1024 with --quick; light_samples = samples / 16, at least 1), seed 0, each a whole
-   `python -m baker.cli run` process, timed start to exit, with report.json's stage timings; RMSE
+   `python -m baker run` process (the `baker` command: its first worker starts while the config loads;
+   the tree byte-compiled first, as an installed baker is), timed start to exit, with report.json's stage timings; RMSE
    of lightmap.exr against the reference over the covered texels, over the reference's mean. If the
    job has a `denoise` option, the same sweep with denoise: true as a second series.
 3. Rays/s: the largest sweep bake's metrics.lightmap.rays / timings_s.light against bare
@@ -94,7 +95,7 @@ def baker_run(work, d):
     path = work / f"{d['name']}.yaml"
     path.write_text(yaml.safe_dump({"output": str(work / "out"), "jobs": [d]}, sort_keys=False))
     began = time.perf_counter()
-    done = subprocess.run([sys.executable, "-m", "baker.cli", "run", str(path), "--quiet"], capture_output=True, text=True)
+    done = subprocess.run([sys.executable, "-m", "baker", "run", str(path), "--quiet"], capture_output=True, text=True)
     wall = time.perf_counter() - began
     if done.returncode != 0:
         raise SystemExit(f"baker run {path} failed:\n{done.stdout}\n{done.stderr}")
@@ -288,6 +289,8 @@ def main():
     reference_samples, sweep, blender_samples = QUICK if a.quick else FULL
     work = WORK / str(size)
     work.mkdir(parents=True, exist_ok=True)
+    # byte-compiled as an installed baker is (a checkout under PYTHONDONTWRITEBYTECODE recompiles every process)
+    subprocess.run([sys.executable, "-m", "compileall", "-q", str(ROOT / "baker")], check=True)
     config, base = load_config(CONFIG)
     job = config.jobs[0]
     has_denoise = "denoise" in LightmapJob.model_fields
