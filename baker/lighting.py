@@ -407,6 +407,7 @@ def _gather(points, normals, geometric, keys, ids, geometry, offset, kinds, para
     level_energy = np.empty((max(bounces, 1), 3))
     level_albedo = np.empty((max(bounces, 1), 3))
     one_each = np.ones_like(counts)  # a bounce samples each light once
+    sky, bounced, radiance = np.empty(3), np.empty(3), np.empty(3)  # per point / per path, reused
     for i in range(count):
         (er, eg, eb), cast = _direct(kinds, params, colors, counts, salts, light_table, keys[i], points[i], normals[i],
                                      geometric[i], offset, ray, rtc_occluded1, embree_scene)
@@ -417,8 +418,8 @@ def _gather(points, normals, geometric, keys, ids, geometry, offset, kinds, para
         ox, oy, oz = (np.float32(points[i, 0] + offset * geometric[i, 0]), np.float32(points[i, 1] + offset * geometric[i, 1]),
                       np.float32(points[i, 2] + offset * geometric[i, 2]))
         low, high = keys[i] & np.uint64(0xFFFFFFFF), keys[i] >> np.uint64(32)
-        sky = np.zeros(3)
-        bounced = np.zeros(3)
+        sky[:] = 0.0
+        bounced[:] = 0.0
         escaped, backfacing = 0, 0
         for j in range(samples):
             dx, dy, dz = _cosine_direction(normals[i], sobol_unit(table[j, 0], low), sobol_unit(table[j, 1], high))
@@ -468,8 +469,7 @@ def _gather(points, normals, geometric, keys, ids, geometry, offset, kinds, para
                 level_energy[level, 0], level_energy[level, 1], level_energy[level, 2] = lr, lg, lb
                 if not onward:
                     break
-            radiance = np.zeros(3)
-            for level in range(levels - 1, -1, -1):
+            for level in range(levels - 1, -1, -1):  # folded from the deepest: each level adds the one below it
                 for c in range(3):
                     e = level_energy[level, c]
                     if level < levels - 1:
@@ -600,21 +600,10 @@ def chart_labels(faces, face):
 @dataclass
 class Sky:
     """The sky's radiance L(w): a constant ``color``, or an equirect HDRI (baker's envmap convention:
-    +Y up, +Z at the image centre) times ``intensity``, turned ``rotate`` degrees about +Y."""
+    +Y up, +Z at the image centre) times ``intensity``, turned ``rotate`` degrees about +Y; looked up
+    by the light kernel (``_sky_table``, ``_sky_radiance``)."""
 
     color: tuple | None = None
     image: np.ndarray | None = None
     intensity: float = 1.0
     rotate: float = 0.0
-
-    def radiance(self, directions):
-        if self.image is None:
-            return np.broadcast_to(np.asarray(self.color, np.float64), (len(directions), 3))
-        from baker.envmap.projections import equirect_dir_to_uv
-        from baker.shading import sample_bilinear
-
-        angle = np.radians(self.rotate)
-        c, s = np.cos(angle), np.sin(angle)
-        turned = directions @ np.array([[c, 0, -s], [0, 1, 0], [s, 0, c]])
-        u, v = equirect_dir_to_uv(turned)
-        return self.intensity * sample_bilinear(self.image, np.stack([u % 1.0, 1.0 - v], axis=1))[:, :3]

@@ -4,38 +4,31 @@ against rounding and truncation; channel packs and the GLB's ORM texture; file n
 preset) through the bake, verify, up-to-date and chart paths; and the config errors."""
 
 import struct
-import zlib
 
 import numpy as np
 import pytest
 import yaml
+from fixtures import grid, sines, write_obj
 from PIL import Image
+from test_images import _chunks as png_chunks
+from test_images import _decode
 
 from baker.chart import sweep_job
 from baker.config import Config, load_config
 from baker.errors import ConfigError, ImageError
 from baker.io.gltf import read_glb
-from baker.io.images import (CICP, REC709_CHROMATICITIES, dither_to_8bit, read_image, read_metadata,
-                             write_image)
+from baker.io.images import (
+    CICP,
+    REC709_CHROMATICITIES,
+    dither_to_8bit,
+    read_image,
+    read_metadata,
+    write_image,
+)
 from baker.pipeline import run_job, up_to_date, verify_job
-from fixtures import grid, sines, write_obj
-from test_images import _decode
 
 # ----------------------------------------------------------------------------------------------
 # colour spaces
-
-
-def png_chunks(data):
-    """[(tag, body)] of a PNG file, each chunk's CRC checked."""
-    assert data[:8] == b"\x89PNG\r\n\x1a\n"
-    out, i = [], 8
-    while i < len(data):
-        (n,) = struct.unpack(">I", data[i:i + 4])
-        tag, body = data[i + 4:i + 8], data[i + 8:i + 8 + n]
-        assert struct.unpack(">I", data[i + 8 + n:i + 12 + n])[0] == zlib.crc32(tag + body)
-        out.append((tag, body))
-        i += 12 + n
-    return out
 
 
 def png_colour(data):
