@@ -51,7 +51,7 @@ from baker.occlusion import (
     sobol_unit,
 )
 from baker.parallel import map_chunks
-from baker.raycast import intersect1, occluded1, ray_buffer
+from baker.raycast import intersect_packets, occluded_packets, packet_buffer
 from baker.shading import lerp, unit
 
 LEAK_BACKFACE_SHARE = 0.5
@@ -117,35 +117,42 @@ class Scene:
 
 
 @numba.njit(nogil=True, cache=True)
-def _surface_at(geometry, f, b1, b2, tx, ty, tz):
-    """The point, unit shading normal and face normal at (face f, barycentrics b1, b2), both normals
-    flipped to the (tx, ty, tz) side: three 3-tuples."""
+def _surfaces_into(geometry, face, b1, b2, towards, sign, count, point, shading, facing):
+    """For samples m < count at (face[m], barycentrics b1[m], b2[m]): the point, unit shading
+    normal and face normal, both normals flipped to the side of sign * towards[m] (the side the ray
+    came from), into point, shading, facing (>= count, 3)."""
     positions, faces, normals, face_normals = geometry[0], geometry[1], geometry[2], geometry[3]
-    v0, v1, v2 = faces[f, 0], faces[f, 1], faces[f, 2]
-    flip = -1.0 if face_normals[f, 0] * tx + face_normals[f, 1] * ty + face_normals[f, 2] * tz < 0 else 1.0
-    px = positions[v0, 0] + b1 * (positions[v1, 0] - positions[v0, 0]) + b2 * (positions[v2, 0] - positions[v0, 0])
-    py = positions[v0, 1] + b1 * (positions[v1, 1] - positions[v0, 1]) + b2 * (positions[v2, 1] - positions[v0, 1])
-    pz = positions[v0, 2] + b1 * (positions[v1, 2] - positions[v0, 2]) + b2 * (positions[v2, 2] - positions[v0, 2])
-    sx = normals[v0, 0] + b1 * (normals[v1, 0] - normals[v0, 0]) + b2 * (normals[v2, 0] - normals[v0, 0])
-    sy = normals[v0, 1] + b1 * (normals[v1, 1] - normals[v0, 1]) + b2 * (normals[v2, 1] - normals[v0, 1])
-    sz = normals[v0, 2] + b1 * (normals[v1, 2] - normals[v0, 2]) + b2 * (normals[v2, 2] - normals[v0, 2])
-    scale = flip / max(np.sqrt(sx * sx + sy * sy + sz * sz), 1e-300)
-    return ((px, py, pz), (sx * scale, sy * scale, sz * scale),
-            (face_normals[f, 0] * flip, face_normals[f, 1] * flip, face_normals[f, 2] * flip))
+    for m in range(count):
+        f, u, v = face[m], np.float64(b1[m]), np.float64(b2[m])
+        tx, ty, tz = sign * np.float64(towards[m, 0]), sign * np.float64(towards[m, 1]), sign * np.float64(towards[m, 2])
+        v0, v1, v2 = faces[f, 0], faces[f, 1], faces[f, 2]
+        flip = -1.0 if face_normals[f, 0] * tx + face_normals[f, 1] * ty + face_normals[f, 2] * tz < 0 else 1.0
+        for c in range(3):
+            point[m, c] = positions[v0, c] + u * (positions[v1, c] - positions[v0, c]) + v * (positions[v2, c] - positions[v0, c])
+            shading[m, c] = normals[v0, c] + u * (normals[v1, c] - normals[v0, c]) + v * (normals[v2, c] - normals[v0, c])
+            facing[m, c] = face_normals[f, c] * flip
+        sx, sy, sz = shading[m, 0], shading[m, 1], shading[m, 2]
+        scale = flip / max(np.sqrt(sx * sx + sy * sy + sz * sz), 1e-300)
+        shading[m, 0], shading[m, 1], shading[m, 2] = sx * scale, sy * scale, sz * scale
 
 
 @numba.njit(nogil=True, cache=True)
-def _albedo_at(geometry, f, b1, b2):
-    """The albedo (3-tuple) at (face f, barycentrics): the face's, or its object's texture
-    (bilinear, clamp to edge, texel centres at +0.5, wrapped uv0) as baker.shading.sample_bilinear."""
+def _albedos_into(geometry, face, b1, b2, count, out, index, row):
+    """The albedo at samples m < count (as _surfaces_into) into out[index[m], row] (3,): the face's, or its
+    object's texture (bilinear, clamp to edge, texel centres at +0.5, wrapped uv0) as
+    baker.shading.sample_bilinear."""
     faces, albedo, face_object, uv, texels, table = geometry[1], geometry[4], geometry[5], geometry[6], geometry[7], geometry[8]
-    start, height, width = table[face_object[f], 0], table[face_object[f], 1], table[face_object[f], 2]
-    if start < 0:
-        return albedo[f, 0], albedo[f, 1], albedo[f, 2]
-    v0, v1, v2 = faces[f, 0], faces[f, 1], faces[f, 2]
-    u = (uv[v0, 0] + b1 * (uv[v1, 0] - uv[v0, 0]) + b2 * (uv[v2, 0] - uv[v0, 0])) % 1.0
-    v = (uv[v0, 1] + b1 * (uv[v1, 1] - uv[v0, 1]) + b2 * (uv[v2, 1] - uv[v0, 1])) % 1.0
-    return _bilinear(texels, start, height, width, u, v)
+    for m in range(count):
+        f = face[m]
+        start, height, width = table[face_object[f], 0], table[face_object[f], 1], table[face_object[f], 2]
+        if start < 0:
+            out[index[m], row, 0], out[index[m], row, 1], out[index[m], row, 2] = albedo[f, 0], albedo[f, 1], albedo[f, 2]
+            continue
+        b1m, b2m = np.float64(b1[m]), np.float64(b2[m])
+        v0, v1, v2 = faces[f, 0], faces[f, 1], faces[f, 2]
+        u = (uv[v0, 0] + b1m * (uv[v1, 0] - uv[v0, 0]) + b2m * (uv[v2, 0] - uv[v0, 0])) % 1.0
+        v = (uv[v0, 1] + b1m * (uv[v1, 1] - uv[v0, 1]) + b2m * (uv[v2, 1] - uv[v0, 1])) % 1.0
+        out[index[m], row, 0], out[index[m], row, 1], out[index[m], row, 2] = _bilinear(texels, start, height, width, u, v)
 
 
 @numba.njit(nogil=True, cache=True, inline="always")
@@ -167,22 +174,17 @@ def _bilinear(texels, start, height, width, u, v):
 def _surfaces(geometry, face, bary, towards):
     """Scene.surface over N samples."""
     n = len(face)
-    points, shading, geometric = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
-    for i in range(n):
-        p, s, g = _surface_at(geometry, face[i], bary[i, 0], bary[i, 1], towards[i, 0], towards[i, 1], towards[i, 2])
-        points[i, 0], points[i, 1], points[i, 2] = p
-        shading[i, 0], shading[i, 1], shading[i, 2] = s
-        geometric[i, 0], geometric[i, 1], geometric[i, 2] = g
-    return points, shading, geometric
+    points, shading, facing = np.empty((n, 3)), np.empty((n, 3)), np.empty((n, 3))
+    _surfaces_into(geometry, face, bary[:, 0], bary[:, 1], towards, 1.0, n, points, shading, facing)
+    return points, shading, facing
 
 
 @numba.njit(nogil=True, cache=True)
 def _albedos(geometry, face, bary):
     """Scene.albedo_at over N samples."""
-    out = np.empty((len(face), 3))
-    for i in range(len(face)):
-        out[i, 0], out[i, 1], out[i, 2] = _albedo_at(geometry, face[i], bary[i, 0], bary[i, 1])
-    return out
+    out = np.empty((len(face), 1, 3))
+    _albedos_into(geometry, face, bary[:, 0], bary[:, 1], len(face), out, np.arange(len(face)), 0)
+    return out[:, 0]
 
 
 def irradiance(scene, points, normals, geometric, ids, lights, sky, *, bounces=1, samples=256, light_samples=16,
@@ -212,7 +214,7 @@ def irradiance(scene, points, normals, geometric, ids, lights, sky, *, bounces=1
         e, leak, occluded, intersected = _gather(
             points[chunk], normals[chunk], geometric[chunk], keys, ids[chunk], scene.geometry, scene.offset, *light,
             tables[0], sky_kind, sky_color, sky_texels, sky_size, sky_turn, sky_intensity, samples, tables[1],
-            bounces, bases, caster.occluded1, caster.intersect1, caster.scene)
+            bounces, bases, caster.occluded16, caster.intersect16, caster.scene)
         caster.count(occluded, "occluded")
         caster.count(intersected, "intersect")
         return chunk, e, leak, occluded + intersected
@@ -263,14 +265,14 @@ def _light_params(light):
 
 @numba.njit(nogil=True, cache=True, inline="always")
 def _light_sample(kind, p, ox, oy, oz, a, c):
-    """A sample (a, c) in [0, 1)^2 of one light seen from (ox, oy, oz): the unit direction to it,
-    its radiometric weight (irradiance on a surface facing it, before the cosine) and the
-    distance (inf for a sun)."""
+    """A sample (a, c) in [0, 1)^2 of one light (its params row as a 16-tuple) seen from (ox, oy, oz):
+    the unit direction to it, its radiometric weight (irradiance on a surface facing it, before the
+    cosine) and the distance (inf for a sun)."""
     distance = np.inf
     if kind == 0:  # a cone of directions about the sun
         cos_t = 1.0 - a * p[3]
         sin_t = np.sqrt(max(1.0 - cos_t * cos_t, 0.0))
-        cp, sp = np.cos(2.0 * np.pi * c), np.sin(2.0 * np.pi * c)
+        cp, sp = _sincos_turn(c)
         dx = cos_t * p[0] + sin_t * (cp * p[5] + sp * p[8])
         dy = cos_t * p[1] + sin_t * (cp * p[6] + sp * p[9])
         dz = cos_t * p[2] + sin_t * (cp * p[7] + sp * p[10])
@@ -293,7 +295,7 @@ def _light_sample(kind, p, ox, oy, oz, a, c):
         q = -1.0 / (sign + nz)
         e = nx * ny * q
         r = p[3] * np.sqrt(a)
-        cp, sp = np.cos(2.0 * np.pi * c), np.sin(2.0 * np.pi * c)
+        cp, sp = _sincos_turn(c)
         dx = cx + r * (cp * (1.0 + sign * nx * nx * q) + sp * e)
         dy = cy + r * (cp * sign * e + sp * (sign + ny * ny * q))
         dz = cz + r * (cp * -sign * nx + sp * -ny)
@@ -307,50 +309,89 @@ def _light_sample(kind, p, ox, oy, oz, a, c):
     return dx, dy, dz, w, distance
 
 
+@numba.njit(nogil=True, cache=True, inline="always")
+def _sincos_turn(u):
+    """(cos 2 pi u, sin 2 pi u) for u in [0, 1]: the quadrant, then Taylor polynomials on
+    [-pi/4, pi/4] (error < 2e-9, below the float32 the directions are traced in), branch-free;
+    libm's sincos was a tenth of the light stage."""
+    t = 4.0 * u
+    q = np.floor(t + 0.5)
+    x = (t - q) * (np.pi / 2)
+    x2 = x * x
+    s = x * (1.0 + x2 * (-1.0 / 6.0 + x2 * (1.0 / 120.0 + x2 * (-1.0 / 5040.0 + x2 * (1.0 / 362880.0)))))
+    c = 1.0 + x2 * (-0.5 + x2 * (1.0 / 24.0 + x2 * (-1.0 / 720.0 + x2 * (1.0 / 40320.0 + x2 * (-1.0 / 3628800.0)))))
+    quadrant = np.int64(q) & 3
+    swap = (quadrant & 1) == 1
+    cos_v, sin_v = (s if swap else c), (c if swap else s)
+    return (-cos_v if quadrant == 1 or quadrant == 2 else cos_v), (-sin_v if quadrant >= 2 else sin_v)
+
+
 @numba.njit(nogil=True, cache=True)
-def _direct(kinds, params, colors, counts, salts, table, key, point, normal, geometric, offset, ray, rtc_occluded1,
-            embree_scene):
-    """Direct irradiance (3-tuple) of every light at one point: counts[l] shadow rays of light l,
-    its Sobol' points Owen-scrambled by key ^ salts[l], each traced as it is made (float32, Embree's
-    type; the segment ends short of the light); and the number of shadow rays cast (samples the
-    surface faces and the light sends light to; the others cast nothing)."""
-    ox, oy, oz = point[0] + offset * geometric[0], point[1] + offset * geometric[1], point[2] + offset * geometric[2]
-    er, eg, eb = 0.0, 0.0, 0.0
-    cast = 0
-    for light in range(len(kinds)):
-        k = key ^ salts[light]
-        low, high = k & np.uint64(0xFFFFFFFF), k >> np.uint64(32)
-        seen = 0.0
-        for j in range(counts[light]):
-            a, c = np.float64(sobol_unit(table[j, 0], low)), np.float64(sobol_unit(table[j, 1], high))
-            dx, dy, dz, w, distance = _light_sample(kinds[light], params[light], ox, oy, oz, a, c)
-            facing = normal[0] * dx + normal[1] * dy + normal[2] * dz
-            if facing <= 0.0 or w <= 0.0:
-                continue
-            tfar = np.inf if distance == np.inf else max(distance * (1.0 - 1e-6) - offset, 0.0)
-            cast += 1
-            if not occluded1(rtc_occluded1, embree_scene, ray, ox, oy, oz, dx, dy, dz, 0.0, tfar):
-                seen += w * facing
-        seen /= counts[light]
-        er += colors[light, 0] * seen
-        eg += colors[light, 1] * seen
-        eb += colors[light, 2] * seen
-    return (er, eg, eb), cast
+def _direct(kinds, params, colors, counts, salts, table, keys, points, normals, geometric, count, offset, shadow,
+            packet, rtc_occluded16, embree_scene, energy):
+    """Direct irradiance of every light at points m < count (points, unit shading normals, geometric
+    normals (>= count, 3), keys (>= count,)) into energy[m] (3,): counts[l] shadow rays of light l
+    per point, its Sobol' points Owen-scrambled by key ^ salts[l] (float32, Embree's type; the
+    segment ends short of the light), the rays of all the points traced together in packets.
+    Returns the shadow rays cast (samples the surface faces and the light sends light to; the
+    others cast nothing). shadow: scratch (origins, directions, tfar, weight, blocked, ray of each
+    sample) with room for count * sum(counts) rays."""
+    origins, directions, tfar, weight, blocked, ray_of = shadow
+    n, s = 0, 0
+    for m in range(count):
+        ox, oy, oz = (points[m, 0] + offset * geometric[m, 0], points[m, 1] + offset * geometric[m, 1],
+                      points[m, 2] + offset * geometric[m, 2])
+        for light in range(len(kinds)):
+            p = (params[light, 0], params[light, 1], params[light, 2], params[light, 3], params[light, 4],
+                 params[light, 5], params[light, 6], params[light, 7], params[light, 8], params[light, 9],
+                 params[light, 10], params[light, 11], params[light, 12], params[light, 13], params[light, 14],
+                 params[light, 15])
+            k = keys[m] ^ salts[light]
+            low, high = k & np.uint64(0xFFFFFFFF), k >> np.uint64(32)
+            for j in range(counts[light]):
+                a, c = np.float64(sobol_unit(table[j, 0], low)), np.float64(sobol_unit(table[j, 1], high))
+                dx, dy, dz, w, distance = _light_sample(kinds[light], p, ox, oy, oz, a, c)
+                facing = normals[m, 0] * dx + normals[m, 1] * dy + normals[m, 2] * dz
+                ray_of[s] = -1
+                if facing > 0.0 and w > 0.0:
+                    ray_of[s] = n
+                    origins[n, 0], origins[n, 1], origins[n, 2] = ox, oy, oz
+                    directions[n, 0], directions[n, 1], directions[n, 2] = dx, dy, dz
+                    tfar[n] = np.inf if distance == np.inf else max(distance * (1.0 - 1e-6) - offset, 0.0)
+                    weight[n] = w * facing
+                    n += 1
+                s += 1
+    occluded_packets(rtc_occluded16, embree_scene, packet, origins, directions, tfar, n, blocked)
+    s = 0
+    for m in range(count):
+        er, eg, eb = 0.0, 0.0, 0.0
+        for light in range(len(kinds)):
+            seen = 0.0
+            for j in range(counts[light]):
+                r = ray_of[s]
+                s += 1
+                if r >= 0 and not blocked[r]:
+                    seen += weight[r]
+            seen /= counts[light]
+            er += colors[light, 0] * seen
+            eg += colors[light, 1] * seen
+            eb += colors[light, 2] * seen
+        energy[m, 0], energy[m, 1], energy[m, 2] = er, eg, eb
+    return n
 
 
 @numba.njit(nogil=True, cache=True, inline="always")
-def _cosine_direction(normal, u1, u2):
+def _cosine_direction(nx, ny, nz, u1, u2):
     """The cosine-weighted direction of (u1, u2) float32 about a unit normal, float32 (Embree's type);
     the frame is baker.conventions.orthonormal_basis's (Duff et al.)."""
-    nx, ny, nz = normal[0], normal[1], normal[2]
     sign = 1.0 if nz >= 0 else -1.0
     a = -1.0 / (sign + nz)
     c = nx * ny * a
     tx, ty, tz = 1.0 + sign * nx * nx * a, sign * c, -sign * nx
     bx, by, bz = c, sign + ny * ny * a, -ny
     r = np.sqrt(u1)
-    phi = 2.0 * np.pi * u2
-    x, y, z = r * np.cos(phi), r * np.sin(phi), np.sqrt(max(1.0 - u1, 0.0))
+    cos_phi, sin_phi = _sincos_turn(np.float64(u2))
+    x, y, z = r * cos_phi, r * sin_phi, np.sqrt(max(1.0 - u1, 0.0))
     return (np.float32(x * tx + y * bx + z * nx), np.float32(x * ty + y * by + z * ny),
             np.float32(x * tz + y * bz + z * nz))
 
@@ -390,102 +431,149 @@ def _sky_table(sky):
 @numba.njit(nogil=True, cache=True)
 def _gather(points, normals, geometric, keys, ids, geometry, offset, kinds, params, colors, counts, salts, light_table,
             sky_kind, sky_color, sky_texels, sky_size, sky_turn, sky_intensity, samples, table, bounces, bases,
-            rtc_occluded1, rtc_intersect1, embree_scene):
-    """The irradiance of P points, every ray traced as it is made (the module docstring's
-    estimators): direct light (``_direct``), then ``samples`` cosine rays per point (Sobol',
-    scrambled by the point's key); an escaped ray sees the sky, one that hits a surface (with
-    bounces >= 1) the surface's Lambertian radiance, by a path of up to ``bounces`` levels: at each,
-    one sample of each light and one cosine ray onwards (random, keyed by the ray's id and the
-    level). Returns E (P, 3), leak flags (P,) (share of rays hitting back faces over
+            rtc_occluded16, rtc_intersect16, embree_scene):
+    """The irradiance of P points (the module docstring's estimators): direct light (``_direct``),
+    then ``samples`` cosine rays per point (Sobol', scrambled by the point's key); an escaped ray
+    sees the sky, one that hits a surface (with bounces >= 1) the surface's Lambertian radiance, by
+    a path of up to ``bounces`` levels: at each, one sample of each light and one cosine ray onwards
+    (random, keyed by the ray's id and the level). A point's rays go to Embree together, in packets:
+    its shadow rays, its cosine rays, then level by level its paths' shadow and onward rays; each
+    path's sums are made in the order of a path traced alone, so the result does not depend on the
+    packets. Returns E (P, 3), leak flags (P,) (share of rays hitting back faces over
     LEAK_BACKFACE_SHARE), and the shadow and closest-hit rays cast."""
     face_normals = geometry[3]
     count = len(points)
     energy = np.zeros((count, 3))
     leaked = np.zeros(count, np.bool_)
-    ray = ray_buffer()
-    occluded, intersected = 0, 0
-    level_energy = np.empty((max(bounces, 1), 3))
-    level_albedo = np.empty((max(bounces, 1), 3))
+    packet = packet_buffer()
+    width = max(samples, 1)
+    room = max(np.sum(counts), width * len(kinds), 1)
+    shadow = (np.empty((room, 3), np.float32), np.empty((room, 3), np.float32), np.empty(room, np.float32),
+              np.empty(room), np.empty(room, np.bool_), np.empty(room, np.int64))
+    # rays of one point (by sample), and its live paths (by slot): the ray that reached the slot's
+    # current hit (sample, direction, face, barycentrics), the surface there, its key
+    origins, directions = np.empty((width, 3), np.float32), np.empty((width, 3), np.float32)
+    tfar = np.full(width, np.inf, np.float32)
+    face, b1, b2 = np.empty(width, np.int64), np.empty(width, np.float32), np.empty(width, np.float32)
+    path, path_direction = np.empty(width, np.int64), np.empty((width, 3), np.float32)
+    path_face, path_b1, path_b2 = np.empty(width, np.int64), np.empty(width, np.float32), np.empty(width, np.float32)
+    at, shading, side = np.empty((width, 3)), np.empty((width, 3)), np.empty((width, 3))
+    path_keys, lit = np.empty(width, np.uint64), np.empty((width, 3))
+    levels = np.empty(width, np.int64)
+    level_energy = np.empty((width, max(bounces, 1), 3))
+    level_albedo = np.empty((width, max(bounces, 1), 3))
     one_each = np.ones_like(counts)  # a bounce samples each light once
-    sky, bounced, radiance = np.empty(3), np.empty(3), np.empty(3)  # per point / per path, reused
+    direct = np.empty((1, 3))
+    occluded, intersected = 0, 0
     for i in range(count):
-        (er, eg, eb), cast = _direct(kinds, params, colors, counts, salts, light_table, keys[i], points[i], normals[i],
-                                     geometric[i], offset, ray, rtc_occluded1, embree_scene)
-        occluded += cast
+        occluded += _direct(kinds, params, colors, counts, salts, light_table, keys[i:i + 1], points[i:i + 1],
+                            normals[i:i + 1], geometric[i:i + 1], 1, offset, shadow, packet, rtc_occluded16, embree_scene,
+                            direct)
         if samples == 0:
-            energy[i, 0], energy[i, 1], energy[i, 2] = er, eg, eb
+            energy[i, 0], energy[i, 1], energy[i, 2] = direct[0, 0], direct[0, 1], direct[0, 2]
             continue
         ox, oy, oz = (np.float32(points[i, 0] + offset * geometric[i, 0]), np.float32(points[i, 1] + offset * geometric[i, 1]),
                       np.float32(points[i, 2] + offset * geometric[i, 2]))
+        nx, ny, nz = normals[i, 0], normals[i, 1], normals[i, 2]
         low, high = keys[i] & np.uint64(0xFFFFFFFF), keys[i] >> np.uint64(32)
-        sky[:] = 0.0
-        bounced[:] = 0.0
-        escaped, backfacing = 0, 0
         for j in range(samples):
-            dx, dy, dz = _cosine_direction(normals[i], sobol_unit(table[j, 0], low), sobol_unit(table[j, 1], high))
-            f, _, b1, b2 = intersect1(rtc_intersect1, embree_scene, ray, ox, oy, oz, dx, dy, dz, 0.0, np.inf)
-            intersected += 1
+            origins[j, 0], origins[j, 1], origins[j, 2] = ox, oy, oz
+            directions[j, 0], directions[j, 1], directions[j, 2] = _cosine_direction(
+                nx, ny, nz, sobol_unit(table[j, 0], low), sobol_unit(table[j, 1], high))
+        intersect_packets(rtc_intersect16, embree_scene, packet, origins, directions, tfar, samples, face, b1, b2)
+        intersected += samples
+        sky_r, sky_g, sky_b = 0.0, 0.0, 0.0
+        escaped, backfacing, live = 0, 0, 0
+        for j in range(samples):
+            f = face[j]
+            dx, dy, dz = directions[j, 0], directions[j, 1], directions[j, 2]
+            levels[j] = 0
             if f < 0:
                 if sky_kind == 1:
                     escaped += 1
                 elif sky_kind == 2:
                     r, g, b = _sky_radiance(sky_kind, sky_color, sky_texels, sky_size, sky_turn, sky_intensity,
                                             np.float64(dx), np.float64(dy), np.float64(dz))
-                    sky[0] += r
-                    sky[1] += g
-                    sky[2] += b
+                    sky_r += r
+                    sky_g += g
+                    sky_b += b
                 continue
             if face_normals[f, 0] * dx + face_normals[f, 1] * dy + face_normals[f, 2] * dz > 0:
                 backfacing += 1
-            if bounces == 0:
-                continue
-            # a path from the hit: level k at depth bounces - k, folded back from the deepest
-            key_id = np.uint64(ids[i] * samples + j) * np.uint64(0x9E3779B97F4A7C15)
-            levels, onward = 0, False
-            for level in range(bounces):
-                depth = bounces - level
-                point, shading, facing = _surface_at(geometry, f, np.float64(b1), np.float64(b2), -np.float64(dx),
-                                                     -np.float64(dy), -np.float64(dz))
-                key = mix64(key_id + bases[depth])
-                (lr, lg, lb), cast = _direct(kinds, params, colors, one_each, salts, light_table, key, point, shading,
-                                             facing, offset, ray, rtc_occluded1, embree_scene)
-                occluded += cast
-                level_albedo[level, 0], level_albedo[level, 1], level_albedo[level, 2] = _albedo_at(
-                    geometry, f, np.float64(b1), np.float64(b2))
-                u1, u2 = random_unit(key)
-                dx, dy, dz = _cosine_direction(shading, u1, u2)
-                px, py, pz = (np.float32(point[0] + offset * facing[0]), np.float32(point[1] + offset * facing[1]),
-                              np.float32(point[2] + offset * facing[2]))
-                f, _, b1, b2 = intersect1(rtc_intersect1, embree_scene, ray, px, py, pz, dx, dy, dz, 0.0, np.inf)
-                intersected += 1
-                levels += 1
-                onward = f >= 0 and depth > 1
-                if f < 0 and sky_kind != 0:
-                    r, g, b = _sky_radiance(sky_kind, sky_color, sky_texels, sky_size, sky_turn, sky_intensity,
-                                            np.float64(dx), np.float64(dy), np.float64(dz))
+            if bounces > 0:
+                path[live], path_face[live], path_b1[live], path_b2[live] = j, f, b1[j], b2[j]
+                path_direction[live, 0], path_direction[live, 1], path_direction[live, 2] = dx, dy, dz
+                live += 1
+        # the paths from the hits, level k at depth bounces - k, all of the point's paths a level at a time
+        started = live
+        for level in range(bounces):
+            if live == 0:
+                break
+            depth = bounces - level
+            _surfaces_into(geometry, path_face, path_b1, path_b2, path_direction, -1.0, live, at, shading, side)
+            for q in range(live):
+                key_id = np.uint64(ids[i] * samples + path[q]) * np.uint64(0x9E3779B97F4A7C15)
+                path_keys[q] = mix64(key_id + bases[depth])
+            _albedos_into(geometry, path_face, path_b1, path_b2, live, level_albedo, path, level)
+            occluded += _direct(kinds, params, colors, one_each, salts, light_table, path_keys, at, shading, side, live,
+                                offset, shadow, packet, rtc_occluded16, embree_scene, lit)
+            for q in range(live):
+                u1, u2 = random_unit(path_keys[q])
+                origins[q, 0], origins[q, 1], origins[q, 2] = (np.float32(at[q, 0] + offset * side[q, 0]),
+                                                               np.float32(at[q, 1] + offset * side[q, 1]),
+                                                               np.float32(at[q, 2] + offset * side[q, 2]))
+                directions[q, 0], directions[q, 1], directions[q, 2] = _cosine_direction(
+                    shading[q, 0], shading[q, 1], shading[q, 2], u1, u2)
+            intersect_packets(rtc_intersect16, embree_scene, packet, origins, directions, tfar, live, face, b1, b2)
+            intersected += live
+            onward = 0
+            for q in range(live):
+                j = path[q]
+                lr, lg, lb = lit[q, 0], lit[q, 1], lit[q, 2]
+                levels[j] += 1
+                if face[q] < 0 and sky_kind != 0:
+                    if sky_kind == 1:
+                        r, g, b = sky_color[0], sky_color[1], sky_color[2]
+                    else:
+                        r, g, b = _sky_radiance(sky_kind, sky_color, sky_texels, sky_size, sky_turn, sky_intensity,
+                                                np.float64(directions[q, 0]), np.float64(directions[q, 1]),
+                                                np.float64(directions[q, 2]))
                     lr += np.pi * r
                     lg += np.pi * g
                     lb += np.pi * b
-                level_energy[level, 0], level_energy[level, 1], level_energy[level, 2] = lr, lg, lb
-                if not onward:
-                    break
-            for level in range(levels - 1, -1, -1):  # folded from the deepest: each level adds the one below it
-                for c in range(3):
-                    e = level_energy[level, c]
-                    if level < levels - 1:
-                        e += np.pi * radiance[c]
-                    radiance[c] = level_albedo[level, c] / np.pi * e
-            for c in range(3):
-                bounced[c] += radiance[c]
+                level_energy[j, level, 0], level_energy[j, level, 1], level_energy[j, level, 2] = lr, lg, lb
+                if face[q] >= 0 and depth > 1:  # the path goes on: keep it, in order
+                    path[onward], path_face[onward], path_b1[onward], path_b2[onward] = j, face[q], b1[q], b2[q]
+                    path_direction[onward, 0] = directions[q, 0]
+                    path_direction[onward, 1] = directions[q, 1]
+                    path_direction[onward, 2] = directions[q, 2]
+                    onward += 1
+            live = onward
+        bounced_r, bounced_g, bounced_b = 0.0, 0.0, 0.0
+        for j in range(samples if started > 0 else 0):  # in sample order, each path folded from its deepest level
+            deepest = levels[j] - 1
+            rr, rg, rb = 0.0, 0.0, 0.0
+            for level in range(deepest, -1, -1):  # each level adds the one below it
+                er, eg, eb = level_energy[j, level, 0], level_energy[j, level, 1], level_energy[j, level, 2]
+                if level < deepest:
+                    er += np.pi * rr
+                    eg += np.pi * rg
+                    eb += np.pi * rb
+                rr = level_albedo[j, level, 0] / np.pi * er
+                rg = level_albedo[j, level, 1] / np.pi * eg
+                rb = level_albedo[j, level, 2] / np.pi * eb
+            bounced_r += rr
+            bounced_g += rg
+            bounced_b += rb
         for c in range(3):
             total = 0.0
             if sky_kind == 1:
                 total += escaped * sky_color[c]
             elif sky_kind == 2:
-                total += sky[c]
+                total += (sky_r, sky_g, sky_b)[c]
             if bounces > 0:
-                total += bounced[c]
-            energy[i, c] = (er, eg, eb)[c] + np.pi * total / samples
+                total += (bounced_r, bounced_g, bounced_b)[c]
+            energy[i, c] = (direct[0, 0], direct[0, 1], direct[0, 2])[c] + np.pi * total / samples
         leaked[i] = backfacing / samples > LEAK_BACKFACE_SHARE
     return energy, leaked, occluded, intersected
 

@@ -87,6 +87,8 @@ class _Embree:
         # called from compiled kernels: (scene, RTCRayHit* / RTCRay*, arguments = NULL)
         self.intersect1 = function("rtcIntersect1", None, pointer, pointer, pointer)
         self.occluded1 = function("rtcOccluded1", None, pointer, pointer, pointer)
+        self.intersect16 = function("rtcIntersect16", None, pointer, pointer, pointer, pointer)
+        self.occluded16 = function("rtcOccluded16", None, pointer, pointer, pointer, pointer)
         # Embree's build threads follow baker's (BAKER_THREADS under `baker run --jobs N`)
         self.device = self.new_device(f"threads={default_threads()}".encode())
         if not self.device:
@@ -129,10 +131,12 @@ def _empty_hits(n):
 # --------------------------------------------------------------------------- compiled ray loops
 @numba.njit(cache=True, nogil=True)
 def ray_buffer():
-    """One RTCRayHit (float32 words, 16-byte aligned) for intersect1 / occluded1; reuse it per ray."""
+    """One RTCRayHit (16-byte aligned) for intersect1 / occluded1, as its float32 words and the same
+    words as uint32 (made once: a view per ray would cost an atomic reference count); reuse it per ray."""
     raw = np.zeros(_WORDS + 4, np.float32)
     skip = ((16 - raw.ctypes.data % 16) % 16) // 4
-    return raw[skip:skip + _WORDS]
+    ray = raw[skip:skip + _WORDS]
+    return ray, ray.view(np.uint32)
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
@@ -145,10 +149,9 @@ def _set_ray(ray, ints, ox, oy, oz, dx, dy, dz, tnear, tfar):
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def intersect1(rtc_intersect1, scene, ray, ox, oy, oz, dx, dy, dz, tnear, tfar):
+def intersect1(rtc_intersect1, scene, ray, ints, ox, oy, oz, dx, dy, dz, tnear, tfar):
     """Closest hit of one ray, from a compiled kernel: (face, t, b1, b2), face -1 for a miss.
-    rtc_intersect1 : EmbreeCaster.intersect1; scene : EmbreeCaster.scene; ray : ray_buffer()."""
-    ints = ray.view(np.uint32)
+    rtc_intersect1 : EmbreeCaster.intersect1; scene : EmbreeCaster.scene; ray, ints : ray_buffer()."""
     _set_ray(ray, ints, ox, oy, oz, dx, dy, dz, tnear, tfar)
     rtc_intersect1(scene, ray.ctypes.data, 0)
     if ints[18] == _INVALID:
@@ -157,21 +160,81 @@ def intersect1(rtc_intersect1, scene, ray, ox, oy, oz, dx, dy, dz, tnear, tfar):
 
 
 @numba.njit(cache=True, nogil=True, inline="always")
-def occluded1(rtc_occluded1, scene, ray, ox, oy, oz, dx, dy, dz, tnear, tfar):
+def occluded1(rtc_occluded1, scene, ray, ints, ox, oy, oz, dx, dy, dz, tnear, tfar):
     """Whether anything lies on one ray within [tnear, tfar], from a compiled kernel."""
-    ints = ray.view(np.uint32)
     _set_ray(ray, ints, ox, oy, oz, dx, dy, dz, tnear, tfar)
     rtc_occluded1(scene, ray.ctypes.data, 0)
     return ray[8] < 0  # Embree sets tfar to -inf for an occluded ray
+
+
+PACKET = 16  # rays per Embree packet call (RTCRayHit16)
+
+
+@numba.njit(cache=True, nogil=True)
+def packet_buffer():
+    """One RTCRayHit16 (the RTCRayHit words, each PACKET lanes wide: word w of lane k at
+    w * PACKET + k; 64-byte aligned) as float32 and uint32 words, and its valid mask (PACKET,) int32,
+    for intersect_packets / occluded_packets; reuse it."""
+    raw = np.zeros(_WORDS * PACKET + 16, np.float32)
+    skip = ((64 - raw.ctypes.data % 64) % 64) // 4
+    words = raw[skip:skip + _WORDS * PACKET]
+    return words, words.view(np.uint32), np.zeros(PACKET, np.int32)
+
+
+@numba.njit(cache=True, nogil=True)
+def _fill_packet(packet, origins, directions, tfar, start, count):
+    """Load rays start.. start + PACKET (those below count; the other lanes invalid) into packet."""
+    words, ints, valid = packet
+    for k in range(PACKET):
+        i = start + k
+        if i >= count:
+            valid[k] = 0
+            continue
+        valid[k] = -1
+        words[k], words[PACKET + k], words[2 * PACKET + k] = origins[i, 0], origins[i, 1], origins[i, 2]
+        words[3 * PACKET + k], words[7 * PACKET + k] = 0.0, 0.0  # tnear, time
+        words[4 * PACKET + k], words[5 * PACKET + k], words[6 * PACKET + k] = directions[i, 0], directions[i, 1], directions[i, 2]
+        words[8 * PACKET + k] = tfar[i]
+        ints[9 * PACKET + k], ints[10 * PACKET + k], ints[11 * PACKET + k] = _INVALID, 0, 0  # mask, id, flags
+        ints[17 * PACKET + k], ints[18 * PACKET + k], ints[19 * PACKET + k] = _INVALID, _INVALID, _INVALID
+
+
+@numba.njit(cache=True, nogil=True)
+def intersect_packets(rtc_intersect16, scene, packet, origins, directions, tfar, count, face, b1, b2):
+    """Closest hits of rays 0..count-1 (float32 origins, directions (>= count, 3), tfar (>= count,);
+    tnear 0) in packets of PACKET, from a compiled kernel: face (-1: miss), b1, b2 written for each.
+    rtc_intersect16 : EmbreeCaster.intersect16; packet : packet_buffer(). The same hits as
+    intersect1 ray by ray (Embree's packet and single-ray triangle tests agree)."""
+    words, ints, valid = packet
+    for start in range(0, count, PACKET):
+        _fill_packet(packet, origins, directions, tfar, start, count)
+        rtc_intersect16(valid.ctypes.data, scene, words.ctypes.data, 0)
+        for k in range(min(PACKET, count - start)):
+            i = start + k
+            if ints[18 * PACKET + k] == _INVALID:
+                face[i], b1[i], b2[i] = -1, 0.0, 0.0
+            else:
+                face[i], b1[i], b2[i] = ints[17 * PACKET + k], words[15 * PACKET + k], words[16 * PACKET + k]
+
+
+@numba.njit(cache=True, nogil=True)
+def occluded_packets(rtc_occluded16, scene, packet, origins, directions, tfar, count, out):
+    """Whether anything lies on rays 0..count-1 within [0, tfar] (as intersect_packets): out[i]."""
+    words, ints, valid = packet
+    for start in range(0, count, PACKET):
+        _fill_packet(packet, origins, directions, tfar, start, count)
+        rtc_occluded16(valid.ctypes.data, scene, words.ctypes.data, 0)
+        for k in range(min(PACKET, count - start)):
+            out[start + k] = words[8 * PACKET + k] < 0  # Embree sets tfar to -inf for an occluded ray
 
 
 @numba.njit(cache=True, nogil=True)
 def _intersect_rays(rtc_intersect1, scene, origins, directions, tnear, tfar, face, t, b1, b2):
     """Closest hits of rays i (float32 origins, directions (R, 3); tnear, tfar (R,)) into face
     (-1: miss), t (tfar where missed), b1, b2 (0 where missed)."""
-    ray = ray_buffer()
+    ray, ints = ray_buffer()
     for i in range(len(origins)):
-        f, hit_t, u, v = intersect1(rtc_intersect1, scene, ray, origins[i, 0], origins[i, 1], origins[i, 2],
+        f, hit_t, u, v = intersect1(rtc_intersect1, scene, ray, ints, origins[i, 0], origins[i, 1], origins[i, 2],
                                     directions[i, 0], directions[i, 1], directions[i, 2], tnear[i], tfar[i])
         face[i] = f
         if f >= 0:
@@ -182,9 +245,9 @@ def _intersect_rays(rtc_intersect1, scene, origins, directions, tnear, tfar, fac
 
 @numba.njit(cache=True, nogil=True)
 def _occluded_rays(rtc_occluded1, scene, origins, directions, tnear, tfar, out):
-    ray = ray_buffer()
+    ray, ints = ray_buffer()
     for i in range(len(origins)):
-        out[i] = occluded1(rtc_occluded1, scene, ray, origins[i, 0], origins[i, 1], origins[i, 2],
+        out[i] = occluded1(rtc_occluded1, scene, ray, ints, origins[i, 0], origins[i, 1], origins[i, 2],
                            directions[i, 0], directions[i, 1], directions[i, 2], tnear[i], tfar[i])
 
 
@@ -216,7 +279,8 @@ class EmbreeCaster:
     ``embree_cpu_seconds`` (thread CPU time: what the calls cost on a machine shared with other
     jobs); reset them with ``reset_counters()``. ``build_seconds`` is the wall time of the BVH
     build. For compiled kernels of other modules: ``scene`` (the RTCScene as an integer),
-    ``intersect1`` / ``occluded1`` (the C functions, to pass to `intersect1` / `occluded1`).
+    ``intersect1`` / ``occluded1`` (the C functions, to pass to `intersect1` / `occluded1`),
+    ``intersect16`` / ``occluded16`` (for `intersect_packets` / `occluded_packets`).
     """
 
     def __init__(self, vertices, faces, *, threads=None, chunk=DEFAULT_CHUNK):
@@ -236,6 +300,7 @@ class EmbreeCaster:
         self.scene = _triangle_scene(embree, self.vertices, self.faces)
         self.build_seconds = time.perf_counter() - began
         self.intersect1, self.occluded1 = embree.intersect1, embree.occluded1
+        self.intersect16, self.occluded16 = embree.intersect16, embree.occluded16
         self._release = embree.release_scene
         self._lock = threading.Lock()
         self.reset_counters()
@@ -363,12 +428,12 @@ def _intersect_grouped(rtc_intersect1, scenes, first, face_ids, groups, origins,
     """_intersect_rays with tnear 0 and t written into tfar, each ray i in scenes[groups[i]] only
     (a miss where groups[i] < 0 or the scene is 0: a group without faces); face is the mesh's own
     index, face_ids[first[g] + the scene's primID]."""
-    ray = ray_buffer()
+    ray, ints = ray_buffer()
     for i in range(len(origins)):
         g = groups[i]
         f = -1
         if g >= 0 and scenes[g] != 0:
-            f, hit_t, u, v = intersect1(rtc_intersect1, scenes[g], ray, origins[i, 0], origins[i, 1], origins[i, 2],
+            f, hit_t, u, v = intersect1(rtc_intersect1, scenes[g], ray, ints, origins[i, 0], origins[i, 1], origins[i, 2],
                                         directions[i, 0], directions[i, 1], directions[i, 2], np.float32(0.0), tfar[i])
         if f >= 0:
             face[i], tfar[i], b1[i], b2[i] = face_ids[first[g] + f], hit_t, u, v
@@ -410,6 +475,7 @@ class GroupedCaster(EmbreeCaster):
         self.scene = None  # no scene of every face: rays go through intersect_raw with their groups
         self.build_seconds = time.perf_counter() - began
         self.intersect1, self.occluded1 = embree.intersect1, embree.occluded1
+        self.intersect16, self.occluded16 = embree.intersect16, embree.occluded16
         self._release = embree.release_scene
         self._lock = threading.Lock()
         self.reset_counters()
@@ -465,12 +531,12 @@ class GroupedCaster(EmbreeCaster):
 def _occluded_grouped(rtc_occluded1, scenes, groups, origins, directions, tnear, tfar, out):
     """_occluded_rays, each ray i in scenes[groups[i]] only (never occluded where groups[i] < 0 or
     the scene is 0: a group without faces)."""
-    ray = ray_buffer()
+    ray, ints = ray_buffer()
     for i in range(len(origins)):
         g = groups[i]
         out[i] = False
         if g >= 0 and scenes[g] != 0:
-            out[i] = occluded1(rtc_occluded1, scenes[g], ray, origins[i, 0], origins[i, 1], origins[i, 2],
+            out[i] = occluded1(rtc_occluded1, scenes[g], ray, ints, origins[i, 0], origins[i, 1], origins[i, 2],
                                directions[i, 0], directions[i, 1], directions[i, 2], tnear[i], tfar[i])
 
 

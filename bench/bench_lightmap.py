@@ -47,6 +47,7 @@ import sys
 import time
 from pathlib import Path
 
+import numba
 import numpy as np
 import yaml
 
@@ -56,7 +57,7 @@ from baker.jobs.lightmap import LightmapJob, _atlas, _load
 from baker.conventions import orthonormal_basis
 from baker.lighting import Scene, irradiance
 from baker.parallel import map_chunks
-from baker.raycast import EmbreeCaster
+from baker.raycast import EmbreeCaster, intersect_packets, occluded_packets, packet_buffer
 from baker.texels import texel_samples
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -244,22 +245,119 @@ def bare_embree(scene, points, shading, geometric, lights, total, split, raw=Fal
     return {"rays": cast, "wall": wall, "cpu": cpu, "embree": scene.caster.embree_seconds}
 
 
+def the_bakes_rays(job, scene, points, shading, geometric, ids, samples):
+    """Rays like the light stage's own, in its order (the same coherence): per texel its shadow
+    rays (light_samples to each sized light, one to the others; towards the sun's direction / the
+    light's centre, those the surface faces), then its ``samples`` Sobol' cosine rays keyed as the
+    bake keys them; then from each of their hits (untimed pre-pass) one shadow ray per light and one
+    cosine ray onwards (bounces >= 1). Returns {"intersect": (origins, directions), "occluded":
+    (origins, directions, tfar)}, float32."""
+    from baker.occlusion import point_keys, sample_unit_square
+
+    def shadow(origin, normal):
+        rows, far = [], []
+        for light in job.lights:
+            count = light_samples(samples) if getattr(light, "angle", 0) or getattr(light, "radius", 0) or light.type == "rect" else 1
+            if light.type == "sun":
+                d = np.broadcast_to(-np.asarray(light.direction, float) / np.linalg.norm(light.direction), origin.shape)
+                t = np.full(len(origin), np.inf)
+            else:
+                v = np.asarray(light.position, float) - origin
+                t = np.linalg.norm(v, axis=1)
+                d = v / t[:, None]
+            faces = np.einsum("ij,ij->i", normal, d) > 0
+            if light.type == "rect" and not light.two_sided:  # a rect sends light to its front only
+                faces &= d @ -np.asarray(light.direction, float) > 0
+            rows.append(np.repeat(np.flatnonzero(faces), count))
+            far.append((d, t * (1 - 1e-6), faces, count))
+        order = np.argsort(np.concatenate(rows), kind="stable")  # texel-major, lights in order
+        o = np.concatenate([np.repeat(origin[f], c, axis=0) for d, t, f, c in far])[order]
+        d = np.concatenate([np.repeat(d[f], c, axis=0) for d, t, f, c in far])[order]
+        t = np.concatenate([np.repeat(t[f], c) for d, t, f, c in far])[order]
+        return o, d, t
+
+    origin = points + scene.offset * geometric
+    u1, u2 = sample_unit_square("sobol", point_keys(0, ids), samples)
+    directions = cosine_directions(shading, u1.astype(float), u2.astype(float)).reshape(-1, 3)
+    starts = np.repeat(origin, samples, axis=0)
+    hit, _, face, bary = scene.caster.intersect(starts, directions)
+    at, at_shading, at_side = scene.surface(face[hit], bary[hit], -directions[hit])
+    rng = np.random.default_rng(7)
+    onward = cosine_directions(at_shading, rng.random((len(at), 1)), rng.random((len(at), 1)))[:, 0]
+    at_origin = at + scene.offset * at_side
+    first, second = shadow(origin, shading), shadow(at_origin, at_shading)
+    f32 = lambda a: np.ascontiguousarray(a, np.float32)
+    return {"intersect": (f32(np.concatenate([starts, at_origin])), f32(np.concatenate([directions, onward]))),
+            "occluded": tuple(f32(np.concatenate([a, b])) for a, b in zip(first, second))}
+
+
+@numba.njit(nogil=True)
+def _packets_of(rtc_intersect16, rtc_occluded16, embree_scene, origins, directions, tfar, closest):
+    """origins, directions, tfar float32 traced in packets of 16 (the light stage's calls)."""
+    n = len(origins)
+    packet = packet_buffer()
+    face, b1, b2, blocked = np.empty(n, np.int64), np.empty(n, np.float32), np.empty(n, np.float32), np.empty(n, np.bool_)
+    if closest:
+        intersect_packets(rtc_intersect16, embree_scene, packet, origins, directions, tfar, n, face, b1, b2)
+    else:
+        occluded_packets(rtc_occluded16, embree_scene, packet, origins, directions, tfar, n, blocked)
+    return n
+
+
+def bare_same_rays(scene, rays, packets=False):
+    """The_bakes_rays cast by bare Embree in RAY_CHUNK chunks on map_chunks (os.cpu_count() threads):
+    rtcIntersect1 / rtcOccluded1 through intersect_raw / occluded_raw, or (packets) rtcIntersect16 /
+    rtcOccluded16 on consecutive rays, as the light stage calls them."""
+    caster = scene.caster
+    origins, directions = rays["intersect"]
+    jobs = [("intersect", slice(a, a + RAY_CHUNK)) for a in range(0, len(origins), RAY_CHUNK)]
+    jobs += [("occluded", slice(a, a + RAY_CHUNK)) for a in range(0, len(rays["occluded"][0]), RAY_CHUNK)]
+    inf = np.full(RAY_CHUNK, np.inf, np.float32)
+
+    def work(item):
+        kind, s = item
+        o, d = rays[kind][0][s], rays[kind][1][s]
+        far = inf[:len(o)].copy() if kind == "intersect" else rays["occluded"][2][s].copy()
+        if packets:
+            return _packets_of(caster.intersect16, caster.occluded16, caster.scene, o, d, far, kind == "intersect")
+        if kind == "intersect":
+            return caster.intersect_raw(o, d, far)[0].size
+        return caster.occluded_raw(o, d, far).size
+
+    work(("intersect", slice(0, 64)))  # compiled before the clock starts
+    work(("occluded", slice(0, 64)))
+    began, cpu = time.perf_counter(), time.process_time()
+    cast = sum(map_chunks(work, jobs, threads=os.cpu_count()))
+    return {"rays": cast, "wall": time.perf_counter() - began, "cpu": time.process_time() - cpu}
+
+
 def interleaved_pairs(job, scene, points, shading, geometric, ids, sky, samples, split, texels):
-    """PAIRS pairs of (the light stage on the probe texels, bare intersect_raw/occluded_raw on as many
-    rays of the same split), in this process, one after the other so that the machine's load falls
-    on both alike: rays per wall second and per CPU second (all threads; steadier when other work
-    shares the cores) of the bake over bare, each pair's ratio and the median."""
-    ratios = {"wall": [], "cpu": []}
+    """PAIRS rounds of (the light stage on the probe texels; bare Embree on as many rays of the same
+    split, random texels and directions; bare Embree on the_bakes_rays of the same texels, one ray
+    at a time and in packets of 16), in this process, one after the other so that the machine's load
+    falls on all alike: rays per wall second and per CPU second (all threads; steadier when other
+    work shares the cores) of the bake over each bare run, each round's ratio and the median. The
+    target is judged on the bake's own rays against the faster of the two bare calls."""
+    pick = np.linspace(0, len(points) - 1, min(PROFILE_TEXELS, len(points))).astype(np.int64)
+    rays = the_bakes_rays(job, scene, points[pick], shading[pick], geometric[pick], ids[pick], samples)
+    ratios = {(kind, key): [] for kind in ("random rays", "its rays, 1 at a time", "its rays, packets of 16")
+              for key in ("wall", "cpu")}
     for _ in range(PAIRS):
         bake = profile_light(job, scene, points, shading, geometric, ids, sky, samples, cprofile=False)
-        bare = bare_embree(scene, points, shading, geometric, job.lights, bake["rays"], split, raw=True)
-        for key in ratios:
-            ratios[key].append((bake["rays"] / bake[key]) / (bare["rays"] / bare[key]))
-    for key, values in ratios.items():
-        verdict = "meets" if np.median(values) >= TARGET_RAYS else "misses"
-        print(f"  interleaved in this process, {PAIRS} pairs of ({texels}-texel light stage, bare "
-              f"intersect_raw/occluded_raw on as many rays), rays per {key} second: ratios "
-              f"{', '.join(f'{r:.3f}' for r in values)}, median {np.median(values):.3f} (target >= {TARGET_RAYS}: {verdict})")
+        bares = {"random rays": bare_embree(scene, points, shading, geometric, job.lights, bake["rays"], split, raw=True),
+                 "its rays, 1 at a time": bare_same_rays(scene, rays),
+                 "its rays, packets of 16": bare_same_rays(scene, rays, packets=True)}
+        for (kind, key), values in ratios.items():
+            values.append((bake["rays"] / bake[key]) / (bares[kind]["rays"] / bares[kind][key]))
+    print(f"  interleaved in this process, {PAIRS} rounds: {texels}-texel light stage ({bake['rays']} rays) vs bare "
+          f"Embree (the bake's own rays rebuilt: {sum(len(r[0]) for r in rays.values())}):")
+    for (kind, key), values in ratios.items():
+        print(f"    vs {kind:24s} per {key:4s} second: ratios {', '.join(f'{r:.3f}' for r in values)}, "
+              f"median {np.median(values):.3f}")
+    for key in ("wall", "cpu"):
+        worst = min(np.median(ratios[(kind, key)]) for kind in ("its rays, 1 at a time", "its rays, packets of 16"))
+        verdict = "meets" if worst >= TARGET_RAYS else "misses"
+        print(f"  per {key} second, against the faster bare call on its own rays: {worst:.3f} (target >= {TARGET_RAYS}: {verdict})")
 
 
 # ----------------------------------------------------------------------------- Blender

@@ -341,3 +341,15 @@ def test_a_plane_through_a_closed_box_leaks_where_the_winding_number_says(tmp_pa
     assert metrics["enclosed_texels"] > 0
     assert abs(metrics["enclosed_texels"] - inside.sum()) <= 0.05 * inside.sum() + 8  # the box's outline a texel wide
     assert abs(metrics["leak_fraction"] - inside.sum() / len(position)) < 0.01
+
+
+def test_the_kernels_sincos_matches_libm():
+    """_sincos_turn (the light kernel's polynomial cos / sin of 2 pi u) within 3e-9 of numpy's over
+    [0, 1], the quadrant boundaries and the float32 values next to them included."""
+    from baker.lighting import _sincos_turn
+
+    u = np.concatenate([np.linspace(0.0, 1.0, 100_001), np.arange(9) / 8.0,
+                        np.nextafter(np.arange(1, 9) / 8.0, 0).astype(np.float32).astype(np.float64)])
+    got = np.array([_sincos_turn(x) for x in u])
+    assert np.abs(got[:, 0] - np.cos(2 * np.pi * u)).max() < 3e-9
+    assert np.abs(got[:, 1] - np.sin(2 * np.pi * u)).max() < 3e-9
