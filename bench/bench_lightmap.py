@@ -254,10 +254,10 @@ def the_bakes_rays(job, scene, points, shading, geometric, ids, samples):
     (origins, directions, tfar)}, float32."""
     from baker.occlusion import point_keys, sample_unit_square
 
-    def shadow(origin, normal):
+    def shadow(origin, normal, sized):
         rows, far = [], []
         for light in job.lights:
-            count = light_samples(samples) if getattr(light, "angle", 0) or getattr(light, "radius", 0) or light.type == "rect" else 1
+            count = sized if getattr(light, "angle", 0) or getattr(light, "radius", 0) or light.type == "rect" else 1
             if light.type == "sun":
                 d = np.broadcast_to(-np.asarray(light.direction, float) / np.linalg.norm(light.direction), origin.shape)
                 t = np.full(len(origin), np.inf)
@@ -285,7 +285,7 @@ def the_bakes_rays(job, scene, points, shading, geometric, ids, samples):
     rng = np.random.default_rng(7)
     onward = cosine_directions(at_shading, rng.random((len(at), 1)), rng.random((len(at), 1)))[:, 0]
     at_origin = at + scene.offset * at_side
-    first, second = shadow(origin, shading), shadow(at_origin, at_shading)
+    first, second = shadow(origin, shading, light_samples(samples)), shadow(at_origin, at_shading, 1)
     f32 = lambda a: np.ascontiguousarray(a, np.float32)
     return {"intersect": (f32(np.concatenate([starts, at_origin])), f32(np.concatenate([directions, onward]))),
             "occluded": tuple(f32(np.concatenate([a, b])) for a, b in zip(first, second))}
