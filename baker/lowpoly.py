@@ -144,6 +144,12 @@ def _uv_warnings(metrics, counts):
     if counts.get("xatlas_crashed_clusters"):
         warnings.append(f"xatlas crashed with uv.clusters {counts['xatlas_crashed_clusters']}; unwrapped with "
                         f"{counts['xatlas_clusters']} clusters instead")
+    if counts.get("xatlas_folded_clusters"):
+        warnings.append(f"xatlas folded charts over themselves with {counts['xatlas_folded_clusters']} clusters; "
+                        f"unwrapped with {counts['xatlas_clusters']} instead")
+    if counts.get("uv_folded_faces"):
+        warnings.append(f"{counts['uv_folded_faces']} UV triangles are folded over their chart (they overlap): "
+                        "try a larger uv.clusters")
     if counts.get("pole_faces"):
         warnings.append(f"{counts['pole_faces']} faces enclose a pole of the spherical projection (collapsed in u)")
     return warnings

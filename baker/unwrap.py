@@ -144,9 +144,12 @@ def unwrap_xatlas(positions, faces, *, chart, pack, timeout_s, source="<mesh>", 
     whole mesh as one xatlas mesh. 'auto' = ``auto_clusters(F)``.
     groups : optional (F,) labels of faces that are never in one xatlas mesh (the light map's
     objects); each group is clustered on its own (N per group; 'auto' by the group's face count).
-    xatlas 0.0.11 segfaults in PackCharts on some meshes (an 82k-face icosphere as one mesh): a crash
-    retries once with twice the clusters (counted as ``xatlas_crashed_clusters``, the N that crashed)
-    before it fails; a time-out does not retry.
+    xatlas 0.0.11 segfaults in PackCharts on some meshes (an 82k-face icosphere as one mesh), and folds
+    charts over themselves on others (``folded_uv_faces``: the same icosphere in 2, 4 or 8 clusters, not in
+    16): a crash retries once with twice the clusters, folds once with twice the clusters or 'auto''s
+    count if that is more (counted as ``xatlas_crashed_clusters`` / ``xatlas_folded_clusters``, the N
+    that failed); a crash on the retry fails, folds left after it are counted as
+    ``uv_folded_faces`` (they overlap, which the bake reports and verify fails); a time-out does not retry.
     counts: xatlas_clusters (N in all), xatlas_charts, xatlas_utilization (chart texels / atlas texels),
     atlas_width, atlas_height, atlas_count; xatlas_s (wall time, the child's start included) and
     xatlas_cpu_s (the child's CPU time in xatlas, all its threads: steadier on a loaded machine).
@@ -169,24 +172,32 @@ def unwrap_xatlas(positions, faces, *, chart, pack, timeout_s, source="<mesh>", 
     scale = _xatlas_scale(positions, faces)
     chart = _scaled(chart, {"max_chart_area": scale ** 2, "max_boundary_length": scale})
     pack = _scaled(pack, {"texels_per_unit": 1.0 / scale})
-    for attempt in range(2):
+    while True:  # at most one retry on a crash and one on folds
         labels = _cluster_groups(positions, faces, groups, counts_per_group)
         try:
             result = run_isolated(xatlas_child.generate, _cluster_meshes(apart_positions * scale, apart_faces, labels),
                                   chart, pack, fit, timeout_s=timeout_s)
-            break
         except ChildFailed as failure:
             crashed = not failure.how.startswith("timed out")
-            if crashed and attempt == 0:
+            if crashed and "xatlas_crashed_clusters" not in counts:
                 counts["xatlas_crashed_clusters"] = int(labels.max()) + 1
                 counts_per_group = counts_per_group * 2
                 continue
             how = failure.how if crashed else f"{failure.how} (uv.timeout_s)"
-            raise UnwrapError(_xatlas_failure(source, faces, how, int(labels.max()) + 1, attempt)) from None
-    if isinstance(result, str):
-        raise UnwrapError(_xatlas_failure(source, faces, f"failed: {result}", int(labels.max()) + 1, 0))
-    parts, (width, height, atlases, charts, utilization, cpu, refit) = result
-    uv, new_faces, vertex_map = _join_clusters(parts, labels, apart_faces)
+            raise UnwrapError(_xatlas_failure(source, faces, how, int(labels.max()) + 1,
+                                              counts.get("xatlas_crashed_clusters"))) from None
+        if isinstance(result, str):
+            raise UnwrapError(_xatlas_failure(source, faces, f"failed: {result}", int(labels.max()) + 1))
+        parts, (width, height, atlases, charts, utilization, cpu, refit) = result
+        uv, new_faces, vertex_map = _join_clusters(parts, labels, apart_faces)
+        folded = folded_uv_faces(new_faces, uv)
+        if folded and "xatlas_folded_clusters" not in counts:  # smaller clusters make smaller charts, which xatlas does not fold
+            counts["xatlas_folded_clusters"] = int(labels.max()) + 1
+            counts_per_group = np.maximum(counts_per_group * 2, [auto_clusters(n) for n in group_faces])
+            continue
+        break
+    if folded:
+        counts["uv_folded_faces"] = folded
     if split is not None:
         vertex_map = split[vertex_map]
     uv[:, 1] = 1.0 - uv[:, 1]  # xatlas lays atlases out top-down; keep charts upright in bottom-left UVs
@@ -352,8 +363,8 @@ def _apart(positions, faces, patches):
     return positions[split] + lattice * spacing, corner.reshape(-1, 3), split
 
 
-def _xatlas_failure(source, faces, how, clusters, retried):
-    tried = f" in {clusters} cluster{'s' if clusters > 1 else ''}" + (f" (after a crash with {clusters // 2})" if retried else "")
+def _xatlas_failure(source, faces, how, clusters, crashed_with=None):
+    tried = f" in {clusters} cluster{'s' if clusters > 1 else ''}" + (f" (after a crash with {crashed_with})" if crashed_with else "")
     return (f"{source}: xatlas {how} while unwrapping {len(faces)} faces{tried}. Alternatives: a larger "
             "uv.clusters, uv.method: spherical, authored UVs with uv.method: keep, or a lighter mesh "
             "(xatlas 0.0.11 is known to crash in PackCharts on some meshes of ~80k faces)")
@@ -421,8 +432,9 @@ def unwrap_spherical(positions, faces, *, center=None, projection="longlat"):
 
 
 # ----------------------------------------------------------------------------------------------- metrics
-def count_uv_charts(faces, uv):
-    """Number of UV charts: connected components of faces sharing an edge with the same UVs."""
+def uv_chart_labels(faces, uv):
+    """(number of UV charts, (F,) chart of each face): connected components of faces sharing an
+    edge with the same UVs."""
     # weld vertices by UV as well as index, so a seam (same position, different UV) separates charts
     _, welded = np.unique(np.round(np.asarray(uv, np.float64), 9), axis=0, return_inverse=True)
     corners = welded.reshape(-1)[faces]
@@ -433,8 +445,29 @@ def count_uv_charts(faces, uv):
     order = np.argsort(edge_id.reshape(-1), kind="stable")
     shared = edge_id.reshape(-1)[order][1:] == edge_id.reshape(-1)[order][:-1]
     linked = face_of_edge[order]
-    n, _ = connected_components(len(faces), linked[:-1][shared], linked[1:][shared])
-    return int(n)
+    n, labels = connected_components(len(faces), linked[:-1][shared], linked[1:][shared])
+    return int(n), labels
+
+
+def count_uv_charts(faces, uv):
+    """Number of UV charts (``uv_chart_labels``)."""
+    return uv_chart_labels(faces, uv)[0]
+
+
+def folded_uv_faces(faces, uv):
+    """UV triangles wound against their chart: in each chart (``uv_chart_labels``) the faces whose
+    signed UV area has the sign of the smaller total area. A flat chart is wound one way; a chart
+    folded over itself (xatlas 0.0.11 keeps a near-hemisphere as one chart and folds it) has both,
+    and every folded face overlaps another. Faces of (near-)zero UV area are not counted."""
+    faces, uv = np.asarray(faces, np.int64), np.asarray(uv, np.float64)
+    p = uv[faces]
+    area = 0.5 * ((p[:, 1, 0] - p[:, 0, 0]) * (p[:, 2, 1] - p[:, 0, 1]) - (p[:, 2, 0] - p[:, 0, 0]) * (p[:, 1, 1] - p[:, 0, 1]))
+    n, chart = uv_chart_labels(faces, uv)
+    positive = np.bincount(chart, np.maximum(area, 0.0), minlength=n)
+    negative = np.bincount(chart, np.maximum(-area, 0.0), minlength=n)
+    tiny = 1e-12 * max(float(np.abs(area).max(initial=0.0)), 1e-300)
+    against = np.where(positive[chart] >= negative[chart], area < -tiny, area > tiny)
+    return int(np.count_nonzero(against))
 
 
 def uv_distortion(positions, faces, uv):

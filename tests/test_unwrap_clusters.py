@@ -10,7 +10,8 @@ from baker.io.mesh import load_mesh
 from baker.lowpoly import low_normals
 from baker.mesh import interior_edges, smooth_patches
 from baker.texels import uv_overlap_stats
-from baker.unwrap import UVXatlas, auto_clusters, cluster_faces, count_uv_charts, unwrap_xatlas, uv_distortion
+from baker.unwrap import (UVXatlas, auto_clusters, cluster_faces, count_uv_charts, folded_uv_faces, unwrap_xatlas,
+                          uv_distortion)
 from fixtures import SAMPLES, arrays, grid
 
 PACK = {"resolution": 512, "padding": 2}
@@ -30,13 +31,38 @@ def test_the_crashing_icosphere_unwraps_in_clusters():
     assert result.counts["xatlas_charts"] >= result.counts["xatlas_clusters"]
 
 
-def test_a_crash_retries_with_twice_the_clusters():
-    """The same icosphere as one mesh (clusters: 1) crashes the child; the caller survives, and the
-    retry with 2 clusters unwraps it, saying so in the counts."""
+def test_a_crash_retries_with_twice_the_clusters_and_folds_with_twice_again():
+    """The same icosphere as one mesh (clusters: 1) crashes the child; the caller survives and
+    retries with 2 clusters, whose hemispheres xatlas folds over themselves (thousands of UV
+    triangles wound backwards; 4 and 8 clusters fold too); that retries with auto's count, which
+    unwraps cleanly: no folded face, no texel claimed twice; the counts say both."""
     sphere = trimesh.creation.icosphere(subdivisions=6)
-    result = unwrap_xatlas(sphere.vertices, sphere.faces, chart={}, pack={}, timeout_s=300, clusters=1)
-    assert result.counts["xatlas_crashed_clusters"] == 1 and result.counts["xatlas_clusters"] == 2
+    result = unwrap_xatlas(sphere.vertices, sphere.faces, chart={}, pack={"resolution": 1024, "padding": 4},
+                           timeout_s=300, clusters=1)
+    assert result.counts["xatlas_crashed_clusters"] == 1 and result.counts["xatlas_folded_clusters"] == 2
+    assert result.counts["xatlas_clusters"] == auto_clusters(81920) and "uv_folded_faces" not in result.counts
     np.testing.assert_array_equal(result.vertex_map[result.faces], sphere.faces)
+    assert folded_uv_faces(result.faces, result.uv) == 0
+    assert uv_overlap_stats(result.uv, result.faces, 1024, 1024)["overlap_fraction"] == 0.0
+
+
+def test_folded_faces_are_those_wound_against_their_chart():
+    """A 4x4 grid as one chart (0 folded); its top row's v mirrored about the row's lower edge makes
+    those 8 triangles overlap the row beneath while still sharing its edge (8 folded); a second,
+    separate chart wound the other way as a whole is not folded; zero-area triangles are not counted."""
+    mesh = grid(4)
+    faces, uv = mesh["faces"], mesh["positions"][:, :2].copy()
+    assert folded_uv_faces(faces, uv) == 0
+    top = uv[:, 1].max()
+    below = np.unique(uv[:, 1])[-2]
+    folded = uv.copy()
+    folded[np.isclose(uv[:, 1], top), 1] = 2 * below - top
+    assert folded_uv_faces(faces, folded) == 8
+    mirrored = np.vstack([uv, uv * [-1, 1] + [3, 0]])  # the same grid again, mirrored in u: its own chart
+    assert folded_uv_faces(np.vstack([faces, faces + len(uv)]), mirrored) == 0
+    flat = uv.copy()
+    flat[:, 1] = 0.0
+    assert folded_uv_faces(faces, flat) == 0
 
 
 def test_cluster_uvs_reproduce_the_mesh_faces():
