@@ -7,6 +7,7 @@ UVs use baker's bottom-left origin.
 """
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Annotated, Literal
 
@@ -18,6 +19,7 @@ from baker.errors import UnwrapError
 from baker.isolate import ChildFailed, run_isolated
 from baker.mesh import connected_components, smooth_patches
 from baker.options import Strict
+from baker.parallel import cores
 
 # spherical projection: |direction_xz| below this (relative) is "on the axis": u is undefined there
 POLE_EPS = 1e-9
@@ -175,8 +177,7 @@ def unwrap_xatlas(positions, faces, *, chart, pack, timeout_s, source="<mesh>", 
     while True:  # at most one retry on a crash and one on folds
         labels = _cluster_groups(positions, faces, groups, counts_per_group)
         try:
-            result = run_isolated(xatlas_child.generate, _cluster_meshes(apart_positions * scale, apart_faces, labels),
-                                  chart, pack, fit, timeout_s=timeout_s)
+            result = _xatlas(_cluster_meshes(apart_positions * scale, apart_faces, labels), chart, pack, fit, timeout_s)
         except ChildFailed as failure:
             crashed = not failure.how.startswith("timed out")
             if crashed and "xatlas_crashed_clusters" not in counts:
@@ -207,6 +208,39 @@ def unwrap_xatlas(positions, faces, *, chart, pack, timeout_s, source="<mesh>", 
     if refit:
         counts["xatlas_refit"] = 1
     return Unwrap(uv, new_faces, vertex_map, counts)
+
+
+def _xatlas(meshes, chart, pack, fit, timeout_s):
+    """xatlas_child.generate's result for the cluster meshes. One mesh, or fewer than
+    AUTO_SINGLE_BELOW faces in all: one child, as xatlas does it. Otherwise their charts in one child
+    per core at once (xatlas charts a mesh on one thread, and that is nearly all of its time: the
+    bunny's 18 clusters 15.8 s CPU, packing their charts 1.3 s), the meshes dealt out by estimated
+    cost (faces^1.6, xatlas's growth), then one child packs all the charts (``xatlas_child.pack``).
+    A mesh's charts depend on it alone, so the atlas is the same whatever the core count. Raises
+    ChildFailed for a crash or time-out of any child."""
+    if len(meshes) == 1 or sum(len(faces) for _, faces in meshes) < AUTO_SINGLE_BELOW:
+        return run_isolated(xatlas_child.generate, meshes, chart, pack, fit, timeout_s=timeout_s)
+    workers = min(cores(), len(meshes))
+    share, load = [[] for _ in range(workers)], np.zeros(workers)
+    for m in np.argsort([-len(faces) for _, faces in meshes], kind="stable"):
+        worker = int(np.argmin(load))
+        share[worker].append(int(m))
+        load[worker] += len(meshes[m][1]) ** 1.6
+    with ThreadPoolExecutor(workers) as pool:
+        results = list(pool.map(lambda picked: run_isolated(xatlas_child.charts, [meshes[m] for m in picked], chart,
+                                                            timeout_s=timeout_s), share))
+    parts, cpu = [None] * len(meshes), 0.0
+    for picked, result in zip(share, results):
+        if isinstance(result, str):
+            return result
+        for m, part in zip(picked, result[0]):
+            parts[m] = part
+        cpu += result[1]
+    packed = run_isolated(xatlas_child.pack, parts, pack, fit, timeout_s=timeout_s)
+    if isinstance(packed, str):
+        return packed
+    width, height, atlases, charts, utilization, seconds, refit = packed[1]
+    return packed[0], (width, height, atlases, charts, utilization, cpu + seconds, refit)
 
 
 def _xatlas_scale(positions, faces):

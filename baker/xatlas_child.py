@@ -46,3 +46,59 @@ def _generate(xatlas, meshes, chart, pack):
     cpu = time.process_time()
     atlas.generate(chart_options=chart_options, pack_options=pack_options)
     return atlas, time.process_time() - cpu
+
+
+def charts(meshes, chart):
+    """The charts of each of ``meshes`` (as ``generate``) on its own: [(xref, faces, uv)] per mesh, uv
+    in the mesh's units (texels_per_unit 1, not packed with the others), and xatlas's CPU seconds; or
+    an error string. A mesh's charts depend on that mesh alone, so the meshes may be split over
+    several processes and ``pack`` gives the same atlas whichever way they were."""
+    import xatlas
+
+    try:
+        out, cpu = [], 0.0
+        for mesh in meshes:
+            atlas, seconds = _generate(xatlas, [mesh], chart, {"texels_per_unit": 1.0, "padding": 0})
+            xref, faces, uv = atlas[0]
+            out.append((xref, faces, uv * np.array([atlas.width, atlas.height], np.float32)))
+            cpu += seconds
+        return out, cpu
+    except Exception as exc:  # noqa: BLE001 - reported to the parent as text
+        return f"{type(exc).__name__}: {exc}"
+
+
+def pack(parts, options, fit=None):
+    """One atlas of the charts ``parts`` [(xref, faces, uv)] (from ``charts``), each added as a UV mesh:
+    the same return as ``generate``, each part's xref composed back to its mesh's vertices."""
+    import xatlas
+
+    try:
+        atlas, cpu = _pack(xatlas, parts, options)
+        refit = False
+        if fit is not None:
+            scale = min(fit[0] / atlas.width, fit[1] / atlas.height)
+            if scale < 0.97:
+                atlas, more = _pack(xatlas, parts, dict(options, resolution=max(1, int(max(fit) * scale))))
+                cpu, refit = cpu + more, True
+        utilization = float(np.mean([atlas.get_utilization(k) for k in range(atlas.atlas_count)] or [0.0]))
+        packed = []
+        for m, (xref, _, _) in enumerate(parts):
+            vertex, faces, uv = atlas[m]
+            packed.append((xref[vertex], faces, uv))
+        return (packed, (int(atlas.width), int(atlas.height), int(atlas.atlas_count), int(atlas.chart_count),
+                         utilization, cpu, refit))
+    except Exception as exc:  # noqa: BLE001 - reported to the parent as text
+        return f"{type(exc).__name__}: {exc}"
+
+
+def _pack(xatlas, parts, options):
+    """A packed xatlas.Atlas of the parts' UV meshes, and xatlas's CPU seconds."""
+    atlas = xatlas.Atlas()
+    for _, faces, uv in parts:
+        atlas.add_uv_mesh(np.ascontiguousarray(uv, np.float32), np.ascontiguousarray(faces, np.uint32))
+    pack_options = xatlas.PackOptions()
+    for name, value in options.items():
+        setattr(pack_options, name, value)
+    cpu = time.process_time()
+    atlas.generate(pack_options=pack_options)
+    return atlas, time.process_time() - cpu
