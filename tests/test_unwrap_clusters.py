@@ -212,3 +212,34 @@ def test_a_fit_packs_again_in_the_same_child_as_two_unwraps_would():
     fitted = unwrap_xatlas(sphere.vertices, sphere.faces, chart={}, pack=pack, timeout_s=120, fit=(256, 256))
     assert fitted.counts["xatlas_refit"] == 1 and "xatlas_refit" not in second.counts
     assert np.array_equal(fitted.uv, second.uv) and np.array_equal(fitted.faces, second.faces)
+
+
+def test_the_clustered_atlas_does_not_depend_on_the_core_count(tmp_path):
+    """Spot's remesh (23k faces) in 6 clusters: its charts are made in one xatlas child per core,
+    then packed together; on one core (a child process pinned with taskset) the atlas is the same,
+    bit for bit, and it is a valid unwrap (faces map back, no texel claimed twice, no fold)."""
+    import hashlib
+    import subprocess
+    import sys
+
+    script = tmp_path / "unwrap_one_core.py"
+    script.write_text(
+        "import hashlib, sys\n"
+        "from baker.io.mesh import load_mesh\n"
+        "from baker.unwrap import unwrap_xatlas\n"
+        "if __name__ == '__main__':\n"
+        "    mesh = load_mesh(sys.argv[1])\n"
+        "    result = unwrap_xatlas(mesh.positions, mesh.faces, chart={}, pack={'resolution': 512, 'padding': 2},\n"
+        "                           timeout_s=300, clusters=6)\n"
+        "    print(hashlib.sha256(result.uv.tobytes() + result.faces.tobytes() + result.vertex_map.tobytes()).hexdigest())\n")
+    path = SAMPLES / "spot" / "spot_highres_remesh.obj"
+    mesh = load_mesh(path)
+    result = unwrap_xatlas(mesh.positions, mesh.faces, chart={}, pack={"resolution": 512, "padding": 2}, timeout_s=300,
+                           clusters=6)
+    np.testing.assert_array_equal(result.vertex_map[result.faces], mesh.faces)
+    assert folded_uv_faces(result.faces, result.uv) == 0
+    assert uv_overlap_stats(result.uv, result.faces, 512, 512)["overlap_fraction"] == 0.0
+    here = hashlib.sha256(result.uv.tobytes() + result.faces.tobytes() + result.vertex_map.tobytes()).hexdigest()
+    one_core = subprocess.run(["taskset", "-c", "0", sys.executable, str(script), str(path)], capture_output=True,
+                              text=True, check=True)
+    assert one_core.stdout.strip() == here
