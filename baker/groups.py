@@ -30,7 +30,8 @@ class Groups(Strict):
     low_suffix: str = Field("_low", min_length=1, description="Suffix that ends a low-poly part's group name.")
     high_suffix: str = Field("_high", min_length=1, description="Suffix that ends a high-poly part's group name.")
     overrides: dict[str, "GroupOverride"] = Field(default_factory=dict, description=(
-        "Per group name, its own ray distances and high-poly shading: {barrel: {ray: {front: 1%}, high_normals: face}}."))
+        "Per group name, its own ray distances, cage and high-poly shading: "
+        "{barrel: {ray: {front: 1%}, cage: barrel_cage.obj, high_normals: face}}."))
 
     @model_validator(mode="after")
     def _overrides_need_names(self):
@@ -51,6 +52,10 @@ class GroupOverride(Strict):
     """What one bake group bakes differently from the job."""
 
     ray: GroupRay = GroupRay()
+    cage: str | None = Field(None, description=(
+        "A cage mesh of the group's low parts (their faces in the low-poly's order, their vertices in its order: "
+        "the part exported alone), relative to the YAML file: the group's rays start from it, as from the job's "
+        "cage; the other groups keep the job's cage or ray rule."))
     high_normals: Literal["file", "smooth", "face"] | None = Field(None, description=(
         "The group's high-poly shading normals (as maps.normal.high_normals); unset: the job's."))
 
@@ -105,6 +110,51 @@ def check_overrides(options: Groups, match: GroupMatch):
     for name in options.overrides:
         if name not in match.names:
             raise BakerError(f"groups.overrides.{name}: no bake group of that name (groups: {', '.join(match.names) or 'none'})")
+
+
+def group_cages(options: Groups, match: GroupMatch | None, low, paths, cage=None):
+    """The projection's cage with bake groups' cage overrides, over ``low``'s vertices (the low-poly
+    as loaded, faces in match.low's order): (positions (V, 3) float64, caged (F,) bool the low faces
+    whose rays start from a cage, or None: every face's). positions: the job's ``cage`` (V, 3)
+    where given, else low's own positions, with each overriding group's vertices from its cage file
+    (``paths`` {group name: path}). Without cage overrides: (cage, None).
+
+    A group's cage must have its low faces' topology: the vertices its faces use, in low's order,
+    and those faces in low's order over them (the group's low parts exported alone). Raises
+    MeshError naming the file otherwise, or where a vertex of the group is shared with another
+    group's faces (a cage moves it for both)."""
+    from baker.errors import MeshError
+    from baker.io.mesh import load_mesh
+
+    named = {name: o.cage for name, o in options.overrides.items() if o.cage is not None}
+    if match is None or not named:
+        return cage, None
+    positions = np.array(low.positions if cage is None else cage, np.float64)
+    caged = np.full(len(low.faces), cage is not None)
+    for name in sorted(named):  # a loop over groups: a handful
+        path = paths[name]
+        faces = match.low == match.names.index(name)
+        used = np.unique(low.faces[faces])
+        if np.isin(low.faces[~faces], used).any():
+            raise MeshError(f"groups.overrides.{name}.cage: {path}: the group's low-poly vertices are shared with "
+                            "other groups' faces; a cage cannot move them for one group only")
+        own = load_mesh(path)
+        expected = np.searchsorted(used, low.faces[faces])
+        if len(own.positions) != len(used) or not np.array_equal(own.faces, expected):
+            raise MeshError(f"groups.overrides.{name}.cage: {path}: the cage must have the topology of group "
+                            f"{name}'s low parts ({len(used)} vertices, {int(faces.sum())} faces in the same order); "
+                            f"it has {len(own.positions)} vertices, {len(own.faces)} faces")
+        positions[used] = own.positions
+        caged |= faces
+    return positions, None if caged.all() else caged
+
+
+def hit_groups(hit_face, match: GroupMatch | None):
+    """Each texel's bake group from its projection hit: (H, W) int32 from hit_face (H, W) (-1: no
+    hit, then -1), or None without bake groups."""
+    if match is None:
+        return None
+    return np.where(hit_face >= 0, match.high[np.maximum(hit_face, 0)], -1).astype(np.int32)
 
 
 def ray_distances(options: Groups, match: GroupMatch | None, front, back, diagonal):

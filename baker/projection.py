@@ -58,7 +58,8 @@ RAY RULES (``rule``; distances in mesh units, the config layer converts % of the
   cage point C towards P (direction normalize(P - C)) up to |P - C| + back, first hit wins (the
   cage is the user's statement of where rays start; ``rule`` is then ignored and must not be set).
   d = |P - C| - t: the hit's signed position on the ray line relative to P, positive towards the
-  cage (where P = C the ray runs along -n and d = -t).
+  cage (where P = C the ray runs along -n and d = -t). With ``cage_faces`` (bake groups' own
+  cages) only the samples of those low faces cast from the cage; the others follow ``rule``.
 
 PRECISION. Tables are built in float64; per-sample arithmetic runs in float32, the precision
 Embree takes and returns (positions and t are float32 at the Embree boundary anyway): measured on
@@ -151,8 +152,8 @@ def bake_normal_map(low, high, *, height, width, supersample=2, space="tangent",
     return result.normal, result.covered, result.metrics
 
 
-def project(low, high, *, height, width, supersample=2, front, back, cage_positions=None, rule=None,
-            high_normals="smooth", sharp_angle=None, padding=16, normal=None, distance=False,
+def project(low, high, *, height, width, supersample=2, front, back, cage_positions=None, cage_faces=None,
+            rule=None, high_normals="smooth", sharp_angle=None, padding=16, normal=None, distance=False,
             hits=False, hit_faces=False, adaptive=0.0, progress=None, threads=None, caster=None, tile=None,
             low_groups=None):
     """Project ``high`` onto the UV layout of ``low``: normal map, signed distances, hit points.
@@ -167,6 +168,8 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
     front, back : ray distances in mesh units outside / inside the low-poly surface (see RAY RULES):
            numbers, or (F,) arrays, one per low-poly face (per-group distances of bake groups).
     cage_positions : optional (V, 3) cage vertex positions, same topology as low.
+    cage_faces : optional (F,) bool with cage_positions: the low faces whose rays start from the
+           cage (bake groups' own cages), the others' by ``rule``; None: every face's.
     rule : 'nearest' (default) | 'first'; see RAY RULES.
     high_normals : 'smooth' (interpolated vertex normals) | 'face' (faceted high-polys).
     sharp_angle : degrees; with 'smooth' and no normals in ``high``, edges whose faces' normals
@@ -219,6 +222,7 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
                      the BVH build when no caster is given), threads, supersample, adaptive (the
                      tolerance used; 0 at S = 1), refined_texels (covered texels cast S x S: all of
                      them without adaptive), refined_fraction, rule ('nearest' | 'first' | 'cage'),
+                     cage_faces (with ``cage_faces``: how many faces cast from the cage),
                      and with distance: distance_min, distance_max (over texels with a hit; 0 when
                      none). With adaptive, sample_rays still counts every covered sub-sample and
                      missed_rays the misses of the refined texels (a smooth texel's centre ray
@@ -229,8 +233,11 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
     faces_count = len(low["faces"])
     front, back = (np.array(np.broadcast_to(np.asarray(d, np.float64), (faces_count,))) for d in (front, back))
     space, convention = _check_options(normal, distance, hits or hit_faces, high_normals, rule, cage_positions,
-                                       supersample, padding, front, back, adaptive)
-    rule = "cage" if cage_positions is not None else (rule or "nearest")
+                                       cage_faces, supersample, padding, front, back, adaptive)
+    rule = "cage" if cage_positions is not None and cage_faces is None else (rule or "nearest")
+    caged = None if cage_faces is None else np.asarray(cage_faces, bool).reshape(-1)
+    if caged is not None and len(caged) != faces_count:
+        raise ValueError(f"project: cage_faces must have one flag per low face ({faces_count}); got {len(caged)}")
     s = int(supersample)
     threads = max(1, int(threads or default_threads()))
     adaptive = float(adaptive) if s > 1 else 0.0
@@ -257,7 +264,7 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
                   span=(front + back).astype(F32), uniform=bool((front == front[0]).all() and (back == back[0]).all()),
                   space=space,
                   convention=convention, high_normals=high_table, threads=threads, tile=tile,
-                  height=height, width=width, hit_faces=bool(hit_faces),
+                  height=height, width=width, hit_faces=bool(hit_faces), caged=caged,
                   low_groups=None if low_groups is None else np.ascontiguousarray(low_groups, np.int32))
 
     # 2. adaptive: one ray a texel first, then S x S only where that map is not smooth
@@ -330,6 +337,8 @@ def project(low, high, *, height, width, supersample=2, front, back, cage_positi
         adaptive=adaptive,
         rule=rule,
     )
+    if caged is not None:
+        metrics["cage_faces"] = int(np.count_nonzero(caged))
     if distance:
         hit_distances = out["distance"][valid]
         metrics["distance_min"] = float(hit_distances.min()) if len(hit_distances) else 0.0
@@ -477,7 +486,7 @@ def _start(background, work, *args, **kwargs):
     return future
 
 
-def _check_options(normal, distance, hits, high_normals, rule, cage_positions, supersample, padding,
+def _check_options(normal, distance, hits, high_normals, rule, cage_positions, cage_faces, supersample, padding,
                    front, back, adaptive):
     """Every option is read: unknown values and meaningless combinations are errors.
     Returns (space, convention), both None without a normal map."""
@@ -499,8 +508,10 @@ def _check_options(normal, distance, hits, high_normals, rule, cage_positions, s
         raise ValueError(f"project: high_normals must be one of {', '.join(HIGH_NORMALS)} (got {high_normals!r})")
     if rule is not None and rule not in RULES:
         raise ValueError(f"project: rule must be one of {', '.join(RULES)} (got {rule!r})")
-    if rule is not None and cage_positions is not None:
+    if rule is not None and cage_positions is not None and cage_faces is None:
         raise ValueError("project: with a cage the first hit from the cage is used; do not set rule")
+    if cage_faces is not None and cage_positions is None:
+        raise ValueError("project: cage_faces says which faces cast from cage_positions; give them")
     if int(supersample) < 1 or int(padding) < 0:
         raise ValueError(f"project: supersample must be >= 1 and padding >= 0 "
                          f"(got {supersample}, {padding})")
@@ -615,7 +626,8 @@ def _project_tile(window, ctx):
         layout = low["layout"]
         cells, cell_rows, cell_cols = low["side"]
         # each sample's face's distances (one for all: views of one value, no per-sample copies)
-        sample_face = np.repeat(spans.face, spans.length) if ctx["low_groups"] is not None or not ctx["uniform"] else None
+        sample_face = (np.repeat(spans.face, spans.length)
+                       if ctx["low_groups"] is not None or not ctx["uniform"] or ctx["caged"] is not None else None)
         if ctx["uniform"]:
             n = len(spans)
             front, back = (np.broadcast_to(ctx[key][:1], (n,)) for key in ("front", "back"))
@@ -629,7 +641,9 @@ def _project_tile(window, ctx):
         # 2. Embree, and the chosen hit: face (-1: none), barycentrics, signed distance, ray axis
         #    (bake groups: each sample's rays in its low face's group)
         groups = None if ctx["low_groups"] is None else ctx["low_groups"][sample_face]
-        face, b1, b2, signed, axis = _cast(attributes, layout, origin, direction, side, ctx, groups, front, back, span)
+        caged = None if ctx["caged"] is None else ctx["caged"][sample_face]
+        face, b1, b2, signed, axis = _cast(attributes, layout, origin, direction, side, ctx, groups, front, back, span,
+                                           caged)
         if ctx["hit_faces"]:
             _store_hit_faces(row0, col0, h, w, s, spans.row, spans.length, spans.column, spans.texel, face, b1, b2,
                              smooth, ctx["out"]["hit_face"], ctx["out"]["hit_bary"])
@@ -692,28 +706,58 @@ def _rays(*rows):
     return out
 
 
-def _cast(attributes, layout, origin, direction, side, ctx, groups, front, back, span):
+def _cast(attributes, layout, origin, direction, side, ctx, groups, front, back, span, caged=None):
     """Cast the projection rays of N samples and pick one hit each (see RAY RULES).
 
     attributes : (C, N) float32 from `_low_samples` (normal rows unit); origin, direction (N, 3)
     float32 and side (N,) float32 +-1: the one-ray cast of 'first' (side -1) and 'nearest' (see
     _nearest_side_map); empty with a cage, whose rays are built here. groups : (N,) int32 each
     sample's bake group (ctx's caster a GroupedCaster), or None. front, back, span (N,) float32:
-    each sample's ray distances and their sum (the whole segment).
+    each sample's ray distances and their sum (the whole segment). caged : (N,) bool, the samples
+    that cast from the cage while the others follow the rule (bake groups' cages), or None.
     Returns face (N,) int32 (-1: no hit), b1, b2 (N,) float32, signed distance (N,) float32 and
     the ray axis (3, N) float32 (hit point = P + signed * axis); fields undefined where no hit.
     """
     caster = ctx["caster"]
-    position, normal = attributes[layout["position"]], attributes[layout["normal"]]
     if ctx["rule"] == "cage":
-        cage = attributes[layout["cage"]]
-        offset = position - cage
-        depth = np.sqrt(offset[0] * offset[0] + offset[1] * offset[1] + offset[2] * offset[2])
-        ok = depth > 0
-        direction = np.where(ok, offset / np.where(ok, depth, F32(1.0)), -normal)
-        tfar = depth + back
-        face, t, b1, b2 = _trace(caster, _rays((1.0, cage)), _rays((1.0, direction)), tfar, groups)
-        return face, b1, b2, depth - t, -direction
+        return _cast_cage(attributes, layout, caster, groups, back)
+    if caged is None or not caged.any():
+        return _cast_rule(attributes, layout, origin, direction, side, ctx, groups, front, back, span)
+    # a mix: each sample as its face says (the cage's samples, then the rule's, into one set of arrays)
+    n = len(caged)
+    face, b1, b2, signed = np.full(n, -1, np.int32), np.zeros(n, F32), np.zeros(n, F32), np.zeros(n, F32)
+    axis = np.empty((3, n), F32)
+    for cage, index in ((True, np.flatnonzero(caged)), (False, np.flatnonzero(~caged))):
+        if not len(index):
+            continue
+        part = np.ascontiguousarray(attributes[:, index])
+        part_groups = None if groups is None else groups[index]
+        if cage:
+            found = _cast_cage(part, layout, caster, part_groups, back[index])
+        else:
+            found = _cast_rule(part, layout, np.ascontiguousarray(origin[index]), np.ascontiguousarray(direction[index]),
+                               side[index], ctx, part_groups, front[index], back[index], span[index])
+        face[index], b1[index], b2[index], signed[index] = found[:4]
+        axis[:, index] = found[4]
+    return face, b1, b2, signed, axis
+
+
+def _cast_cage(attributes, layout, caster, groups, back):
+    """`_cast` from the cage: one ray from the interpolated cage point C towards P, up to |P - C| + back."""
+    position, normal, cage = attributes[layout["position"]], attributes[layout["normal"]], attributes[layout["cage"]]
+    offset = position - cage
+    depth = np.sqrt(offset[0] * offset[0] + offset[1] * offset[1] + offset[2] * offset[2])
+    ok = depth > 0
+    direction = np.where(ok, offset / np.where(ok, depth, F32(1.0)), -normal)
+    tfar = depth + back
+    face, t, b1, b2 = _trace(caster, _rays((1.0, cage)), _rays((1.0, direction)), tfar, groups)
+    return face, b1, b2, depth - t, -direction
+
+
+def _cast_rule(attributes, layout, origin, direction, side, ctx, groups, front, back, span):
+    """`_cast` by the ray rule ('first' or 'nearest')."""
+    caster = ctx["caster"]
+    normal = attributes[layout["normal"]]
     face, t, b1, b2 = _trace(caster, origin, direction, span, groups)
     if ctx["rule"] == "first":  # cast from P + front n inward: d = front - t
         return face, b1, b2, front - t, normal

@@ -455,10 +455,23 @@ class GroupedCaster(EmbreeCaster):
         out[0] &= tfar >= tnear
         return seconds
 
+    def occluded_raw(self, origins, directions, tfar, groups=None):
+        """EmbreeCaster.occluded_raw, each ray in its group's scene only: groups (R,) int32, the
+        group of each ray (< 0: nothing occludes it)."""
+        if groups is None:
+            raise TypeError("a GroupedCaster traces rays of a group: occluded_raw needs groups")
+        if not (origins.dtype == directions.dtype == tfar.dtype == np.float32):
+            raise TypeError("occluded_raw takes float32 origins, directions and tfar")
+        n = len(origins)
+        out = np.empty(n, bool)
+        began, began_cpu = time.perf_counter(), time.thread_time()
+        _occluded_grouped(self.occluded1, self.scenes, np.ascontiguousarray(groups, np.int32), origins, directions,
+                          np.zeros(n, F32), tfar.copy(), out)
+        self.count(n, "occluded", time.perf_counter() - began, time.thread_time() - began_cpu)
+        return out
+
     def intersect(self, *args, **kwargs):
         raise TypeError("a GroupedCaster traces rays of a group: use intersect_raw with groups")
-
-    occluded_raw = intersect
 
 
 @numba.njit(cache=True, nogil=True)

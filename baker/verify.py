@@ -37,13 +37,16 @@ class VerifyContext:
     ({passed, checks, metrics, images, errors, notes?}); shading: for bake jobs, the high-poly
     shading of the bake's projections (baker.mesh.Shading, set by the job type); ray_distances: for
     bake jobs, the projection's (front, back) as the bake resolved them (numbers, or per low face
-    with bake groups' ray overrides; set by the job type).
+    with bake groups' ray overrides; set by the job type); rays: for bake jobs, how verify's re-bakes
+    project (baker.projection.project's front, back, cage_positions, cage_faces, rule: the bake's
+    distances by its ray rule, no cage: the GLB does not keep the map back to a cage's vertices).
     """
 
     def __init__(self, job, *, base_dir: Path, out_dir: Path, report: dict, result: dict):
         self.job, self.base_dir, self.out_dir, self.report, self.result = job, Path(base_dir), Path(out_dir), report, result
         self.shading = None
         self.ray_distances = None
+        self.rays = None
         self._covered = {}
 
     # ------------------------------------------------------------------------------- what is checked

@@ -12,6 +12,7 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
+from baker.groups import hit_groups
 from baker.options import Distance, Strict
 from baker.registry import MapImage, MapResult, MapType
 
@@ -35,14 +36,15 @@ class AOBudgets(Strict):
     noise_rmse: float = Field(0.03, ge=0, description="Per-texel noise: RMS difference to a bake with seed + 1, divided by sqrt 2.")
 
 
-def ao_texels(options, job, *, low, high, cage, front, back, caster, distance, shading, seed, progress=None,
-              groups=None):
+def ao_texels(options, job, *, low, high, rays, caster, distance, shading, seed, progress=None, groups=None):
     """The AO map (H, W) float32 and its metrics: at each texel's hit on ``high`` (one hit a texel,
     by the job's rule or cage, shaded as ``shading`` (baker.mesh.Shading) says), or on ``low``
     itself when ``high`` is None. Shared by the bake and verify's seed + 1 re-bake.
 
     low : dict positions, faces, normals, uv (tangents unused); high : baker.mesh.Mesh or None;
-    caster : EmbreeCaster over the occluder (high, else the low-poly); distances in mesh units.
+    rays : how the projection casts (baker.projection.project's front, back, cage_positions,
+    cage_faces, rule; the bake's BakeState.rays); caster : EmbreeCaster over the occluder (high,
+    else the low-poly); distances in mesh units.
     groups : the bake groups (baker.groups.GroupMatch) with caster a GroupedCaster over them, or
     None: a low part's projection rays see its group's high parts only, and so do the occlusion
     rays from the hit.
@@ -58,22 +60,19 @@ def ao_texels(options, job, *, low, high, cage, front, back, caster, distance, s
                                      caster=caster, progress=progress)
         return ao, metrics
     high, high_normals = shaded(high, shading)
-    hits = project(low, high, height=height, width=width, supersample=1, front=front, back=back,
-                   cage_positions=cage, rule=None if cage is not None else job.ray.rule, padding=0, hits=True,
+    hits = project(low, high, height=height, width=width, supersample=1, **rays, padding=0, hits=True,
                    hit_faces=groups is not None, high_normals=high_normals, caster=caster, progress=progress,
                    low_groups=None if groups is None else groups.low)
-    texel_groups = None if groups is None else np.where(hits.hit_face >= 0, groups.high[np.maximum(hits.hit_face, 0)], -1)
     ao, metrics = bake_ao_at_hits(hits, caster, samples=options.samples, distance=distance, seed=seed,
-                                  method=options.method, padding=job.padding, groups=texel_groups)
+                                  method=options.method, padding=job.padding, groups=hit_groups(hits.hit_face, groups))
     metrics["projection_miss_fraction"] = hits.metrics["miss_fraction"]
     return ao, metrics
 
 
 def bake(options, state):
     grouped = state.groups is not None
-    front, back = state.ray_distances
-    ao, metrics = ao_texels(options, state.job, low=state.low, high=state.high, cage=state.cage, front=front,
-                            back=back, caster=state.group_caster if grouped else state.caster,
+    ao, metrics = ao_texels(options, state.job, low=state.low, high=state.high, rays=state.rays,
+                            caster=state.group_caster if grouped else state.caster,
                             distance=options.distance.resolve(state.diagonal), shading=state.shading,
                             seed=state.job.seed, progress=state.progress, groups=state.groups)
     warnings = (f"ao: {metrics['missed_texels']} texels found no high-poly (filled from neighbours)",) \
@@ -99,12 +98,11 @@ def verify(options, budgets, ctx):
     high = ctx.high
     positions, faces = (high.positions, high.faces) if high is not None else (low["positions"], low["faces"])
     caster = ctx.group_caster if ctx.groups is not None else EmbreeCaster(positions, faces)
-    if ctx.job.cage:  # the GLB does not keep the map back to the cage's vertices
+    if ctx.job.casts_from_cage:  # the GLB does not keep the map back to the cage's vertices
         ctx.note("ao noise: the seed + 1 re-bake projects by ray.rule, not the cage")
     baked = ctx.report
-    front, back = ctx.ray_distances
-    other, _ = ao_texels(options, ctx.job, low=low, high=high, cage=None, front=front,
-                         back=back, caster=caster, distance=baked["metrics"]["ao"]["distance"],
+    other, _ = ao_texels(options, ctx.job, low=low, high=high, rays=ctx.rays, caster=caster,
+                         distance=baked["metrics"]["ao"]["distance"],
                          shading=ctx.shading, seed=ctx.job.seed + 1, groups=ctx.groups)
     step = 1.0 / (255.0 if options.format == "png8" else 65535.0)
     difference = (ao - np.round(other / step) * step)[covered]

@@ -46,12 +46,14 @@ class BentNormalMap(Strict):
 
 
 def bent_normals_at(points, normals, caster, *, samples, distance, seed, texel_ids, method="sobol", offset=None,
-                    threads=None):
+                    threads=None, groups=None):
     """Bent normals at surface points (see ESTIMATOR).
 
     points, normals : (T, 3) float, points on the surface and its unit normals.
     caster : baker.raycast.EmbreeCaster over the occluders; samples : N; distance : > 0 mesh units;
-    seed, texel_ids (T,) int >= 0: a point's rays depend only on (seed, its id).
+    seed, texel_ids (T,) int >= 0: a point's rays depend only on (seed, its id). groups : optional
+    (T,) int, each point's bake group, with ``caster`` a baker.raycast.GroupedCaster: a point's rays
+    are occluded by its group's faces only.
     Returns bent (T, 3) float64 unit vectors and open_fraction (T,) float64 (unoccluded rays / N).
     """
     from baker.conventions import orthonormal_basis
@@ -65,6 +67,7 @@ def bent_normals_at(points, normals, caster, *, samples, distance, seed, texel_i
     if offset is None:
         offset = self_intersection_offset(caster.vertices, points)
     keys = point_keys(seed, np.asarray(texel_ids, np.int64))
+    groups = None if groups is None else np.asarray(groups, np.int32).reshape(-1)
     bent = np.empty_like(points)
     open_fraction = np.empty(len(points))
     step = max(1, RAYS_PER_CHUNK // samples)
@@ -84,8 +87,11 @@ def bent_normals_at(points, normals, caster, *, samples, distance, seed, texel_i
         #    traced in this worker thread)
         origins = np.repeat((points[s] + offset * n).astype(np.float32), samples, axis=0)
         tfar = np.full(p * samples, distance, np.float32)
-        occluded = caster.occluded_raw(origins, np.ascontiguousarray(directions.reshape(-1, 3), np.float32),
-                                       tfar).reshape(p, samples)
+        rays = (origins, np.ascontiguousarray(directions.reshape(-1, 3), np.float32), tfar)
+        if groups is None:
+            occluded = caster.occluded_raw(*rays).reshape(p, samples)
+        else:  # bake groups: each point's rays in its group's scene
+            occluded = caster.occluded_raw(*rays, np.repeat(groups[s], samples)).reshape(p, samples)
         # 3. the normalised sum of the open directions; n where none is open
         total = np.einsum("ps,psc->pc", (~occluded).astype(np.float64), directions)
         length = np.linalg.norm(total, axis=1, keepdims=True)
@@ -118,13 +124,14 @@ def bake(options, state):
     job = state.job
     width, height = job.width_height
     distance = options.distance.resolve(state.diagonal)
-    hits = surface_hits(state)
+    hits, caster, groups = surface_hits(state)
     face, bary = texel_faces(state.low["uv"], state.low["faces"], height, width)
     valid = hits.hit_valid & (face >= 0)
     rows, cols = np.nonzero(valid)
-    bent, open_fraction = bent_normals_at(hits.hit_position[valid], hits.hit_normal[valid], state.caster,
+    bent, open_fraction = bent_normals_at(hits.hit_position[valid], hits.hit_normal[valid], caster,
                                           samples=options.samples, distance=distance, seed=job.seed,
-                                          texel_ids=rows * width + cols, method=options.method)
+                                          texel_ids=rows * width + cols, method=options.method,
+                                          groups=None if groups is None else groups[valid])
     if options.space == "tangent":
         bent = to_tangent_space(state.low, face[valid], bary[valid], bent)
     image = np.zeros((height, width, 3), np.float32)

@@ -101,7 +101,7 @@ def verify(options, budgets, ctx):
     metrics.update(rerender)
     metrics.update(normal_texel_check(normal_map, ctx.covered(normal_map.shape[:2]), space=space,
                                       convention=convention, fmt=options.format))
-    if ctx.job.cage:
+    if ctx.job.casts_from_cage:
         ctx.note("normal seams: the high-poly's jump is found by ray.rule, not the cage")
     front, back = ctx.ray_distances
     reference = seam_reference(high_mesh, ctx.shading, front=front, back=back,

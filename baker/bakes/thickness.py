@@ -59,12 +59,14 @@ class ThicknessBudgets(Strict):
 
 
 def thickness_at(points, normals, caster, *, samples, distance, seed, texel_ids, method="sobol", offset=None,
-                 threads=None):
+                 threads=None, groups=None):
     """Thickness at surface points (see ESTIMATOR).
 
     points, normals : (T, 3) float, points on the surface and its outward unit normals.
     caster : baker.raycast.EmbreeCaster over the high-poly. samples : N rays a point; distance :
     > 0 mesh units; seed, texel_ids (T,) int >= 0: a point's rays depend only on (seed, its id).
+    groups : optional (T,) int, each point's bake group, with ``caster`` a
+    baker.raycast.GroupedCaster: a point's rays see its group's faces only.
     Returns (T,) float64 in [0, 1].
     """
     from baker.conventions import orthonormal_basis
@@ -78,6 +80,7 @@ def thickness_at(points, normals, caster, *, samples, distance, seed, texel_ids,
     if offset is None:
         offset = self_intersection_offset(caster.vertices, points)
     keys = point_keys(seed, np.asarray(texel_ids, np.int64))
+    groups = None if groups is None else np.asarray(groups, np.int32).reshape(-1)
     out = np.zeros(len(points), np.float64)
     step = max(1, RAYS_PER_CHUNK // samples)
     slices = [slice(a, min(a + step, len(points))) for a in range(0, len(points), step)]
@@ -96,7 +99,11 @@ def thickness_at(points, normals, caster, *, samples, distance, seed, texel_ids,
         #    Embree boundary, traced in this worker thread)
         origins = np.repeat((points[s] + offset * axis).astype(np.float32), samples, axis=0)
         tfar = (distance / np.maximum(cos, 1e-6)).astype(np.float32).ravel()
-        face, t, _, _ = caster.intersect_raw(origins, np.ascontiguousarray(directions.reshape(-1, 3), np.float32), tfar)
+        directions = np.ascontiguousarray(directions.reshape(-1, 3), np.float32)
+        if groups is None:
+            face, t, _, _ = caster.intersect_raw(origins, directions, tfar)
+        else:  # bake groups: each point's rays in its group's scene
+            face, t, _, _ = caster.intersect_raw(origins, directions, tfar, np.repeat(groups[s], samples))
         # 3. each ray's depth below p along the normal (the origin lies offset deeper), capped at
         #    distance; misses are as deep as distance
         hit = (face >= 0).reshape(p, samples)
@@ -109,17 +116,22 @@ def thickness_at(points, normals, caster, *, samples, distance, seed, texel_ids,
 
 
 def surface_hits(state):
-    """One projection ray a texel (its centre, by the job's ray rule or cage, shaded as the job's
-    other projections), so each hit lies on the high-poly and rays can leave it: project's
-    Projection with hits. Shared with baker.bakes.bent_normal."""
+    """One projection ray a texel (its centre, cast as the job's other projections: ``state.rays``,
+    and shaded as they are), so each hit lies on the high-poly and rays can leave it. Returns
+    project's Projection with hits, the caster for the rays that leave the hits (with bake groups
+    their GroupedCaster) and each texel's bake group ((H, W) int32 from its hit, -1 none; None
+    without groups). Shared with baker.bakes.bent_normal."""
+    from baker.groups import hit_groups
     from baker.projection import project, shaded  # numba kernels: off the `baker schema` path
 
-    job = state.job
+    job, groups = state.job, state.groups
     width, height = job.width_height
     target, high_normals = shaded(state.target, state.shading)
-    return project(state.low, target, height=height, width=width, supersample=1, front=state.front,
-                   back=state.back, cage_positions=state.cage, rule=None if state.cage is not None else job.ray.rule,
-                   padding=0, hits=True, high_normals=high_normals, caster=state.caster, progress=state.progress)
+    caster = state.caster if groups is None else state.group_caster
+    hits = project(state.low, target, height=height, width=width, supersample=1, **state.rays, padding=0, hits=True,
+                   hit_faces=groups is not None, high_normals=high_normals, caster=caster, progress=state.progress,
+                   low_groups=None if groups is None else groups.low)
+    return hits, caster, hit_groups(hits.hit_face, groups)
 
 
 def thickness_texels(options, state):
@@ -127,11 +139,12 @@ def thickness_texels(options, state):
     job = state.job
     width, height = job.width_height
     distance = options.distance.resolve(state.diagonal)
-    hits = surface_hits(state)
+    hits, caster, groups = surface_hits(state)
     valid, covered = hits.hit_valid, hits.covered
     rows, cols = np.nonzero(valid)
-    values = thickness_at(hits.hit_position[valid], hits.hit_normal[valid], state.caster, samples=options.samples,
-                          distance=distance, seed=job.seed, texel_ids=rows * width + cols, method=options.method)
+    values = thickness_at(hits.hit_position[valid], hits.hit_normal[valid], caster, samples=options.samples,
+                          distance=distance, seed=job.seed, texel_ids=rows * width + cols, method=options.method,
+                          groups=None if groups is None else groups[valid])
     image = np.ones((height, width), np.float32)
     image[valid] = values
     image = fill_at_hits(image, valid, covered, padding=job.padding, background=1.0)
@@ -162,13 +175,13 @@ def verify(options, budgets, ctx):
     values = thickness[covered]
     metrics = {"nan_fraction": float((~np.isfinite(values)).mean()) if len(values) else 0.0,
                "out_of_range_fraction": float(((values < 0) | (values > 1)).mean()) if len(values) else 0.0}
-    if ctx.job.cage:  # the GLB does not keep the map back to the cage's vertices
+    if ctx.job.casts_from_cage:  # the GLB does not keep the map back to the cage's vertices
         ctx.note("thickness noise: the seed + 1 re-bake projects by ray.rule, not the cage")
-    target, counts = ctx.high_mesh, ctx.report["counts"]
+    target = ctx.high_mesh
     state = SimpleNamespace(job=ctx.job.model_copy(update={"seed": ctx.job.seed + 1}), low=ctx.low, target=target,
-                            shading=ctx.shading, diagonal=target.diagonal, front=counts["ray_front"],
-                            back=counts["ray_back"], cage=None, caster=EmbreeCaster(target.positions, target.faces),
-                            progress=None)
+                            shading=ctx.shading, diagonal=target.diagonal, rays=ctx.rays, groups=ctx.groups,
+                            group_caster=ctx.group_caster, progress=None,
+                            caster=EmbreeCaster(target.positions, target.faces) if ctx.groups is None else None)
     other, _ = thickness_texels(options, state)
     step = 1.0 / (255.0 if options.format == "png8" else 65535.0)
     difference = (thickness - np.round(other / step) * step)[covered]

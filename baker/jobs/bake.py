@@ -18,8 +18,8 @@ from pydantic import AfterValidator, Field, create_model, model_validator
 from baker import delivery
 from baker.bakes import MAP_TYPES
 from baker.errors import MeshError
-from baker.groups import (GroupBudgets, Groups, check_overrides, group_caster, group_shading, match_groups,
-                          ray_distances)
+from baker.groups import (GroupBudgets, Groups, check_overrides, group_cages, group_caster, group_shading,
+                          match_groups, ray_distances)
 from baker.io.gltf import write_glb
 from baker.io.html import write_thumbnail
 from baker.io.images import EXTENSIONS, write_image
@@ -147,10 +147,18 @@ class BakeJob(Strict):
                 files.update({f"{key}.{k}": path for k, path in enumerate(paths)})
             elif paths:
                 files[key] = paths
+        for name, override in self.groups.overrides.items():
+            if override.cage is not None:
+                files[f"groups.overrides.{name}.cage"] = override.cage
         for name, _, options in present_maps(self):
             for key, path in getattr(options, "input_files", dict)().items():
                 files[f"maps.{name}.{key}"] = path
         return files
+
+    @property
+    def casts_from_cage(self) -> bool:
+        """Whether some projection rays start from a cage (the job's or a bake group's)."""
+        return self.cage is not None or any(o.cage is not None for o in self.groups.overrides.values())
 
 
 def present_maps(job):
@@ -241,11 +249,19 @@ class BakeState:
         return None if self.groups is None else group_caster(self.target, self.groups)
 
     @cached_property
-    def cage(self):
-        """The cage's positions at the output vertices, or None."""
-        if self.job.cage is None:
-            return None
-        return _load_cage(self.run.inputs["cage"], self.low_mesh, self.vertex_map)
+    def rays(self) -> dict:
+        """How every projection of the job casts, as baker.projection.project's keywords: front, back
+        (``ray_distances``), cage_positions at the output vertices (the job's cage, with bake groups'
+        own cages: baker.groups.group_cages) or None, cage_faces (the low faces that cast from a
+        cage; None: all, or none without a cage) and rule (None when every face casts from a cage)."""
+        job = self.job
+        cage = None if job.cage is None else _load_cage(self.run.inputs["cage"], self.low_mesh)
+        paths = {name: self.run.inputs[f"groups.overrides.{name}.cage"] for name, o in job.groups.overrides.items()
+                 if o.cage is not None}
+        cage, caged = group_cages(job.groups, self.groups, self.low_mesh, paths, cage)
+        front, back = self.ray_distances
+        return dict(front=front, back=back, cage_positions=None if cage is None else cage[self.vertex_map],
+                    cage_faces=caged, rule=None if cage is not None and caged is None else job.ray.rule)
 
     def progress(self, done, total):
         self.run.progress(done, total)
@@ -411,8 +427,7 @@ def _project(state, request):
     width, height = job.width_height
     high, high_normals = shaded(state.target, state.shading)
     result = project(state.low, high, height=height, width=width, supersample=job.supersample, adaptive=job.adaptive,
-                     front=state.ray_distances[0], back=state.ray_distances[1], cage_positions=state.cage,
-                     rule=None if state.cage is not None else job.ray.rule, padding=job.padding,
+                     **state.rays, padding=job.padding,
                      normal=request.get("normal"), distance=request["distance"], hits=request["hits"],
                      hit_faces=request["hit_faces"],
                      high_normals=high_normals, progress=state.progress,
@@ -426,14 +441,15 @@ def _project(state, request):
     return result
 
 
-def _load_cage(path, low, vertex_map):
-    """Cage positions for the output vertices; the cage must have the low-poly's faces (same topology)."""
+def _load_cage(path, low):
+    """The cage's positions over the low-poly's vertices as loaded; the cage must have the low-poly's
+    faces (same topology)."""
     cage = load_mesh(path)
     if len(cage.positions) != len(low.positions) or not np.array_equal(cage.faces, low.faces):
         raise MeshError(f"{path}: the cage must have the low-poly's topology ({len(low.positions)} vertices, "
                         f"{len(low.faces)} faces in the same order); it has {len(cage.positions)} vertices, "
                         f"{len(cage.faces)} faces")
-    return cage.positions[vertex_map]
+    return cage.positions
 
 
 # ------------------------------------------------------------------------------------------- verify
@@ -444,6 +460,8 @@ def verify(job, ctx):
     if "ray_front" in counts:
         ctx.ray_distances = ray_distances(job.groups, ctx.groups, counts["ray_front"], counts["ray_back"],
                                           ctx.high_mesh.diagonal)
+        ctx.rays = dict(front=ctx.ray_distances[0], back=ctx.ray_distances[1], cage_positions=None, cage_faces=None,
+                        rule=job.ray.rule)
     ctx.check("uv", ctx.report["metrics"], job.verify.uv, record=False)
     if job.groups.match != "none":
         groups = ctx.report["metrics"]["groups"]
