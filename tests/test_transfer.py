@@ -151,3 +151,143 @@ def test_a_transferred_normal_map_equals_the_bake_of_the_same_detail(tmp_path, c
     assert angle.mean() < 1.0, angle.mean()
     flat = np.degrees(np.arccos(np.clip(baked[..., 2], -1, 1)))[inside]
     assert flat.mean() > 5.0  # the detail is there to transfer
+
+
+def _ramp(t):
+    """The stored value of an 8-bit ramp whose texel k of 256 holds k / 255: linear in the texel
+    centre's coordinate t = (k + 0.5) / 256, so bilinear lookups and box mips keep it exactly."""
+    return (256 * t - 0.5) / 255
+
+
+def _image(function):
+    """A PIL 8-bit image of function(u, v) -> (..., C) in [0, 1] at TEXTURE^2 texel centres (row 0 = v near 1)."""
+    from PIL import Image
+
+    values = _texture(function)
+    values = np.round(np.broadcast_to(values, (TEXTURE, TEXTURE, values.shape[-1])) * 255).astype(np.uint8)
+    return Image.fromarray(values[..., 0] if values.shape[2] == 1 else values)
+
+
+def _glb(path, parts):
+    """A GLB of the high-poly grid (_grid_obj's, 17 x 17, z = 0.01, UVs _high_uv) cut at x = 0.5
+    into the parts [(node name, x range, trimesh PBRMaterial keywords)], each its own material."""
+    import trimesh
+    from trimesh.visual import TextureVisuals
+    from trimesh.visual.material import PBRMaterial
+
+    scene = trimesh.Scene()
+    for name, (x0, x1), material in parts:
+        columns = np.linspace(x0, x1, int(round(16 * (x1 - x0))) + 1)
+        x, y = np.meshgrid(columns, np.linspace(0.0, 1.0, 17))
+        rows, cols = x.shape
+        k = (np.arange(rows - 1)[:, None] * cols + np.arange(cols - 1)[None, :]).ravel()
+        faces = np.concatenate([np.stack([k, k + 1, k + cols + 1], 1), np.stack([k, k + cols + 1, k + cols], 1)])
+        vertices = np.stack([x.ravel(), y.ravel(), np.full(x.size, 0.01)], 1)
+        uv = np.stack(_high_uv(x.ravel(), y.ravel()), 1)
+        mesh = trimesh.Trimesh(vertices, faces, process=False,
+                               visual=TextureVisuals(uv=uv, material=PBRMaterial(name=f"{name}_material", **material)))
+        scene.add_geometry(mesh, node_name=name, geom_name=f"{name}_mesh")
+    scene.export(path)
+
+
+def test_transfer_takes_the_gltf_material_textures(tmp_path):
+    """maps.transfer with one file input (mask) and a GLB high-poly whose material has all five glTF
+    textures: the five come from the GLB, the mask from its file. Closed forms (u_h, v_h the hit's
+    high-poly UV, f the 8-bit ramp, exact under the filters): base colour RGB = (f(u_h), f(v_h),
+    128/255), sRGB, so off by the hit's offset and the sRGB round trip as in the file test;
+    metallic-roughness G = 0.5 f(u_h) (roughnessFactor 0.5), B = f(v_h); occlusion f(v_h); emissive
+    (sRGB) = srgb(emissiveFactor * linear(f(u_h))) with the factor (1, 0.5, 0.25); the flat normal
+    texture (128, 128, 255) in the high-poly's quarter-turned frame: (-e, e, 1) in the low-poly's,
+    e = 1/255 (the 8-bit 128's offset from 0.5, decoded)."""
+    from baker.conventions import linear_to_srgb
+
+    _low_obj(tmp_path / "low.obj")
+    base = _image(lambda u, v: np.stack(np.broadcast_arrays(_ramp(u), _ramp(v), 128 / 255), -1))
+    grey_u = _image(lambda u, v: np.stack([_ramp(u)] * 3, -1))
+    metal_rough = _image(lambda u, v: np.stack(np.broadcast_arrays(0.0, _ramp(u), _ramp(v)), -1))
+    occlusion = _image(lambda u, v: np.stack([_ramp(v)] * 3, -1))
+    flat = _image(lambda u, v: np.stack(np.broadcast_arrays(128 / 255, 128 / 255, 1.0), -1))
+    _glb(tmp_path / "high.glb", [("plate_high", (0.0, 1.0), dict(
+        baseColorTexture=base, metallicRoughnessTexture=metal_rough, roughnessFactor=0.5, occlusionTexture=occlusion,
+        emissiveTexture=grey_u, emissiveFactor=[1.0, 0.5, 0.25], normalTexture=flat))])
+    checker = lambda u, v: np.where((np.floor(4 * u) + np.floor(4 * v)) % 2 == 0, 0.8, 0.2)  # noqa: E731
+    write_image(tmp_path / "mask.png", _texture(lambda u, v: checker(u, v)[..., None]), fmt="png16")
+    result = _run(tmp_path, [("gltf", "high.glb", "{transfer: {inputs: {mask: mask.png}, format: png16}}")])
+    assert result.returncode == 0, result.stderr
+    out = tmp_path / "out" / "gltf"
+    report = json.loads((out / "report.json").read_text())
+    keys = ("mask", "base_color", "metallic_roughness", "normal", "occlusion", "emissive")
+    assert list(report["outputs"]["transfer"]) == [f"transfer_{k}" for k in keys]
+    assert read_metadata(out / "transfer_base_color.png")["baker:source"] == "glTF material plate_high_material"
+    assert read_metadata(out / "transfer_emissive.png")["baker:encoding"] == "sRGB"
+
+    x, y, inside = _texel_points(1.5)
+    u_h, v_h = _high_uv(x, y)
+    reach = 0.5 / (0.8 * SIZE) * np.sqrt(2) / 4 * 256 / 255  # the hit's offset times the ramp's slope
+    maps = {k: read_image(out / f"transfer_{k}.png") for k in keys}
+    assert maps["base_color"].shape[2] == 3 and maps["occlusion"].shape[2] == 1
+    assert np.abs(maps["base_color"][..., 0] - _ramp(u_h))[inside].max() < reach + 1e-3
+    assert np.abs(maps["base_color"][..., 1] - _ramp(v_h))[inside].max() < reach + 1e-3
+    assert np.abs(maps["base_color"][..., 2] - 128 / 255)[inside].max() < 1e-3
+    assert np.abs(maps["metallic_roughness"][..., 1] - 0.5 * _ramp(u_h))[inside].max() < 0.5 * reach + 1e-4
+    assert np.abs(maps["metallic_roughness"][..., 2] - _ramp(v_h))[inside].max() < reach + 1e-4
+    assert np.abs(maps["occlusion"][..., 0] - _ramp(v_h))[inside].max() < reach + 1e-4
+    emissive = linear_to_srgb(np.array([1.0, 0.5, 0.25]) * srgb_to_linear(_ramp(u_h))[..., None])
+    assert np.abs(maps["emissive"] - emissive)[inside].max() < reach + 2e-3
+    assert np.ptp(_ramp(u_h)[inside]) > 0.45  # the ramps span the map
+    e = 1 / 255
+    normal = encode_normals(np.array([-e, e, 1.0]) / np.sqrt(1 + 2 * e * e))
+    assert np.abs(maps["normal"] - normal)[inside].max() < 2e-4
+    assert np.abs(maps["mask"][..., 0] - checker(u_h, v_h))[inside & (np.minimum(
+        np.abs(4 * u_h - np.round(4 * u_h)), np.abs(4 * v_h - np.round(4 * v_h))) / 4 > 8 / TEXTURE)].max() < 1e-4
+
+
+def test_each_part_of_a_gltf_high_poly_transfers_its_own_textures(tmp_path):
+    """A high-poly of two parts (x < 0.5 and x > 0.5), each with its own material: the left's base
+    colour R = f(u_h) and a metallic-roughness texture (G = f(u_h), B = f(v_h)); the right's base
+    colour R = f(v_h) (and its baseColorFactor (1, 0.5, 1, 1) halving G's 200/255, in linear) and
+    no metallic-roughness texture but roughnessFactor 0.25, metallicFactor 0.75. Every texel more
+    than 1.5 texels from the cut holds its own part's values (the closed forms as in the one-part
+    test); the right's metallic-roughness is its factors exactly (to the 16-bit step)."""
+    from baker.conventions import linear_to_srgb
+
+    _low_obj(tmp_path / "low.obj")
+    left_base = _image(lambda u, v: np.stack(np.broadcast_arrays(_ramp(u), 0.0, 0.0), -1))
+    right_base = _image(lambda u, v: np.stack(np.broadcast_arrays(_ramp(v), 200 / 255, 0.0), -1))
+    metal_rough = _image(lambda u, v: np.stack(np.broadcast_arrays(0.0, _ramp(u), _ramp(v)), -1))
+    _glb(tmp_path / "high.glb", [
+        ("left_high", (0.0, 0.5), dict(baseColorTexture=left_base, metallicRoughnessTexture=metal_rough)),
+        ("right_high", (0.5, 1.0), dict(baseColorTexture=right_base, baseColorFactor=[1.0, 0.5, 1.0, 1.0],
+                                        roughnessFactor=0.25, metallicFactor=0.75))])
+    result = _run(tmp_path, [("parts", "high.glb", "{transfer: {format: png16}}")])
+    assert result.returncode == 0, result.stderr
+    out = tmp_path / "out" / "parts"
+    report = json.loads((out / "report.json").read_text())
+    assert list(report["outputs"]["transfer"]) == ["transfer_base_color", "transfer_metallic_roughness"]
+    assert read_metadata(out / "transfer_base_color.png")["baker:source"] == \
+        "glTF material left_high_material, right_high_material"
+    x, y, inside = _texel_points(1.5)
+    u_h, v_h = _high_uv(x, y)
+    margin = 1.5 / (0.8 * SIZE)
+    left, right = inside & (x < 0.5 - margin), inside & (x > 0.5 + margin)
+    assert left.sum() > 1000 and right.sum() > 1000
+    reach = 0.5 / (0.8 * SIZE) * np.sqrt(2) / 4 * 256 / 255
+    base = read_image(out / "transfer_base_color.png")
+    assert np.abs(base[..., 0] - _ramp(u_h))[left].max() < reach + 1e-3
+    assert np.abs(base[..., 0] - _ramp(v_h))[right].max() < reach + 1e-3
+    assert np.abs(base[..., 1][left]).max() < 1e-4
+    # 0.5 is stored as 128/255 by trimesh (8-bit factors)
+    assert np.abs(base[..., 1][right] - linear_to_srgb(128 / 255 * srgb_to_linear(200 / 255))).max() < 1e-4
+    mr = read_image(out / "transfer_metallic_roughness.png")
+    assert np.abs(mr[..., 1] - _ramp(u_h))[left].max() < reach + 1e-4
+    assert np.abs(mr[..., 2] - _ramp(v_h))[left].max() < reach + 1e-4
+    assert np.abs(mr[..., 1][right] - 0.25).max() < 1e-4 and np.abs(mr[..., 2][right] - 0.75).max() < 1e-4
+
+
+def test_transfer_without_inputs_needs_gltf_textures(tmp_path):
+    """maps.transfer with no inputs on an OBJ high-poly (no glTF material) fails the job naming why."""
+    _low_obj(tmp_path / "low.obj")
+    _grid_obj(tmp_path / "high.obj", 17)
+    result = _run(tmp_path, [("none", "high.obj", "{transfer: }")])
+    assert result.returncode == 1
+    assert "maps.transfer: no inputs given and" in result.stderr and "has no glTF material textures" in result.stderr

@@ -15,10 +15,19 @@ with A_uv_low_texel = 1 / (W H) the texel's UV area, the area ratios of the low-
 the texel centre and of the hit high-poly face, Wt x Ht the texture's size (an isotropic
 footprint: a texel stretched one way is filtered at the geometric mean of its two edges).
 
-Colour spaces (baker.conventions): ``base_color`` in an 8/16-bit file is sRGB-encoded: decoded to
-linear, filtered and sampled in linear, encoded to sRGB again; in EXR/HDR it is linear (and the
-output sRGB). Every other input is linear and stays so, except ``normal``: a tangent-space
-normal map of the high-poly (``convention`` green axis), filtered as stored colours, decoded, turned
+The textures: the files ``inputs`` names, one per key, for every face; and for each key not
+given, a glTF high-poly's own material textures (baker.io.mesh.GLTF_TEXTURES: base_color,
+metallic_roughness, normal, occlusion, emissive, when some material has that texture): each hit
+samples its own face's material's texture, times its factor (baseColorFactor, roughness and
+metallic factors on G and B, emissiveFactor), or takes the factor alone where its material has
+no such texture (a flat normal for ``normal``); so the parts of a multi-part high-poly transfer
+each its own textures. The metadata's baker:source names the file or the glTF materials.
+
+Colour spaces (baker.conventions): ``base_color`` and ``emissive`` in an 8/16-bit file and in a
+glTF are sRGB-encoded: decoded to linear, filtered, sampled and multiplied by their factor in
+linear, encoded to sRGB again; in EXR/HDR they are linear (and the output sRGB). Every other input
+is linear and stays so, except ``normal``: a tangent-space
+normal map of the high-poly (a file's green axis ``convention``, a glTF's opengl), filtered as stored colours, decoded, turned
 into object space through the high-poly's tangent frame at the hit (per face: T, B the gradients
 of the position along its u, v; N its shading normal at the hit, interpolated like the
 projection's; T and B Gram-Schmidt against N, B's sign kept), and re-expressed in the low-poly's
@@ -43,17 +52,20 @@ from baker.options import Strict
 from baker.registry import MapImage, MapResult, MapType
 
 LINEAR_FILES = (".exr", ".hdr")
+COLOUR_KEYS = ("base_color", "emissive")  # sRGB-encoded (in 8/16-bit files and in glTF), the rest linear
 
 
 class TransferMap(Strict):
     """The high-poly's textures sampled at each texel's hit, re-expressed on the low-poly's UVs:
     transfer_<key>.png per input."""
 
-    inputs: dict[Annotated[str, StringConstraints(pattern=r"^[a-z][a-z0-9_]*$")], str] = Field(min_length=1, description=(
-        "Textures of the high-poly (on its own UVs), relative to the YAML file, by key: base_color (sRGB), normal "
-        "(tangent-space, see convention), any other key (roughness, metallic, ...) linear. Writes transfer_<key>.png."))
+    inputs: dict[Annotated[str, StringConstraints(pattern=r"^[a-z][a-z0-9_]*$")], str] = Field(default_factory=dict, description=(
+        "Textures of the high-poly (on its own UVs), relative to the YAML file, by key: base_color and emissive "
+        "(sRGB), normal (tangent-space, see convention), any other key (roughness, metallic, ...) linear. Writes "
+        "transfer_<key>.png. The keys not given come from a glTF high-poly's own material textures, each part's "
+        "material's: base_color, metallic_roughness, normal, occlusion, emissive (when some material has one)."))
     convention: Literal["opengl", "directx"] = Field("opengl", description=(
-        "Green axis of the input normal map and of the transferred one."))
+        "Green axis of the input normal map file and of the transferred one (a glTF normal texture is opengl)."))
     format: Literal["png8", "png16"] = Field("png8", description="8- or 16-bit output files.")
 
     def input_files(self) -> dict[str, str]:
@@ -68,22 +80,21 @@ class TransferBudgets(Strict):
 
 
 def projection(options):
-    return {"hit_faces": True}
+    return {"hit_faces": True, "high_textures": True}
 
 
 def bake(options, state):
-    """One transfer_<key> image per input; metrics levels {key: [min, median, max] mip level},
-    missed_texels, missed_texel_fraction."""
-    from baker.io.images import read_image
-    from baker.shading import mip_chain, sample_trilinear
+    """One transfer_<key> image per input (the given files', then the high-poly's glTF textures');
+    metrics levels {key: [min, median, max] mip level}, missed_texels, missed_texel_fraction."""
     from baker.texels import texel_samples  # numba: off the `baker schema` / `baker --help` path
 
     p, low, target = state.projection, state.low, state.target
     height, width = p.covered.shape
+    sources = _sources(options, state)
     corner_uv = target.corner_values("uv")
     if corner_uv is None:
         raise BakerError(f"maps.transfer: {target.source} has no UVs to sample its textures at")
-    # 1. the texels with a hit, their high-poly face, barycentrics and UV there
+    # 1. the texels with a hit, their high-poly face, barycentrics, UV and material there
     low_face, low_bary, _ = texel_samples(low["uv"], low["faces"], height, width)
     valid = (p.hit_face >= 0) & (low_face >= 0)
     texels = np.flatnonzero(valid)
@@ -91,6 +102,7 @@ def bake(options, state):
     b = p.hit_bary.reshape(-1, 2)[texels].astype(np.float64)
     weights = np.column_stack([1.0 - b[:, 0] - b[:, 1], b[:, 0], b[:, 1]])
     uv = np.einsum("nk,nkc->nc", weights, corner_uv[face])
+    material = target.material[face] if target.material is not None else np.zeros(len(face), np.int64)
     # 2. the texel's footprint on the high-poly's UVs (UV area), for the mip level
     low_ratio = _area(low["positions"][low["faces"]]) / np.maximum(_area(low["uv"][low["faces"]]), 1e-300)
     high_corners = target.positions[target.faces[face]]
@@ -99,39 +111,32 @@ def bake(options, state):
 
     images, levels = [], {}
     frames = None
-    for key, path in options.inputs.items():  # a loop over the input textures
-        file = state.run.inputs[f"maps.transfer.inputs.{key}"]
-        texture = np.asarray(read_image(file), np.float32)
-        size = texture.shape[0] * texture.shape[1]
-        level = 0.5 * np.log2(np.maximum(footprint_uv * size, 1e-300))
+    for key, (slots, srgb, convention, label) in sources.items():  # a loop over the input textures
+        values, level = _sample(slots, uv, footprint_uv, material, srgb)
         levels[key] = [float(np.min(level)), float(np.median(level)), float(np.max(level))] if len(level) else []
-        colour = key == "base_color"
-        if colour and Path(file).suffix.lower() not in LINEAR_FILES:
-            texture[..., :3] = srgb_to_linear(texture[..., :3])
-        values = sample_trilinear(mip_chain(texture), uv, level)
-        channels = texture.shape[2]
+        channels = values.shape[1]
         background = np.zeros(channels)
         if key == "normal":
             if channels < 3:
-                raise BakerError(f"maps.transfer.inputs.normal: {file} has {channels} channel(s); a normal map has 3")
+                raise BakerError(f"maps.transfer.inputs.normal: {label} has {channels} channel(s); a normal map has 3")
             if frames is None:
                 frames = _frames(state, face, b, high_corners, corner_uv[face], low_face.reshape(-1)[texels],
                                  low_bary.reshape(-1, 2)[texels])
             high_t, high_b, high_n, low_t, low_b, low_n = frames
-            m = decode_normals(values[:, :3], convention=options.convention)
+            m = decode_normals(values[:, :3], convention=convention)
             h = _unit(m[:, :1] * high_t + m[:, 1:2] * high_b + m[:, 2:3] * high_n)
             tangent_space = np.stack([(h * low_t).sum(1), (h * low_b).sum(1), (h * low_n).sum(1)], axis=1)
             values[:, :3] = encode_normals(_unit(tangent_space), convention=options.convention)
             background[:3] = encode_normals(np.array([0.0, 0.0, 1.0]), convention=options.convention)
-        elif colour:
+        elif srgb:
             values[:, :3] = linear_to_srgb(values[:, :3])
         pixels = np.zeros((height * width, channels), np.float32)
         pixels[texels] = values
         pixels = fill_at_hits(pixels.reshape(height, width, channels), valid, p.covered, padding=state.job.padding,
                               background=background)
-        encoding = ("sRGB" if colour else f"tangent-space normal, RGB = (n + 1) / 2, {options.convention}"
+        encoding = ("sRGB" if srgb else f"tangent-space normal, RGB = (n + 1) / 2, {options.convention}"
                     if key == "normal" else "linear")
-        metadata = {"baker:map": "transfer", "baker:transfer_input": key, "baker:source": Path(path).name,
+        metadata = {"baker:map": "transfer", "baker:transfer_input": key, "baker:source": label,
                     "baker:encoding": encoding}
         images.append(MapImage(f"transfer_{key}", pixels, options.format, metadata))
 
@@ -140,6 +145,64 @@ def bake(options, state):
     metrics = {"levels": levels, "missed_texels": missed, "missed_texel_fraction": missed / covered if covered else 0.0}
     warnings = (f"transfer: {missed} texels found no high-poly (filled from neighbours)",) if missed else ()
     return MapResult(tuple(images), metrics=metrics, warnings=warnings)
+
+
+def _sources(options, state):
+    """What each output samples: {key: (slots, srgb, convention of a normal map, label)}, the given
+    files' keys first, then the glTF keys (GLTF_TEXTURES order) that some material of the high-poly
+    has a texture for. slots: [(material index, or None = every face; pixels (H, W, C) float32 as
+    stored, or None; factor (C,) or None)]: a file is one slot for every face; a glTF key one slot
+    per material, its texture times its factor, or without that texture its factor alone (the
+    normal's: flat)."""
+    from baker.io.images import read_image
+    from baker.io.mesh import GLTF_TEXTURES
+
+    sources = {}
+    for key, path in options.inputs.items():
+        file = state.run.inputs[f"maps.transfer.inputs.{key}"]
+        srgb = key in COLOUR_KEYS and Path(file).suffix.lower() not in LINEAR_FILES
+        sources[key] = ([(None, np.asarray(read_image(file), np.float32), None)], srgb, options.convention, Path(path).name)
+    target = state.target
+    flat = encode_normals(np.array([0.0, 0.0, 1.0]), convention="opengl")
+    for key in GLTF_TEXTURES:
+        if key in sources or not any(t[key][0] is not None for t in target.textures):
+            continue
+        slots = [(m, pixels, factor if pixels is not None or key != "normal" else flat)
+                 for m, (pixels, factor) in enumerate(t[key] for t in target.textures)]
+        names = [name for name, t in zip(target.material_names, target.textures) if t[key][0] is not None]
+        sources[key] = (slots, key in COLOUR_KEYS, "opengl", "glTF material " + ", ".join(sorted(names)))
+    if not sources:
+        raise BakerError(f"maps.transfer: no inputs given and {target.source} has no glTF material textures "
+                         "(base colour, metallic-roughness, normal, occlusion, emissive) to transfer")
+    return sources
+
+
+def _sample(slots, uv, footprint_uv, material, srgb):
+    """The N hits' values of one output: (N, C) float32 linear (C: the widest slot's; a narrower
+    one is padded with 1: an opaque alpha) and the mip levels sampled at (M,), the hits that read a
+    texture. uv (N, 2), footprint_uv (N,) the texel's footprint in the high-poly's UV area,
+    material (N,) each hit's material; srgb: the textures' RGB is sRGB-encoded (decoded here)."""
+    from baker.shading import mip_chain, sample_trilinear
+
+    channels = max(len(c) if pixels is None else pixels.shape[2] for _, pixels, c in slots)
+    values = np.ones((len(uv), channels), np.float32)
+    levels = []
+    for m, pixels, factor in slots:  # a loop over materials: a handful
+        at = slice(None) if m is None else np.flatnonzero(material == m)
+        if pixels is None:
+            n = min(len(factor), channels)
+            values[at, :n] = factor[:n]
+            continue
+        texture = pixels.copy()
+        if srgb:
+            texture[..., :3] = srgb_to_linear(texture[..., :3])
+        level = 0.5 * np.log2(np.maximum(footprint_uv[at] * texture.shape[0] * texture.shape[1], 1e-300))
+        sampled = sample_trilinear(mip_chain(texture), uv[at], level)
+        if factor is not None:
+            sampled = sampled * factor
+        values[at, :sampled.shape[1]] = sampled
+        levels.append(level)
+    return values, np.concatenate(levels) if levels else np.zeros(0)
 
 
 def verify(options, budgets, ctx):

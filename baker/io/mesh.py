@@ -21,9 +21,13 @@ from baker.errors import MeshError
 from baker.mesh import Mesh, group_normals, split_by_corners, validate_and_clean
 
 FORMATS = (".obj", ".ply", ".stl", ".off", ".glb", ".gltf")
+# a glTF material's textures by baker's key: (trimesh PBRMaterial attribute, channels kept)
+GLTF_TEXTURES = {"base_color": ("baseColorTexture", 4), "metallic_roughness": ("metallicRoughnessTexture", 3),
+                 "normal": ("normalTexture", 3), "occlusion": ("occlusionTexture", 1),
+                 "emissive": ("emissiveTexture", 3)}
 
 
-def load_mesh(path, *, parts=False) -> Mesh:
+def load_mesh(path, *, parts=False, textures=False) -> Mesh:
     """Load, flatten, validate and clean a mesh file.
 
     Returns a Mesh with positions, faces, the file's normals (if any), UVs (if any) and counts
@@ -32,6 +36,7 @@ def load_mesh(path, *, parts=False) -> Mesh:
     name, an OBJ object's (``o``) and group's (``g``; trimesh names a group inside an object
     ``<object>_<group>``); a file of one unnamed mesh is one part named after the file's stem.
     An OBJ is then read split by object and group, so its faces come in another order than without.
+    textures : also a glTF's material textures and factors (``Mesh.textures``, see _material_textures).
     Raises MeshError naming the file for a missing, unreadable, empty or defective mesh.
     """
     import trimesh  # half a second to import: off the `baker schema` / `baker --help` path
@@ -64,6 +69,9 @@ def load_mesh(path, *, parts=False) -> Mesh:
     material_of_part = [_material_name(part) for part, _, _ in parts]
     material_names = tuple(dict.fromkeys(material_of_part))
     sizes = [len(p.faces) for p, _, _ in parts]
+    gltf = path.suffix.lower() in (".glb", ".gltf")
+    texture_sets = _texture_sets(path, material_names, material_of_part, [p for p, _, _ in parts]) \
+        if textures and gltf else ()
     mesh = Mesh(
         positions=join(positions),
         faces=join(faces),
@@ -72,6 +80,7 @@ def load_mesh(path, *, parts=False) -> Mesh:
         colors=join(colors) if all(c is not None for c in colors) else None,
         material=np.repeat([material_names.index(name) for name in material_of_part], sizes).astype(np.int64),
         material_names=material_names,
+        textures=texture_sets,
         source=str(path),
         counts={"file_vertices": offset, "file_faces": int(sum(sizes)), "parts": len(parts)},
     )
@@ -89,12 +98,13 @@ def load_mesh(path, *, parts=False) -> Mesh:
     return validate_and_clean(mesh)
 
 
-def load_meshes(paths, *, parts=False) -> Mesh:
+def load_meshes(paths, *, parts=False, textures=False) -> Mesh:
     """load_mesh of each file (a list: one file's mesh is returned as it is), joined into one mesh:
     the files' faces and vertices one after another, normals and UVs kept when every file has
     them, the counts summed; with ``parts`` the files' parts in turn (a file of one unnamed mesh is
-    one part named after its stem)."""
-    meshes = [load_mesh(path, parts=parts) for path in paths]
+    one part named after its stem); with ``textures`` the materials' textures by name (a name
+    whose textures differ between files is a MeshError)."""
+    meshes = [load_mesh(path, parts=parts, textures=textures) for path in paths]
     if len(meshes) == 1:
         return meshes[0]
     offsets = np.cumsum([0] + [len(m.positions) for m in meshes])
@@ -108,8 +118,16 @@ def load_meshes(paths, *, parts=False) -> Mesh:
                 uv=None if any(m.uv is None for m in meshes) else np.concatenate([m.uv for m in meshes]),
                 source=", ".join(m.source for m in meshes), counts=counts)
     names = tuple(dict.fromkeys(name for m in meshes for name in m.material_names))
+    sets = {}
+    for m in meshes if textures else ():  # a loop over files and their materials: a handful
+        for name, found in zip(m.material_names, m.textures or ({},) * len(m.material_names)):
+            if name in sets and not _same_textures(sets[name], found):
+                raise MeshError(f"{m.source}: material {name!r} has other textures than in another file; "
+                                "name the materials apart")
+            sets.setdefault(name, found)
     mesh = mesh.with_(material=np.concatenate([np.array([names.index(n) for n in m.material_names], np.int64)[m.material]
                                                for m in meshes]), material_names=names,
+                      textures=tuple(sets[name] for name in names) if textures else (),
                       colors=None if any(m.colors is None for m in meshes) else np.concatenate([m.colors for m in meshes]))
     if parts:
         first = np.cumsum([0] + [len(m.part_names) for m in meshes])
@@ -255,6 +273,65 @@ def _flatten(loaded, trimesh):
             parts.append((part, normals, str(node)))
         return parts
     return []  # point clouds, paths: no triangles
+
+
+def _texture_sets(path, names, material_of_part, parts):
+    """Each material name's textures (_material_textures of its first part's material); a name
+    whose parts' materials have other textures is a MeshError naming it."""
+    sets = {}
+    for name, part in zip(material_of_part, parts):  # a loop over parts: a handful
+        found = _material_textures(getattr(part.visual, "material", None))
+        if name in sets and not _same_textures(sets[name], found):
+            raise MeshError(f"{path}: two materials named {name!r} with other textures; name them apart")
+        sets.setdefault(name, found)
+    return tuple(sets[name] for name in names)
+
+
+def _material_textures(material):
+    """A glTF material's textures and factors by GLTF_TEXTURES key: {key: (pixels (H, W, C) float32
+    in [0, 1] as the image stores them (8-bit / 255, 16-bit grey / 65535; row 0 the image's top) or
+    None without that texture, factor (C,) float64)}. Factors: base_color its RGBA
+    baseColorFactor (trimesh keeps it in 8 bits), metallic_roughness (1, roughnessFactor,
+    metallicFactor) over the texture's (-, G = roughness, B = metallic), emissive emissiveFactor
+    (with a texture and no factor: 1, as exporters mean it; without either: 0), normal and
+    occlusion 1 (their scale and strength are not read). base_color keeps 3 channels when its
+    image has no alpha."""
+    def pixels(image, channels):
+        if image is None:
+            return None
+        if image.mode.startswith("I"):  # 16-bit (or 32-bit) grey
+            grey = np.asarray(image, np.float64) / (65535.0 if image.mode.startswith("I;16") else 1.0)
+            values = np.concatenate([np.repeat(grey[..., None], 3, axis=2), np.ones(grey.shape + (1,))], axis=2)
+        else:
+            values = np.asarray(image.convert("RGBA"), np.float64) / 255.0
+        if channels == 4 and not ("A" in image.mode or "transparency" in image.info):
+            channels = 3
+        return np.ascontiguousarray(values[..., :channels], np.float32)
+
+    def factor(value, default):
+        if value is None:
+            return np.asarray(default, np.float64)
+        value = np.asarray(value)
+        return value / 255.0 if value.dtype.kind in "ui" else value.astype(np.float64)
+
+    get = (lambda attribute: getattr(material, attribute, None))
+    found = {key: pixels(get(attribute), channels) for key, (attribute, channels) in GLTF_TEXTURES.items()}
+    rough, metal = get("roughnessFactor"), get("metallicFactor")
+    factors = {"base_color": factor(get("baseColorFactor"), [1.0, 1.0, 1.0, 1.0]),
+               "metallic_roughness": np.array([1.0, 1.0 if rough is None else rough, 1.0 if metal is None else metal]),
+               "normal": np.ones(3), "occlusion": np.ones(1),
+               "emissive": factor(get("emissiveFactor"), [1.0, 1.0, 1.0] if found["emissive"] is not None else [0.0] * 3)}
+    if found["base_color"] is not None:
+        factors["base_color"] = factors["base_color"][:found["base_color"].shape[2]]
+    return {key: (found[key], factors[key]) for key in GLTF_TEXTURES}
+
+
+def _same_textures(a, b):
+    """Whether two _material_textures results hold equal textures and factors."""
+    def same(x, y):
+        return (x is None) == (y is None) and (x is None or (x.shape == y.shape and np.array_equal(x, y)))
+
+    return a.keys() == b.keys() and all(same(a[k][0], b[k][0]) and same(a[k][1], b[k][1]) for k in a)
 
 
 def _material_name(part):

@@ -171,13 +171,14 @@ def shared_projection(job) -> dict:
     """What the maps ask of the one shared projection (baker.projection.project keywords: normal,
     distance, hits, hit_faces) merged, the high-poly shading options every projection of the job uses
     (high_normals, sharp_angle of baker.mesh.shading: a map's request, else None = its default), and
-    high_parts: whether the high-poly loads with its parts (a map reads their names).
-    No normal and distance = hits = hit_faces = high_parts = False when no map asks."""
-    request = {"distance": False, "hits": False, "hit_faces": False, "high_parts": False,
+    high_parts: whether the high-poly loads with its parts (a map reads their names), high_textures:
+    with its glTF material textures (baker.mesh.Mesh.textures).
+    No normal and distance = hits = hit_faces = high_parts = high_textures = False when no map asks."""
+    request = {"distance": False, "hits": False, "hit_faces": False, "high_parts": False, "high_textures": False,
                "high_normals": None, "sharp_angle": None}
     for _, map_type, options in present_maps(job):
         asked = map_type.projection(options) if map_type.projection else {}
-        for flag in ("distance", "hits", "hit_faces", "high_parts"):  # one map asking is enough
+        for flag in ("distance", "hits", "hit_faces", "high_parts", "high_textures"):  # one map asking is enough
             asked[flag] = request[flag] or asked.get(flag, False)
         request.update(asked)
     return request
@@ -373,7 +374,8 @@ def _load(state):
     run = state.run
     parts = state.job.groups.match != "none"
     low = state.low_mesh = load_meshes(_mesh_inputs(run, "low"), parts=parts)
-    high = (load_meshes(_mesh_inputs(run, "high"), parts=parts or shared_projection(state.job)["high_parts"])
+    request = shared_projection(state.job)
+    high = (load_meshes(_mesh_inputs(run, "high"), parts=parts or request["high_parts"], textures=request["high_textures"])
             if state.job.high is not None else None)
     run.counts.update(low_vertices_loaded=len(low.positions), low_faces=len(low.faces),
                       removed_degenerate_faces=low.counts["degenerate_faces"],
