@@ -2,6 +2,7 @@
 # parts nearly touch. groups.match: name pairs barrel_low with barrel_high and grip_low with
 # grip_high and grip_high_bolt, so the barrel's rays never pick up the grip beside it. Without the
 # groups line the barrel's +x side (0.015 above its own high-poly, 0.01 from the grip's) bakes the grip.
+# The barrel casts from its own cage (its low box grown by 0.03), the grip by the nearest rule.
 output: out
 jobs:
   - name: multipart_groups
@@ -9,7 +10,11 @@ jobs:
     low: ../sample_meshes/multipart/multipart_low.obj
     high: ../sample_meshes/multipart/multipart_high.obj
     low_normals: auto_sharp
-    groups: {match: name, low_suffix: _low, high_suffix: _high}
+    groups:
+      match: name
+      low_suffix: _low
+      high_suffix: _high
+      overrides: {barrel: {cage: ../sample_meshes/multipart/multipart_barrel_cage.obj}}
     size: 256
     maps:
       normal:

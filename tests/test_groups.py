@@ -87,6 +87,7 @@ def test_grouped_caster_equals_one_caster_per_group():
 def test_the_sample_files_are_what_the_script_writes():
     assert (MULTIPART / "multipart_low.obj").read_text() == make_multipart.low_text()
     assert (MULTIPART / "multipart_high.obj").read_text() == make_multipart.high_text()
+    assert (MULTIPART / "multipart_barrel_cage.obj").read_text() == make_multipart.cage_text()
 
 
 def test_load_mesh_parts_of_an_obj_and_a_glb(tmp_path):

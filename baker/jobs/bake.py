@@ -309,7 +309,7 @@ def run(job, run):
         with run.stage("bvh"):  # the Embree scene over the target, shared by every map's rays
             if state.groups is None:
                 state.caster
-            else:  # the projection's, one scene per group (the whole target's is built if a map asks)
+            else:  # one scene per group: every map casts in its groups
                 state.group_caster
     if request.get("normal") or request["distance"] or request["hits"] or request["hit_faces"]:
         with run.stage("project"):

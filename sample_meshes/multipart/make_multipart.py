@@ -1,4 +1,4 @@
-"""Writes multipart_low.obj and multipart_high.obj beside this script: a procedural two-part asset
+"""Writes multipart_low.obj, multipart_high.obj and multipart_barrel_cage.obj beside this script: a procedural two-part asset
 whose parts nearly touch, for bake groups (configs/multipart.yaml, tests/test_groups.py).
 
 Low-poly: two boxes, ``barrel_low`` (x in [-1, -G]) and ``grip_low`` (x in [G, 1]), y, z in
@@ -7,7 +7,8 @@ u > 0.5). High-poly: ``barrel_high`` is the barrel's box grown by 0.01 but inset
 +x side (the one facing the grip); ``grip_high`` the grip's grown by 0.01, by 0.03 on its -x side;
 ``grip_high_bolt`` (the same group) a small box on it. From the barrel's +x side (x = -0.02) its
 own high-poly lies 0.015 inward and the grip's 0.01 (the bolt's 0.008) outward, so without groups
-the 'nearest' rule picks the grip there.
+the 'nearest' rule picks the grip there. ``barrel_cage``: the barrel's low box grown by CAGE on
+every side (the barrel's topology, UVs included), its bake group's own cage (groups.overrides).
 
 Run: python sample_meshes/multipart/make_multipart.py (no arguments; deterministic text).
 """
@@ -51,6 +52,9 @@ GRIP_HIGH = ([-0.01, -0.51, -0.51], [1.01, 0.51, 0.51])  # grown by 0.01, by 0.0
 BOLT = ([-0.012, -0.1, -0.1], [0.1, 0.1, 0.1])  # a bolt head on the grip's -x side, 0.008 from the barrel
 
 
+CAGE = 0.03  # the barrel cage's growth on every side
+
+
 def low_text():
     return obj_text([("barrel_low", *BARREL, 0.0), ("grip_low", *GRIP, 0.5)])
 
@@ -60,7 +64,13 @@ def high_text():
                      ("grip_high_bolt", *BOLT, None)])
 
 
+def cage_text():
+    lo, hi = BARREL
+    return obj_text([("barrel_cage", [c - CAGE for c in lo], [c + CAGE for c in hi], 0.0)])
+
+
 if __name__ == "__main__":
     here = Path(__file__).resolve().parent
     (here / "multipart_low.obj").write_text(low_text())
     (here / "multipart_high.obj").write_text(high_text())
+    (here / "multipart_barrel_cage.obj").write_text(cage_text())
