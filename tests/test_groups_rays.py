@@ -132,13 +132,17 @@ def test_ray_maps_of_a_part_see_only_its_group(tmp_path):
     size = 64
     maps = ("    maps: {thickness: {samples: 16, distance: 2.0}, bent_normal: {samples: 16, distance: 0.5},"
             " height: {range: [-0.05, 0.05]}, cone: }")
-    common = ["    low_normals: auto_sharp", f"    size: {size}", "    ray: {front: 0.05, back: 0.05}", maps]
+    common = ["    low_normals: auto_sharp", f"    size: {size}", "    ray: {front: 0.05, back: 0.05}", maps,
+              "    verify: {thickness: {noise_rmse: 0.1}}"]
     _jobs(tmp_path, {"grouped": ["    low: low.obj", "    high: high.obj", "    groups: {match: name}"],
                      "plain": ["    low: low.obj", "    high: high.obj"],
                      "alone": ["    low: barrel_low.obj", "    high: barrel_high.obj"]}, common)
-    result = baker("run", tmp_path / "bake.yaml", "--quiet")
+    result = baker("run", tmp_path / "bake.yaml", "--quiet", "--verify")
     assert result.returncode == 0, result.stderr
     out = tmp_path / "out"
+    # verify's seed + 1 thickness re-bake runs in the groups (its caster the grouped one)
+    checks = json.loads((out / "grouped" / "report.json").read_text())["verify"]["metrics"]["thickness"]
+    assert checks["nan_fraction"] == 0 and 0 < checks["noise_rmse"] < 0.1, checks
     images = {job: {key: read_image(out / job / f"{key}.png") for key in ("thickness", "bent_normal", "cone")}
               for job in ("grouped", "plain", "alone")}
     barrel = _barrel_cells(size)
