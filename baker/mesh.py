@@ -36,8 +36,8 @@ class Mesh:
     material_names: the materials' names, in the order they first occur
     textures  : per material (material_names' order) its glTF textures {key: (pixels (H, W, C)
                 float32 in [0, 1] as stored, row 0 = the image's top, or None without that
-                texture; factor (C,) float64)}, keys baker.io.mesh.GLTF_TEXTURES; () when not
-                loaded (baker.io.mesh.load_mesh(textures=False)) or not a glTF
+                texture; factor (C,) float64)}, keys baker.io.mesh.GLTF_TEXTURES (all None for
+                another format); () when not loaded (baker.io.mesh.load_mesh(textures=False))
     colors    : (V, 4) float32 RGBA vertex colours as the file stores them (OBJ ``v x y z r g b``,
                 glTF COLOR_0; 8-bit ones / 255, alpha 1 when the file has none), or None
     attribute_faces : (F, 3) int64 the rows of ``uv`` and ``colors`` each face's corners take when

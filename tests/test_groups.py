@@ -55,7 +55,8 @@ def test_match_groups_pairs_parts_and_names_the_unmatched():
 
 def test_grouped_caster_equals_one_caster_per_group():
     """Each ray of a GroupedCaster finds exactly what an EmbreeCaster over its group's faces alone
-    finds (face numbers mapped back to the whole mesh's), and a ray of group -1 misses."""
+    finds (face numbers mapped back to the whole mesh's), closest hits and occlusion (occluded_raw,
+    over half the segment: some rays end short of their hit), and a ray of group -1 misses."""
     rng = np.random.default_rng(3)
     vertices = rng.uniform(-1, 1, (300, 3))
     faces = rng.integers(0, 300, (400, 3))
@@ -71,7 +72,10 @@ def test_grouped_caster_equals_one_caster_per_group():
     face, t, b1, b2 = grouped.intersect_raw(origins, directions, np.full(n, 4.0, np.float32), ray_groups)
     assert grouped.rays_cast == n
     assert (face[ray_groups < 0] == -1).all() and (t[ray_groups < 0] == 4.0).all()
-    hits = 0
+    half = np.full(n, 2.0, np.float32)
+    occluded = grouped.occluded_raw(origins, directions, half, ray_groups)
+    assert grouped.rays_cast == 2 * n and (half == 2.0).all() and not occluded[ray_groups < 0].any()
+    hits = blocked = 0
     for g in range(3):
         members = np.flatnonzero(groups == g)
         alone = EmbreeCaster(vertices, faces[members])
@@ -80,8 +84,10 @@ def test_grouped_caster_equals_one_caster_per_group():
         expected = np.where(f >= 0, members[np.maximum(f, 0)], -1)
         assert np.array_equal(face[rays], expected)
         assert np.array_equal(t[rays], t_g) and np.array_equal(b1[rays], b1_g) and np.array_equal(b2[rays], b2_g)
+        assert np.array_equal(occluded[rays], alone.occluded_raw(origins[rays], directions[rays], half[rays]))
         hits += int((f >= 0).sum())
-    assert hits > 500  # the comparison covers many hits
+        blocked += int(occluded[rays].sum())
+    assert hits > 500 and 0 < blocked < hits  # the comparison covers many hits, and rays ending short of them
 
 
 def test_the_sample_files_are_what_the_script_writes():

@@ -36,7 +36,8 @@ def load_mesh(path, *, parts=False, textures=False) -> Mesh:
     name, an OBJ object's (``o``) and group's (``g``; trimesh names a group inside an object
     ``<object>_<group>``); a file of one unnamed mesh is one part named after the file's stem.
     An OBJ is then read split by object and group, so its faces come in another order than without.
-    textures : also a glTF's material textures and factors (``Mesh.textures``, see _material_textures).
+    textures : also a glTF's material textures and factors (``Mesh.textures``, see _material_textures;
+    another format's materials have none).
     Raises MeshError naming the file for a missing, unreadable, empty or defective mesh.
     """
     import trimesh  # half a second to import: off the `baker schema` / `baker --help` path
@@ -92,6 +93,8 @@ def load_mesh(path, *, parts=False, textures=False) -> Mesh:
         materials = obj_materials(path, mesh.positions, mesh.faces)
         if materials is not None:
             mesh = mesh.with_(material=materials[0], material_names=materials[1])
+    if textures and not gltf:  # no glTF materials: every material without textures
+        mesh = mesh.with_(textures=tuple(_material_textures(None) for _ in mesh.material_names))
     mesh.counts["normals"] = "file" if mesh.normals is not None else "none"
     if mesh.normals is None and path.suffix.lower() == ".obj":
         mesh = _smoothing_group_normals(mesh, path)
@@ -120,7 +123,7 @@ def load_meshes(paths, *, parts=False, textures=False) -> Mesh:
     names = tuple(dict.fromkeys(name for m in meshes for name in m.material_names))
     sets = {}
     for m in meshes if textures else ():  # a loop over files and their materials: a handful
-        for name, found in zip(m.material_names, m.textures or ({},) * len(m.material_names)):
+        for name, found in zip(m.material_names, m.textures):
             if name in sets and not _same_textures(sets[name], found):
                 raise MeshError(f"{m.source}: material {name!r} has other textures than in another file; "
                                 "name the materials apart")
