@@ -735,8 +735,9 @@ def _cast(attributes, layout, origin, direction, side, ctx, groups, front, back,
         if cage:
             found = _cast_cage(part, layout, caster, part_groups, back[index])
         else:
-            found = _cast_rule(part, layout, np.ascontiguousarray(origin[index]), np.ascontiguousarray(direction[index]),
-                               side[index], ctx, part_groups, front[index], back[index], span[index])
+            rays = np.ascontiguousarray(origin[index]), np.ascontiguousarray(direction[index])
+            found = _cast_rule(part, layout, *rays, side[index], ctx, part_groups, front[index], back[index],
+                               span[index])
         face[index], b1[index], b2[index], signed[index] = found[:4]
         axis[:, index] = found[4]
     return face, b1, b2, signed, axis

@@ -26,8 +26,8 @@ each its own textures. The metadata's baker:source names the file or the glTF ma
 Colour spaces (baker.conventions): ``base_color`` and ``emissive`` in an 8/16-bit file and in a
 glTF are sRGB-encoded: decoded to linear, filtered, sampled and multiplied by their factor in
 linear, encoded to sRGB again; in EXR/HDR they are linear (and the output sRGB). Every other input
-is linear and stays so, except ``normal``: a tangent-space
-normal map of the high-poly (a file's green axis ``convention``, a glTF's opengl), filtered as stored colours, decoded, turned
+is linear and stays so, except ``normal``: a tangent-space normal map of the high-poly (a file's
+green axis ``convention``, a glTF's opengl), filtered as stored colours, decoded, turned
 into object space through the high-poly's tangent frame at the hit (per face: T, B the gradients
 of the position along its u, v; N its shading normal at the hit, interpolated like the
 projection's; T and B Gram-Schmidt against N, B's sign kept), and re-expressed in the low-poly's
@@ -161,7 +161,8 @@ def _sources(options, state):
     for key, path in options.inputs.items():
         file = state.run.inputs[f"maps.transfer.inputs.{key}"]
         srgb = key in COLOUR_KEYS and Path(file).suffix.lower() not in LINEAR_FILES
-        sources[key] = ([(None, np.asarray(read_image(file), np.float32), None)], srgb, options.convention, Path(path).name)
+        pixels = np.asarray(read_image(file), np.float32)
+        sources[key] = ([(None, pixels, None)], srgb, options.convention, Path(path).name)
     target = state.target
     flat = encode_normals(np.array([0.0, 0.0, 1.0]), convention="opengl")
     for key in GLTF_TEXTURES:

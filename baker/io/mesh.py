@@ -320,10 +320,11 @@ def _material_textures(material):
     get = (lambda attribute: getattr(material, attribute, None))
     found = {key: pixels(get(attribute), channels) for key, (attribute, channels) in GLTF_TEXTURES.items()}
     rough, metal = get("roughnessFactor"), get("metallicFactor")
+    glow = [1.0, 1.0, 1.0] if found["emissive"] is not None else [0.0, 0.0, 0.0]
     factors = {"base_color": factor(get("baseColorFactor"), [1.0, 1.0, 1.0, 1.0]),
                "metallic_roughness": np.array([1.0, 1.0 if rough is None else rough, 1.0 if metal is None else metal]),
                "normal": np.ones(3), "occlusion": np.ones(1),
-               "emissive": factor(get("emissiveFactor"), [1.0, 1.0, 1.0] if found["emissive"] is not None else [0.0] * 3)}
+               "emissive": factor(get("emissiveFactor"), glow)}
     if found["base_color"] is not None:
         factors["base_color"] = factors["base_color"][:found["base_color"].shape[2]]
     return {key: (found[key], factors[key]) for key in GLTF_TEXTURES}

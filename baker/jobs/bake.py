@@ -375,8 +375,8 @@ def _load(state):
     parts = state.job.groups.match != "none"
     low = state.low_mesh = load_meshes(_mesh_inputs(run, "low"), parts=parts)
     request = shared_projection(state.job)
-    high = (load_meshes(_mesh_inputs(run, "high"), parts=parts or request["high_parts"], textures=request["high_textures"])
-            if state.job.high is not None else None)
+    high = (load_meshes(_mesh_inputs(run, "high"), parts=parts or request["high_parts"],
+                        textures=request["high_textures"]) if state.job.high is not None else None)
     run.counts.update(low_vertices_loaded=len(low.positions), low_faces=len(low.faces),
                       removed_degenerate_faces=low.counts["degenerate_faces"],
                       removed_duplicate_faces=low.counts["duplicate_faces"])
