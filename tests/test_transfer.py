@@ -25,18 +25,19 @@ def _high_uv(x, y):
     return 0.25 + 0.5 * y, 0.75 - 0.5 * x
 
 
-def _grid_obj(path, n, height=None):
+def _grid_obj(path, n, height=None, columns=None):
     """The high-poly: an n x n vertex grid over the unit square, z = 0.01 (+ height(x, y)), with
-    its UVs (_high_uv); no normals (baker shades it smooth)."""
+    its UVs (_high_uv); no normals (baker shades it smooth). columns: the grid's x instead (n rows)."""
     t = np.linspace(0.0, 1.0, n)
-    x, y = np.meshgrid(t, t)
+    x, y = np.meshgrid(t if columns is None else columns, t)
     z = 0.01 + (0 if height is None else height(x, y))
     u, v = _high_uv(x, y)
     lines = [f"v {a:.9f} {b:.9f} {c:.9f}" for a, b, c in zip(x.ravel(), y.ravel(), np.broadcast_to(z, x.shape).ravel())]
     lines += [f"vt {a:.9f} {b:.9f}" for a, b in zip(u.ravel(), v.ravel())]
-    k = (np.arange(n - 1)[:, None] * n + np.arange(n - 1)[None, :]).ravel() + 1
+    w = x.shape[1]
+    k = (np.arange(n - 1)[:, None] * w + np.arange(w - 1)[None, :]).ravel() + 1
     for a in k:
-        lines += [f"f {a}/{a} {a + 1}/{a + 1} {a + n + 1}/{a + n + 1}", f"f {a}/{a} {a + n + 1}/{a + n + 1} {a + n}/{a + n}"]
+        lines += [f"f {a}/{a} {a + 1}/{a + 1} {a + w + 1}/{a + w + 1}", f"f {a}/{a} {a + w + 1}/{a + w + 1} {a + w}/{a + w}"]
     path.write_text("\n".join(lines) + "\n")
 
 
@@ -291,3 +292,23 @@ def test_transfer_without_inputs_needs_gltf_textures(tmp_path):
     result = _run(tmp_path, [("none", "high.obj", "{transfer: }")])
     assert result.returncode == 1
     assert "maps.transfer: no inputs given and" in result.stderr and "has no glTF material textures" in result.stderr
+
+
+def test_a_list_of_a_glb_and_an_obj_high_poly_transfers_each_files_materials(tmp_path):
+    """high: [left.glb, right.obj]: the GLB's half (x < 0.5) carries a base colour ramp R = f(u_h);
+    the OBJ's half has no glTF material, so its texels take glTF's default factor, white (1, 1, 1)."""
+    _low_obj(tmp_path / "low.obj")
+    _glb(tmp_path / "left.glb", [("left_high", (0.0, 0.5), dict(
+        baseColorTexture=_image(lambda u, v: np.stack(np.broadcast_arrays(_ramp(u), 0.0, 0.0), -1))))])
+    _grid_obj(tmp_path / "right.obj", 17, columns=np.linspace(0.5, 1.0, 9))
+    result = _run(tmp_path, [("mixed", "[left.glb, right.obj]", "{transfer: {format: png16}}")])
+    assert result.returncode == 0, result.stderr
+    base = read_image(tmp_path / "out" / "mixed" / "transfer_base_color.png")
+    x, y, inside = _texel_points(1.5)
+    u_h, _ = _high_uv(x, y)
+    margin = 1.5 / (0.8 * SIZE)
+    left, right = inside & (x < 0.5 - margin), inside & (x > 0.5 + margin)
+    assert left.sum() > 1000 and right.sum() > 1000
+    reach = 0.5 / (0.8 * SIZE) * np.sqrt(2) / 4 * 256 / 255
+    assert np.abs(base[..., 0] - _ramp(u_h))[left].max() < reach + 1e-3
+    assert (base[right] == 1.0).all()
