@@ -4,6 +4,7 @@ count N, and the size targets.
     python bench/bench_unwrap.py                         # sweep + targets, chart to docs/unwrap_clusters_chart.png
     python bench/bench_unwrap.py --meshes spot --counts 1,4,16
     python bench/bench_unwrap.py --no-sweep              # the size targets only
+    python bench/bench_unwrap.py --no-sweep --targets bunny   # the baseline and the bunny only
     python bench/bench_unwrap.py --no-targets --json docs/unwrap_bench.json
     python bench/bench_unwrap.py --replot docs/unwrap_bench.json   # the chart again from those rows
 
@@ -119,8 +120,9 @@ def sweep(names, counts):
     return rows
 
 
-def targets():
-    """clusters: auto on the size targets, in isolated children as the bake runs it."""
+def targets(only=None):
+    """clusters: auto on the size targets, in isolated children as the bake runs it (only: the names
+    of the cases to run, the baseline always)."""
     import trimesh
 
     from baker.io.mesh import load_mesh
@@ -149,7 +151,7 @@ def targets():
               "load": load_average()}
     rows.append(before)
     print(json.dumps(before), flush=True)
-    cases = {"bunny": bunny, **cases}
+    cases = {label: mesh for label, mesh in {"bunny": bunny, **cases}.items() if only is None or label in only}
     for label, mesh in cases.items():
         start = time.perf_counter()
         try:
@@ -162,6 +164,8 @@ def targets():
             row = {"target": label, "faces": len(mesh.faces), "unwrap_s": round(time.perf_counter() - start, 1),
                    **{k: result.counts[k] for k in ("xatlas_cpu_s", "xatlas_clusters", "xatlas_charts", "xatlas_utilization")},
                    "crashed_clusters": result.counts.get("xatlas_crashed_clusters"),
+                   "folded_clusters": result.counts.get("xatlas_folded_clusters"),
+                   "folded_faces": result.counts.get("uv_folded_faces", 0),
                    "overlap_fraction": stats["overlap_fraction"],
                    "uv_in_unit": bool(result.uv.min() >= 0 and result.uv.max() <= 1),
                    "faces_map_back": bool(np.array_equal(result.vertex_map[result.faces], mesh.faces))}
@@ -210,6 +214,7 @@ def main():
     parser.add_argument("--no-targets", action="store_true")
     parser.add_argument("--chart", default=str(ROOT / "docs" / "unwrap_clusters_chart.png"))
     parser.add_argument("--json", default=None, help="write every row to this file")
+    parser.add_argument("--targets", default=None, help="only these target cases, comma-separated (e.g. bunny)")
     parser.add_argument("--replot", default=None, help="only draw the chart from the rows a --json run wrote")
     args = parser.parse_args()
     if args.replot:
@@ -221,7 +226,7 @@ def main():
         rows["sweep"] = sweep(args.meshes.split(","), [int(c) for c in args.counts.split(",")])
         chart(rows["sweep"], args.chart)
     if not args.no_targets:
-        rows["targets"] = targets()
+        rows["targets"] = targets(args.targets.split(",") if args.targets else None)
     if args.json:
         Path(args.json).write_text(json.dumps(rows, indent=1) + "\n")
 
