@@ -381,14 +381,18 @@ def _direct(kinds, params, colors, counts, salts, table, keys, points, normals, 
 
 
 @numba.njit(nogil=True, cache=True, inline="always")
-def _cosine_direction(nx, ny, nz, u1, u2):
-    """The cosine-weighted direction of (u1, u2) float32 about a unit normal, float32 (Embree's type);
-    the frame is baker.conventions.orthonormal_basis's (Duff et al.)."""
+def _frame(nx, ny, nz):
+    """The tangent and bitangent (6 floats) of baker.conventions.orthonormal_basis (Duff et al.)
+    about a unit normal."""
     sign = 1.0 if nz >= 0 else -1.0
     a = -1.0 / (sign + nz)
     c = nx * ny * a
-    tx, ty, tz = 1.0 + sign * nx * nx * a, sign * c, -sign * nx
-    bx, by, bz = c, sign + ny * ny * a, -ny
+    return 1.0 + sign * nx * nx * a, sign * c, -sign * nx, c, sign + ny * ny * a, -ny
+
+
+@numba.njit(nogil=True, cache=True, inline="always")
+def _cosine_in_frame(tx, ty, tz, bx, by, bz, nx, ny, nz, u1, u2):
+    """The cosine-weighted direction of (u1, u2) float32 in the frame (t, b, n), float32 (Embree's type)."""
     r = np.sqrt(u1)
     cos_phi, sin_phi = _sincos_turn(np.float64(u2))
     x, y, z = r * cos_phi, r * sin_phi, np.sqrt(max(1.0 - u1, 0.0))
@@ -475,11 +479,12 @@ def _gather(points, normals, geometric, keys, ids, geometry, offset, kinds, para
         ox, oy, oz = (np.float32(points[i, 0] + offset * geometric[i, 0]), np.float32(points[i, 1] + offset * geometric[i, 1]),
                       np.float32(points[i, 2] + offset * geometric[i, 2]))
         nx, ny, nz = normals[i, 0], normals[i, 1], normals[i, 2]
+        tx, ty, tz, bx, by, bz = _frame(nx, ny, nz)
         low, high = keys[i] & np.uint64(0xFFFFFFFF), keys[i] >> np.uint64(32)
         for j in range(samples):
             origins[j, 0], origins[j, 1], origins[j, 2] = ox, oy, oz
-            directions[j, 0], directions[j, 1], directions[j, 2] = _cosine_direction(
-                nx, ny, nz, sobol_unit(table[j, 0], low), sobol_unit(table[j, 1], high))
+            directions[j, 0], directions[j, 1], directions[j, 2] = _cosine_in_frame(
+                tx, ty, tz, bx, by, bz, nx, ny, nz, sobol_unit(table[j, 0], low), sobol_unit(table[j, 1], high))
         intersect_packets(rtc_intersect16, embree_scene, packet, origins, directions, tfar, samples, face, b1, b2)
         intersected += samples
         sky_r, sky_g, sky_b = 0.0, 0.0, 0.0
@@ -522,8 +527,10 @@ def _gather(points, normals, geometric, keys, ids, geometry, offset, kinds, para
                 origins[q, 0], origins[q, 1], origins[q, 2] = (np.float32(at[q, 0] + offset * side[q, 0]),
                                                                np.float32(at[q, 1] + offset * side[q, 1]),
                                                                np.float32(at[q, 2] + offset * side[q, 2]))
-                directions[q, 0], directions[q, 1], directions[q, 2] = _cosine_direction(
-                    shading[q, 0], shading[q, 1], shading[q, 2], u1, u2)
+                nx, ny, nz = shading[q, 0], shading[q, 1], shading[q, 2]
+                tx, ty, tz, bx, by, bz = _frame(nx, ny, nz)
+                directions[q, 0], directions[q, 1], directions[q, 2] = _cosine_in_frame(
+                    tx, ty, tz, bx, by, bz, nx, ny, nz, u1, u2)
             intersect_packets(rtc_intersect16, embree_scene, packet, origins, directions, tfar, live, face, b1, b2)
             intersected += live
             onward = 0
