@@ -104,8 +104,8 @@ def test_native_crash_in_a_job_is_a_failed_job_not_a_dead_batch(tmp_path):
 
 
 def test_xatlas_crash_retries_and_a_time_out_fails_only_its_job(tmp_path):
-    """icosphere(6) as one xatlas mesh (clusters: 1) segfaults; the job retries with 2 clusters and
-    says so. A time-out fails its own job only."""
+    """icosphere(6) as one xatlas mesh (clusters: 1) segfaults; the job retries with 2 clusters,
+    whose charts xatlas folds, so again with auto's 21, and says both. A time-out fails its own job only."""
     trimesh.creation.icosphere(subdivisions=6).export(tmp_path / "ico6.ply")
     trimesh.creation.icosphere(subdivisions=5).export(tmp_path / "ico5.ply")
     positions, faces, uv = arrays(grid(2))
@@ -118,8 +118,10 @@ def test_xatlas_crash_retries_and_a_time_out_fails_only_its_job(tmp_path):
     assert "xatlas timed out after 0.2 s (uv.timeout_s) while unwrapping 20480 faces in 1 cluster" in result.stderr
     report = json.loads((tmp_path / "out" / "ico" / "report.json").read_text())
     assert report["status"] != "failed"
-    assert report["counts"]["xatlas_crashed_clusters"] == 1 and report["counts"]["xatlas_clusters"] == 2
-    assert any("xatlas crashed with uv.clusters 1; unwrapped with 2 clusters" in w for w in report["warnings"])
+    assert report["counts"]["xatlas_crashed_clusters"] == 1 and report["counts"]["xatlas_folded_clusters"] == 2
+    assert report["counts"]["xatlas_clusters"] == 21 and "uv_folded_faces" not in report["counts"]
+    assert any("xatlas crashed with uv.clusters 1; unwrapped with 21 clusters" in w for w in report["warnings"])
+    assert any("xatlas folded charts over themselves with 2 clusters; unwrapped with 21" in w for w in report["warnings"])
     assert (tmp_path / "out" / "ok" / "mesh.glb").is_file()
 
 
