@@ -2,7 +2,9 @@
 long-lived worker processes, or on a Dask cluster; and which jobs a run takes (``--shard``).
 
 Every job runs isolated (baker.isolate.Worker): a native crash, a kill or a time-out fails that job
-with its native stack trace and the batch goes on; the worker is replaced. Each job's worker output
+with its native stack trace and the batch goes on; the worker is replaced. The local pool's
+workers are forked from one warmed process (baker.isolate.ForkServer), so N workers pay for the
+imports and the warm-up once. Each job's worker output
 (stdout, stderr, one line per stage, progress step and warning) goes to ``<job>/bake.log`` or
 ``<job>/verify.log``.
 """
@@ -17,7 +19,7 @@ from pathlib import Path
 
 from baker.errors import ConfigError
 from baker.io.report import failure_report
-from baker.isolate import Worker
+from baker.isolate import ForkServer, Worker
 from baker.parallel import THREADS_VARIABLE, cores
 from baker.pipeline import crash_report, record_failure, run_task
 
@@ -64,18 +66,20 @@ def _sweep_temporary(out_dir: Path, pid: int):
 
 
 class LocalPool:
-    """Up to ``size`` worker processes on this machine, started when first needed and kept for the
-    next job (and the next task: ``run --verify`` verifies on the same workers).
+    """Up to ``size`` worker processes on this machine, forked from a warmed ForkServer when first
+    needed and kept for the next job (and the next task: ``run --verify`` verifies on the same
+    workers); a worker that died is replaced by a new fork.
 
     threads : BAKER_THREADS of each worker (its jobs' ray/tile threads).
     timeout_s : seconds a job may take before its worker is stopped and the job fails (0 = none).
+    server : the ForkServer (e.g. started early by the caller, adopted: closed with the pool); None:
+        one is started now.
     """
 
-    def __init__(self, size: int, *, threads: int, timeout_s: float = 0, started=()):
+    def __init__(self, size: int, *, threads: int, timeout_s: float = 0, server=None):
         self.size, self.threads, self.timeout_s = max(1, size), threads, timeout_s
-        self.workers: list[Worker] = list(started)[:self.size]  # workers the caller started early
-        for extra in list(started)[self.size:]:
-            extra.close()
+        self.server = server if server is not None else ForkServer(warm=WARM_UP)
+        self.workers: list[Worker] = []
 
     def run(self, task, jobs, base_dir, output, *, on_event=None, on_done=None) -> dict:
         """Run ``task`` ("bake" or "verify") for every job; returns {job name: report or verify result}.
@@ -137,7 +141,7 @@ class LocalPool:
             if not worker.busy:
                 return worker
         if len(self.workers) < self.size:
-            self.workers.append(Worker(env={THREADS_VARIABLE: str(self.threads)}, warm=WARM_UP))
+            self.workers.append(Worker(env={THREADS_VARIABLE: str(self.threads)}, warm=WARM_UP, server=self.server))
             return self.workers[-1]
         return None
 
@@ -147,6 +151,7 @@ class LocalPool:
         for worker in self.workers:
             worker.close()
         self.workers = []
+        self.server.close()
 
 
 class DaskExecutor:

@@ -47,7 +47,7 @@ from baker.config import config_schema, load_config
 from baker.errors import BakerError, ConfigError
 from baker.io.html import write_html_report
 from baker.io.report import read_report
-from baker.isolate import Worker
+from baker.isolate import ForkServer
 from baker.jobs import JOB_TYPES
 from baker.parallel import THREADS_VARIABLE, cores
 from baker.pipeline import up_to_date
@@ -56,7 +56,7 @@ EXIT_OK, EXIT_JOB_FAILED, EXIT_USAGE, EXIT_INTERRUPTED = 0, 1, 2, 130
 
 
 def main(argv=None, *, started=()) -> int:
-    """Run a command; ``started``: worker processes already started for ``baker run`` (baker.__main__),
+    """Run a command; ``started``: the fork server already started for ``baker run`` (baker.__main__),
     adopted by its pool or stopped."""
     try:
         parser = _parser()
@@ -67,8 +67,8 @@ def main(argv=None, *, started=()) -> int:
         args.started = list(started)
         return args.handler(args)
     finally:
-        for worker in started:  # not adopted (another command, a usage error, nothing to run): no waiting
-            worker.kill()
+        for server in started:  # not adopted (another command, a usage error, nothing to run): no waiting
+            server.kill()
 
 
 def _parser():
@@ -192,16 +192,16 @@ def _select(args, console):
 
 def cmd_run(args) -> int:
     console = Console(stderr=True, soft_wrap=True)
-    # the first worker starts now (or has started, see baker.__main__): its imports overlap the
-    # config load and the input checks
-    early = args.started or [Worker(warm=WARM_UP)]
+    # the workers' fork server starts now (or has started, see baker.__main__): its imports overlap
+    # the config load and the input checks
+    early = args.started or [ForkServer(warm=WARM_UP)]
     if args.executor != "local":
         early = []
     try:
         return _run(args, console, early)
     finally:
-        for worker in early + args.started:  # not needed after all (nothing to run, a usage error): no waiting
-            worker.kill()
+        for server in early + args.started:  # not needed after all (nothing to run, a usage error): no waiting
+            server.kill()
 
 
 def _run(args, console, early) -> int:
@@ -297,12 +297,12 @@ def cmd_view(args) -> int:
 
 def _executor(args, tasks, started=()):
     """The local pool (workers = min(--jobs, tasks), threads each = --threads, else BAKER_THREADS,
-    else cores / workers; ``started``: workers already started, adopted), or a Dask client."""
+    else cores / workers; ``started``: the fork server already started, adopted), or a Dask client."""
     if args.executor == "dask":
         return DaskExecutor(args.scheduler, timeout_s=args.timeout)
     workers = max(1, min(args.jobs, tasks))
     threads = args.threads or int(os.environ.get(THREADS_VARIABLE) or 0) or threads_per_worker(workers)
-    return LocalPool(workers, threads=threads, timeout_s=args.timeout, started=started)
+    return LocalPool(workers, threads=threads, timeout_s=args.timeout, server=started[0] if started else None)
 
 
 def _html_name(args):

@@ -5,13 +5,20 @@ an out-of-memory kill becomes an exception in the caller instead of a dead batch
 - ``Worker``: a long-lived child interpreter (``python -m baker.isolate``) that runs calls one after
   another, so a batch pays for importing numpy, trimesh, OpenImageIO, numba and embreex and loading
   the compiled kernels once per worker, not once per job (``baker run``'s pool, baker.batch).
+- ``ForkServer``: one spawned interpreter that imports and warms up once, then forks each Worker
+  of ``baker run``'s pool on request, so a pool of N workers pays for the imports once, not N times.
+  It holds no thread of its own, no Embree device and no thread pool when it forks (the warm-up
+  only imports and compiles); its children are the workers, whose exit statuses it reports.
 """
 
 import faulthandler
 import importlib
 import multiprocessing
 import os
+import pickle
+import select
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -124,21 +131,22 @@ class Worker:
         call (e.g. baker.pipeline:warm_up, which imports what jobs need: the imports then overlap
         whatever the parent does before it submits); a failure there is ignored (the call that
         needs the module reports it).
+    server : a ForkServer: the child is forked from it (already warmed: ``warm`` is then the
+        server's) instead of started afresh; a server that is gone falls back to a fresh start.
     Calls: ``submit`` one, then ``receive`` its messages when ``connection`` is readable (see
     ``multiprocessing.connection.wait``), or ``call`` for both in one blocking step.
     """
 
-    def __init__(self, *, env=None, warm=None):
-        package_root = str(Path(baker.__file__).resolve().parents[1])
-        python_path = os.pathsep.join(p for p in (package_root, os.environ.get("PYTHONPATH")) if p)
+    def __init__(self, *, env=None, warm=None, server=None):
         tasks_read, tasks_write = os.pipe()
         results_read, results_write = os.pipe()
         lifeline_read, self._lifeline = os.pipe()
         child_fds = (tasks_read, results_write, lifeline_read)
-        self.process = subprocess.Popen(
-            [sys.executable, "-m", "baker.isolate", *map(str, child_fds), *([warm] if warm else [])], pass_fds=child_fds,
-            env={**os.environ, **(env or {}), "PYTHONPATH": python_path}, stdin=subprocess.DEVNULL,
-            start_new_session=True)
+        self.process = server.fork(child_fds, env or {}) if server is not None else None
+        if self.process is None:
+            self.process = subprocess.Popen(
+                [sys.executable, "-m", "baker.isolate", *map(str, child_fds), *([warm] if warm else [])],
+                pass_fds=child_fds, env=_child_env(env), stdin=subprocess.DEVNULL, start_new_session=True)
         for fd in child_fds:
             os.close(fd)
         self._tasks = Connection(tasks_write, readable=False)
@@ -236,7 +244,9 @@ class Worker:
     def _failure(self, how=None):
         code = self.process.wait()
         self._close_pipes()
-        if how is None:
+        if how is None and code is None:
+            how = "ended (its exit status is unknown: the fork server that started it is gone)"
+        elif how is None:
             how = f"crashed with {signal.Signals(-code).name}" if code < 0 else f"exited with code {code}"
             if code == -signal.SIGKILL:
                 how += " (killed: out of memory, or by a user)"
@@ -254,16 +264,27 @@ class Worker:
             self._lifeline = None
 
 
-def _serve(tasks_fd, results_fd, lifeline_fd, warm=None):
-    """The child's loop: run each call it is sent until it is sent None or the parent is gone."""
-    threading.Thread(target=_exit_with_parent, args=(lifeline_fd,), daemon=True).start()
-    tasks, results = Connection(tasks_fd, writable=False), Connection(results_fd, readable=False)
+def _child_env(env):
+    """The environment of a fresh child interpreter: this one's, ``env``, and baker importable."""
+    package_root = str(Path(baker.__file__).resolve().parents[1])
+    python_path = os.pathsep.join(p for p in (package_root, os.environ.get("PYTHONPATH")) if p)
+    return {**os.environ, **(env or {}), "PYTHONPATH": python_path}
+
+
+def _warm(warm):
     if warm:
         module, name = warm.split(":")
         try:
             getattr(importlib.import_module(module), name)()
         except Exception:  # noqa: BLE001, S110 - the call that needs it reports the problem
             pass
+
+
+def _serve(tasks_fd, results_fd, lifeline_fd, warm=None):
+    """The child's loop: run each call it is sent until it is sent None or the parent is gone."""
+    threading.Thread(target=_exit_with_parent, args=(lifeline_fd,), daemon=True).start()
+    tasks, results = Connection(tasks_fd, writable=False), Connection(results_fd, readable=False)
+    _warm(warm)
     while True:
         try:
             message = tasks.recv()
@@ -333,5 +354,205 @@ def _exit_with_parent(lifeline_fd):
     os._exit(70)
 
 
+# ------------------------------------------------------------------------------------ fork server
+
+class ForkServer:
+    """A child interpreter (``python -m baker.isolate --fork-server``) that calls ``warm`` once, then
+    forks a Worker's child for each ``fork`` request: the pool's workers start in milliseconds,
+    already warmed, and share the warmed interpreter's pages until they write them.
+
+    The server is single-threaded and forks from its main loop, so a child inherits no thread and
+    no lock held by one: the warm-up only imports modules and loads compiled kernels (no ray
+    casting, no thread pool, no Embree device). It reaps its children and sends their exit
+    statuses here (``_Forked.wait``). It exits when this process closes its end of the socket
+    (``close``) or dies; the workers it forked keep their own lifelines to this process.
+    Like Worker, it is in its own session: a Ctrl-C at the terminal reaches only this process.
+    """
+
+    def __init__(self, *, warm=None):
+        ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        self.process = subprocess.Popen(
+            [sys.executable, "-m", "baker.isolate", "--fork-server", str(theirs.fileno()), *([warm] if warm else [])],
+            pass_fds=(theirs.fileno(),), env=_child_env(None), stdin=subprocess.DEVNULL, start_new_session=True)
+        theirs.close()
+        self._socket = ours
+        self._pids, self._codes, self._requests = {}, {}, 0
+
+    @property
+    def alive(self) -> bool:
+        return self._socket is not None
+
+    def fork(self, fds, env):
+        """Ask for a child serving on ``fds`` (tasks, results, lifeline: see Worker) with ``env``
+        added to its environment; returns its process handle (``_Forked``), or None when the
+        server is gone (start the worker afresh instead)."""
+        if self._socket is None:
+            return None
+        self._requests += 1
+        try:
+            socket.send_fds(self._socket, [pickle.dumps((self._requests, dict(env)))], list(fds))
+        except OSError:
+            self._gone()
+            return None
+        return _Forked(self, self._requests)
+
+    def _read(self, timeout):
+        """Take one message from the server (None: none within ``timeout`` s, or the server is gone)."""
+        if self._socket is None or not select.select([self._socket], [], [], timeout)[0]:
+            return None
+        try:
+            message = self._socket.recv(1 << 16)
+        except OSError:
+            message = b""
+        if not message:
+            self._gone()
+            return None
+        kind, key, value = pickle.loads(message)
+        (self._pids if kind == "forked" else self._codes)[key] = value
+        return kind
+
+    def _until(self, ready, timeout):
+        """Read messages until ``ready()`` or ``timeout`` s (None: no limit) or the server is gone."""
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while not ready() and self._socket is not None:
+            remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
+            if self._read(remaining) is None and deadline is not None and time.monotonic() >= deadline:
+                break
+        return ready()
+
+    def _gone(self):
+        if self._socket is not None:
+            self._socket.close()
+            self._socket = None
+
+    def close(self):
+        """Stop the server (its forked workers are closed on their own: see Worker.close)."""
+        self._gone()
+        try:
+            self.process.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            self.kill()
+
+    def kill(self):
+        self._gone()
+        if self.process.poll() is None:
+            self.process.kill()
+        self.process.wait()
+
+
+class _Forked:
+    """The process handle of a worker a ForkServer forked: what Worker uses of subprocess.Popen."""
+
+    def __init__(self, server, request):
+        self._server, self._request = server, request
+        self.returncode = None
+
+    @property
+    def pid(self):
+        """The child's process id (waits for the server to have forked it; None if it never did)."""
+        self._server._until(lambda: self._request in self._server._pids, None)
+        return self._server._pids.get(self._request)
+
+    def poll(self):
+        return self.wait(timeout=0) if self._exited(0) else None
+
+    def wait(self, timeout=None):
+        """Its exit code (negative: the signal), as Popen.wait; None when the server is gone before
+        it reported it (the child is then waited for by its disappearance)."""
+        if self.returncode is None and not self._exited(timeout):
+            raise subprocess.TimeoutExpired(f"worker {self.pid}", timeout)
+        return self.returncode
+
+    def _exited(self, timeout):
+        pid = self.pid
+        if pid is None or self.returncode is not None:
+            return True
+        server = self._server
+        if server._until(lambda: pid in server._codes, timeout):
+            self.returncode = server._codes.pop(pid)
+            return True
+        if server.alive:
+            return False
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while deadline is None or time.monotonic() < deadline:  # no server to report it: wait for it to vanish
+            try:
+                os.kill(pid, 0)
+            except ProcessLookupError:
+                return True
+            time.sleep(0.05)
+        return False
+
+    def send_signal(self, signum):
+        if self.pid is not None and self.returncode is None and not self._exited(0):
+            os.kill(self.pid, signum)
+
+    def kill(self):
+        self.send_signal(signal.SIGKILL)
+
+
+def _fork_server(control_fd, warm=None):
+    """The server's loop (see ForkServer): warm once, then fork a worker child per request and
+    report each child's exit status, until the parent closes the socket or dies."""
+    control = socket.socket(fileno=control_fd)
+    _warm(warm)
+    wake_read, wake_write = os.pipe()  # SIGCHLD wakes the select below
+    os.set_blocking(wake_write, False)
+    signal.set_wakeup_fd(wake_write)
+    signal.signal(signal.SIGCHLD, lambda *_: None)
+    children = 0
+    while True:
+        ready = select.select([control, wake_read], [], [])[0]
+        if wake_read in ready:
+            os.read(wake_read, 4096)
+        while children:
+            pid, status = os.waitpid(-1, os.WNOHANG)
+            if pid == 0:
+                break
+            children -= 1
+            _report(control, ("exited", pid, os.waitstatus_to_exitcode(status)))
+        if control not in ready:
+            continue
+        try:
+            message, fds, _, _ = socket.recv_fds(control, 1 << 16, 3)
+        except OSError:
+            message = b""
+        if not message:  # the parent closed its end or died
+            os._exit(0)
+        request, env = pickle.loads(message)
+        sys.stdout.flush()
+        sys.stderr.flush()
+        pid = os.fork()
+        if pid == 0:  # the worker: none of the server's state
+            signal.set_wakeup_fd(-1)
+            signal.signal(signal.SIGCHLD, signal.SIG_DFL)
+            for fd in (control.detach(), wake_read, wake_write):
+                os.close(fd)
+            os.environ.update(env)
+            code = 0
+            try:
+                _serve(*fds)
+            except BaseException:  # noqa: BLE001 - reported as the exit code; the parent names the job
+                import traceback
+
+                traceback.print_exc()
+                code = 1
+            finally:
+                os._exit(code)
+        for fd in fds:
+            os.close(fd)
+        children += 1
+        _report(control, ("forked", request, pid))
+
+
+def _report(control, message):
+    try:
+        control.send(pickle.dumps(message))
+    except OSError:  # the parent is gone
+        os._exit(0)
+
+
 if __name__ == "__main__":
-    _serve(*map(int, sys.argv[1:4]), *sys.argv[4:5])
+    if sys.argv[1] == "--fork-server":
+        _fork_server(int(sys.argv[2]), *sys.argv[3:4])
+    else:
+        _serve(*map(int, sys.argv[1:4]), *sys.argv[4:5])
