@@ -2,7 +2,9 @@
 scipy and numpy ones on the way, checked against those (scipy's connected components; the numpy
 k-means steps the unwrap used before, kept here as the reference)."""
 
+import ctypes
 import hashlib
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -17,7 +19,7 @@ from baker import mesh_kernels
 from baker.batch import WARM_UP
 from baker.config import Config
 from baker.io.mesh import load_mesh
-from baker.isolate import Worker
+from baker.isolate import ChildFailed, ForkServer, Worker
 from baker.mesh import connected_components, interior_edges, weld_index
 from baker.pipeline import run_job, run_task
 
@@ -114,6 +116,43 @@ def test_a_worker_bakes_without_scipy_and_as_in_process(tmp_path):
 
     assert len(digests(tmp_path / "here")) >= 4
     assert digests(tmp_path / "worker") == digests(tmp_path / "here")
+
+
+def test_pool_workers_are_forked_warm_from_one_server_and_crashes_keep_their_status(tmp_path):
+    """`baker run`'s workers come from one ForkServer: each is its child (not this process's), has
+    the warm-up's modules before its first call and its own environment; the server holds no
+    thread (the one it forks from is its only one: no pool, no Embree device). A forked worker's
+    segfault, exit and time-out are reported as a fresh worker's are (signal, code, native trace).
+    Once the server is closed a worker starts afresh, as a child of this process."""
+    server = ForkServer(warm=WARM_UP)
+    workers = [Worker(server=server, env={"BAKER_THREADS": str(k + 1)}) for k in range(2)]
+    try:
+        for k, worker in enumerate(workers):
+            assert worker.call(os.getppid) == server.process.pid
+            assert _modules(worker, ["trimesh", "numba", "baker.projection"]) == ["trimesh", "numba", "baker.projection"]
+            assert worker.call(eval, "__import__('os').environ['BAKER_THREADS']") == str(k + 1)
+        assert len(os.listdir(f"/proc/{server.process.pid}/task")) == 1
+        trace = tmp_path / "trace.txt"
+        with pytest.raises(ChildFailed, match="crashed with SIGSEGV") as crash:
+            workers[0].call(ctypes.string_at, 0, trace_path=trace)
+        assert "Segmentation fault" in crash.value.trace
+        with pytest.raises(ChildFailed, match="exited with code 3"):
+            workers[1].call(os._exit, 3)
+        worker = Worker(server=server)  # a replacement, forked as the first were
+        assert worker.call(os.getppid) == server.process.pid
+        with pytest.raises(ChildFailed, match="timed out after 0.5 s") as hang:
+            worker.call(eval, "__import__('time').sleep(60)", timeout_s=0.5, trace_path=trace)
+        assert "Aborted" in hang.value.trace
+    finally:
+        for worker in workers:
+            worker.kill()
+        server.close()
+    assert server.process.returncode == 0
+    fresh = Worker(server=server, warm=WARM_UP)
+    try:
+        assert fresh.call(os.getppid) == os.getpid()
+    finally:
+        fresh.close()
 
 
 def test_a_worker_loads_every_format_as_this_process_does(tmp_path):
