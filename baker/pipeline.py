@@ -238,12 +238,15 @@ def run_task(task, job, base_dir, out_dir, *, events):
 
 
 def warm_up():
-    """In a new worker, before its first job (baker.isolate.Worker's ``warm``): import what a bake
-    needs (trimesh, numba and the compiled kernels' modules) and make numba's first dispatch,
-    which sets up its type system. The parent is meanwhile loading the config and checking the
-    inputs, so the two overlap. Both happen with scipy hidden (``scipy_hidden``): a bake job does
-    not use scipy, and importing it was about half the worker's start-up."""
-    with scipy_hidden():
+    """Before a worker's first job (baker.isolate.ForkServer's or Worker's ``warm``): import what a
+    bake needs (trimesh, numba and the compiled kernels' modules), make numba's first dispatch,
+    which sets up its type system, and look up the dependency versions report.json records. The
+    parent is meanwhile loading the config and checking the inputs, so the two overlap; the fork
+    server does it once for all the workers it forks. It starts no thread, casts no ray and
+    creates no Embree device (the server forks after it). The imports happen with scipy and cffi
+    hidden (``hidden_imports``): a bake job uses neither, and scipy was about half the worker's
+    start-up."""
+    with hidden_imports("scipy", "cffi"):
         import numpy as np
         import trimesh  # noqa: F401
 
@@ -251,28 +254,33 @@ def warm_up():
         from baker.mesh import unique_rows
 
         unique_rows(np.zeros((1, 1), np.int64))
+    versions()
 
 
 @contextmanager
-def scipy_hidden():
-    """While inside, ``import scipy`` (and its submodules) raises ImportError; after, scipy imports
-    as usual. Two libraries import scipy only for features baker does not use:
-    - trimesh treats scipy as optional: each of its modules that uses it (convex hulls, k-d trees,
-      sparse graphs) binds the scipy names on import and, without scipy, binds an error raised when
-      one of them is used. Mesh loading (``trimesh.load(..., process=False)``, baker.io.mesh) uses
-      none of them; a job that did would fail with trimesh's "scipy" error, not bake differently.
-    - numba's first dispatch imports scipy.linalg to know whether BLAS is there for ``np.dot``,
-      ``np.linalg`` and ``np.inner`` inside compiled code; baker's kernels use none of them
-      (``np.dot`` and ``np.linalg`` still import scipy themselves when they are compiled).
+def hidden_imports(*names):
+    """While inside, importing any of ``names`` (top-level packages, and their submodules) raises
+    ImportError; after, they import as usual. Libraries import these only for features baker does
+    not use:
+    - scipy: trimesh treats it as optional: each of its modules that uses it (convex hulls, k-d
+      trees, sparse graphs) binds the scipy names on import and, without scipy, binds an error
+      raised when one of them is used. Mesh loading (``trimesh.load(..., process=False)``,
+      baker.io.mesh) uses none of them; a job that did would fail with trimesh's "scipy" error,
+      not bake differently. numba's first dispatch imports scipy.linalg to know whether BLAS is
+      there for ``np.dot``, ``np.linalg`` and ``np.inner`` inside compiled code; baker's kernels
+      use none of them (``np.dot`` and ``np.linalg`` still import scipy themselves when they are
+      compiled).
+    - cffi: numba's type system imports it and builds an ``FFI()`` (0.05 s, with pycparser) to
+      support calling cffi functions from compiled code, which baker's kernels do not.
     Measured (2 cores, loaded): scipy.spatial and scipy.optimize 0.7-1.0 s of ``import trimesh``,
-    scipy.linalg 0.4 s of numba's first dispatch. Does nothing when scipy is already imported.
+    scipy.linalg 0.4 s of numba's first dispatch. A name already imported is left alone.
     """
-    if "scipy" in sys.modules:
-        yield
-        return
-    sys.modules["scipy"] = None  # the import system's "not importable" marker
+    hidden = [name for name in names if name not in sys.modules]
+    for name in hidden:
+        sys.modules[name] = None  # the import system's "not importable" marker
     try:
         yield
     finally:
-        if sys.modules.get("scipy", 0) is None:
-            del sys.modules["scipy"]
+        for name in hidden:
+            if sys.modules.get(name, 0) is None:
+                del sys.modules[name]

@@ -91,7 +91,7 @@ def _modules(worker, names):
 def test_a_worker_bakes_without_scipy_and_as_in_process(tmp_path):
     """A worker (warmed as `baker run` warms it) runs a bake job that reaches every graph step a
     job has (auto-sharp low-poly normals, the hard-edge patches, an xatlas unwrap in 2 clusters,
-    the chart count, sharp high-poly normals) without importing scipy, and its outputs are
+    the chart count, sharp high-poly normals) without importing scipy or cffi, and its outputs are
     byte-identical to the same job run in this process, where scipy is imported."""
     job = Config.model_validate({"jobs": [{
         "name": "spot", "type": "bake", "low": str(SPOT_LOW), "high": str(SPOT_HIGH), "size": 64,
@@ -104,7 +104,7 @@ def test_a_worker_bakes_without_scipy_and_as_in_process(tmp_path):
         report = worker.call(run_task, "bake", job, Path("/"), tmp_path / "worker", on_event=lambda *event: None)
         assert report["status"] == "ok", report.get("error")
         assert report["counts"]["xatlas_clusters"] == 2
-        assert _modules(worker, ["scipy"]) == []
+        assert _modules(worker, ["scipy", "cffi"]) == []
     finally:
         worker.close()
     assert "scipy" in sys.modules
