@@ -3,8 +3,16 @@ workers (baker.isolate.ForkServer) is started before the command line's own impo
 pydantic, the config models: about half a second), so that its imports (numpy, numba, trimesh and
 baker's compiled kernels) overlap them and the config load; then baker.cli takes over (and stops
 the server if it is not needed).
+
+When the command returns, the process ends without the interpreter's tear-down (``os._exit``,
+after flushing stdout and stderr): freeing numpy's, pydantic's and rich's modules object by object
+took 0.2 s of CPU at the end of every run, and by then everything baker wrote is closed and
+renamed into place, its workers and fork server have ended and a Dask client is closed. An exit
+through an exception (argparse's usage errors, ``--help``, ``--version``, Ctrl-C outside a run)
+takes the ordinary way.
 """
 
+import os
 import sys
 
 
@@ -16,7 +24,10 @@ def main() -> int:
         started.append(ForkServer(warm="baker.pipeline:warm_up"))
     from baker.cli import main as cli_main
 
-    return cli_main(started=started)
+    code = cli_main(started=started)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
 
 
 if __name__ == "__main__":
