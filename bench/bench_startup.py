@@ -9,7 +9,8 @@ Cases (each figure is a whole process, timed from outside):
   bunny_low_1k_uv.obj, 2048², normal map, defaults): wall; the time before the job starts (process
   start to the worker's call, from bake.log's header); the stages' sum. Against this tree's bare
   Embree rays plus the mesh load (bench_scale's baseline: the bake's rays at the rate of bare
-  EmbreeCaster calls, plus the load stage): target <= 2x (issue 14).
+  EmbreeCaster calls, measured once per repeat between the runs, median; plus the load stage):
+  target <= 2x (issue 14).
 - batch: bench_batch's 10-job batch (Spot, 512², normal + AO 16) with --jobs 2: wall and the
   overhead per job, (wall x 2 - sum of stage times) / 10: target <= 0.3 s (issue 15).
 - unwrap: the bunny through ``unwrap_xatlas(clusters="auto")`` at a 2048² pack in a process of its
@@ -97,6 +98,7 @@ def whole_case(paths, repeats, work):
         run_baker(paths[name], config)
         config.write_text(config.read_text().replace("size: 64", "size: 2048"))
         rows[name] = []
+    rates = []
     for _ in range(repeats):
         for name, tree in paths.items():
             config = work / f"whole-{name}" / "bake.yaml"
@@ -107,9 +109,11 @@ def whole_case(paths, repeats, work):
                                "loadavg": load()})
             print(f"whole {name:8s}: {wall:5.2f} s ({cpu:5.2f} s CPU), job started at {before:4.2f} s, stages "
                   f"{rows[name][-1]['stages']:5.2f} s  (load avg {load():.1f})", flush=True)
-    rate = float(subprocess.run([sys.executable, str(ROOT / "bench" / "bench_scale.py"), "--bare-rate", str(high)],
-                                capture_output=True, text=True, check=True).stdout)
-    return rows, rate
+        # the bare-Embree rate once per repeat, between the runs it is compared with (the load moves)
+        rates.append(float(subprocess.run([sys.executable, str(ROOT / "bench" / "bench_scale.py"), "--bare-rate", str(high)],
+                                          capture_output=True, text=True, check=True).stdout))
+        print(f"bare Embree: {rates[-1] / 1e6:.2f} M rays/s  (load avg {load():.1f})", flush=True)
+    return rows, statistics.median(rates)
 
 
 def batch_case(paths, repeats, work):
