@@ -370,13 +370,17 @@ class ForkServer:
     """
 
     def __init__(self, *, warm=None):
-        ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        self._pids, self._codes, self._requests = {}, {}, 0
+        self.process = self._socket = None
+        try:
+            ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
+        except (AttributeError, OSError):  # no such sockets (macOS): every worker starts afresh
+            return
         self.process = subprocess.Popen(
             [sys.executable, "-m", "baker.isolate", "--fork-server", str(theirs.fileno()), *([warm] if warm else [])],
             pass_fds=(theirs.fileno(),), env=_child_env(None), stdin=subprocess.DEVNULL, start_new_session=True)
         theirs.close()
         self._socket = ours
-        self._pids, self._codes, self._requests = {}, {}, 0
 
     @property
     def alive(self) -> bool:
@@ -429,15 +433,17 @@ class ForkServer:
         """Stop the server (its forked workers are closed on their own: see Worker.close)."""
         self._gone()
         try:
-            self.process.wait(timeout=10)
+            if self.process is not None:
+                self.process.wait(timeout=10)
         except subprocess.TimeoutExpired:
             self.kill()
 
     def kill(self):
         self._gone()
-        if self.process.poll() is None:
-            self.process.kill()
-        self.process.wait()
+        if self.process is not None:
+            if self.process.poll() is None:
+                self.process.kill()
+            self.process.wait()
 
 
 class _Forked:
@@ -474,10 +480,8 @@ class _Forked:
         if server.alive:
             return False
         deadline = None if timeout is None else time.monotonic() + timeout
-        while deadline is None or time.monotonic() < deadline:  # no server to report it: wait for it to vanish
-            try:
-                os.kill(pid, 0)
-            except ProcessLookupError:
+        while deadline is None or time.monotonic() < deadline:  # no server to report it: wait for it to end
+            if _ended(pid):
                 return True
             time.sleep(0.05)
         return False
@@ -488,6 +492,17 @@ class _Forked:
 
     def kill(self):
         self.send_signal(signal.SIGKILL)
+
+
+def _ended(pid) -> bool:
+    """Whether process ``pid`` has ended: gone, or a zombie (its parent, the fork server, died
+    before reaping it, and the process it was handed to need not reap it: a container's first
+    process often does not)."""
+    try:
+        with open(f"/proc/{pid}/stat") as file:
+            return file.read().rsplit(")", 1)[1].split()[0] in ("Z", "X")
+    except (OSError, IndexError):
+        return True
 
 
 def _fork_server(control_fd, warm=None):
@@ -505,7 +520,10 @@ def _fork_server(control_fd, warm=None):
         if wake_read in ready:
             os.read(wake_read, 4096)
         while children:
-            pid, status = os.waitpid(-1, os.WNOHANG)
+            try:
+                pid, status = os.waitpid(-1, os.WNOHANG)
+            except ChildProcessError:
+                break
             if pid == 0:
                 break
             children -= 1
