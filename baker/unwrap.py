@@ -113,9 +113,12 @@ def unwrap(mesh, options, size):
         pack = {"blockAlign" if k == "block_align" else "bruteForce" if k == "brute_force" else k: v
                 for k, v in pack.items()}
         patches = None if mesh.normals is None else smooth_patches(mesh.positions, mesh.faces, mesh.normals)
+        # xatlas sizes its atlas by an estimate, a few % over the resolution asked for: unless the
+        # resolution or the density is given, the atlas is made to fit the map (see unwrap_xatlas's fit)
+        fit = tuple(size) if options.pack.resolution == 0 and options.pack.texels_per_unit == 0 else None
         return unwrap_xatlas(mesh.positions, mesh.faces, chart=options.chart.model_dump(), pack=pack,
                              timeout_s=options.timeout_s, source=mesh.source, patches=patches,
-                             clusters=options.clusters)
+                             clusters=options.clusters, fit=fit)
     return unwrap_spherical(mesh.positions, mesh.faces, center=options.center, projection=options.projection)
 
 
@@ -157,7 +160,9 @@ def unwrap_xatlas(positions, faces, *, chart, pack, timeout_s, source="<mesh>", 
     xatlas_cpu_s (the child's CPU time in xatlas, all its threads: steadier on a loaded machine).
     fit : optional (width, height) the atlas must fit: an atlas more than 3% larger (xatlas sizes it
     by an estimate) is generated again at the resolution that fits, in the same child
-    (baker.xatlas_child.generate; counted as xatlas_refit).
+    (baker.xatlas_child.generate; counted as xatlas_refit), and uv is then scaled uniformly into
+    [0, 1]^2 of that size (``atlas_scale``; without fit, uv spans the atlas xatlas made, each axis
+    on its own).
     """
     start = time.perf_counter()
     positions, faces = np.asarray(positions, np.float64), np.asarray(faces, np.int64)
@@ -202,6 +207,13 @@ def unwrap_xatlas(positions, faces, *, chart, pack, timeout_s, source="<mesh>", 
     if split is not None:
         vertex_map = split[vertex_map]
     uv[:, 1] = 1.0 - uv[:, 1]  # xatlas lays atlases out top-down; keep charts upright in bottom-left UVs
+    if fit is not None:
+        # xatlas's uv spans its own width x height; scaled uniformly into the fit's (charts keep their
+        # shape and the padding its texels, but for the few % the refit leaves), top-left corner kept
+        scale = min(fit[0] / width, fit[1] / height)
+        uv[:, 0] = uv[:, 0] * width * scale / fit[0]
+        uv[:, 1] = 1.0 - (1.0 - uv[:, 1]) * height * scale / fit[1]
+        counts["atlas_scale"] = round(scale, 4)
     counts.update(xatlas_clusters=int(labels.max()) + 1, xatlas_charts=charts, xatlas_utilization=round(utilization, 4),
                   atlas_width=width, atlas_height=height, atlas_count=atlases,
                   xatlas_s=round(time.perf_counter() - start, 3), xatlas_cpu_s=round(cpu, 3))

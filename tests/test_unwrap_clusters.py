@@ -200,8 +200,8 @@ def test_groups_are_separate_xatlas_meshes():
 
 def test_a_fit_packs_again_in_the_same_child_as_two_unwraps_would():
     """xatlas sizes its atlas by an estimate and overshoots the asked resolution: with ``fit`` the child
-    packs a fresh atlas at the resolution that fits, the same UVs as a second unwrap asked for it (the
-    light map scales what is left over uniformly)."""
+    packs a fresh atlas at the resolution that fits, the same layout as a second unwrap asked for it,
+    scaled uniformly into the fit (what that packing left over)."""
     sphere = trimesh.creation.icosphere(subdivisions=3)
     pack = {"resolution": 256, "padding": 2}
     first = unwrap_xatlas(sphere.vertices, sphere.faces, chart={}, pack=pack, timeout_s=120)
@@ -211,7 +211,12 @@ def test_a_fit_packs_again_in_the_same_child_as_two_unwraps_would():
                            timeout_s=120)
     fitted = unwrap_xatlas(sphere.vertices, sphere.faces, chart={}, pack=pack, timeout_s=120, fit=(256, 256))
     assert fitted.counts["xatlas_refit"] == 1 and "xatlas_refit" not in second.counts
-    assert np.array_equal(fitted.uv, second.uv) and np.array_equal(fitted.faces, second.faces)
+    assert np.array_equal(fitted.faces, second.faces)
+    w, h = second.counts["atlas_width"], second.counts["atlas_height"]
+    scale = min(256 / w, 256 / h)
+    assert fitted.counts["atlas_scale"] == round(scale, 4) and max(w, h) * scale == pytest.approx(256)
+    expected = np.stack([second.uv[:, 0] * w * scale / 256, 1.0 - (1.0 - second.uv[:, 1]) * h * scale / 256], axis=1)
+    assert np.array_equal(fitted.uv, expected)
 
 
 def test_the_clustered_atlas_does_not_depend_on_the_core_count(tmp_path):

@@ -267,16 +267,6 @@ def _atlas(job, parts):
         raise BakerError(f"{job.name}: at texels_per_unit {job.texels_per_unit:g} the charts need "
                          f"{layout.counts['atlas_count']} atlases of {max(width, height)} texels; "
                          "lower texels_per_unit or raise size")
-    if fit is None:
-        return layout
-    # xatlas packed at the size that fits (``fit``); what is left is scaled uniformly (charts keep
-    # their shape, and the padding its texels but for that remainder) into the job's width x height,
-    # top-left corner kept
-    scale = min(width / layout.counts["atlas_width"], height / layout.counts["atlas_height"])
-    u = layout.uv[:, 0] * layout.counts["atlas_width"] * scale / width
-    v = 1.0 - (1.0 - layout.uv[:, 1]) * layout.counts["atlas_height"] * scale / height
-    layout.uv = np.stack([u, v], axis=1)
-    layout.counts["atlas_scale"] = round(scale, 4)
     return layout
 
 
