@@ -30,6 +30,15 @@ def compare(metrics, budgets, *, map_name):
     return checks
 
 
+def rebake_noise(stored, rebaked, covered, fmt):
+    """A stochastic map's noise from its stored image and a re-bake with seed + 1 quantised as the
+    stored one was (``fmt`` png8 or png16): the RMS of their difference over the covered texels,
+    over sqrt(2) (two independent estimates), 0 with nothing covered."""
+    step = 1.0 / (255.0 if fmt == "png8" else 65535.0)
+    difference = (stored - np.round(rebaked / step) * step)[covered]
+    return float(np.sqrt(np.mean(difference ** 2) / 2.0)) if len(difference) else 0.0
+
+
 class VerifyContext:
     """One job's outputs and inputs, read on first use, and the verify result being built.
 

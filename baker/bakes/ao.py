@@ -15,6 +15,7 @@ from pydantic import Field
 from baker.groups import hit_groups
 from baker.options import Distance, Strict
 from baker.registry import MapImage, MapResult, MapType
+from baker.verify import rebake_noise
 
 
 class AOMap(Strict):
@@ -104,9 +105,7 @@ def verify(options, budgets, ctx):
     other, _ = ao_texels(options, ctx.job, low=low, high=high, rays=ctx.rays, caster=caster,
                          distance=baked["metrics"]["ao"]["distance"],
                          shading=ctx.shading, seed=ctx.job.seed + 1, groups=ctx.groups)
-    step = 1.0 / (255.0 if options.format == "png8" else 65535.0)
-    difference = (ao - np.round(other / step) * step)[covered]
-    metrics["noise_rmse"] = float(np.sqrt(np.mean(difference ** 2) / 2.0)) if len(difference) else 0.0
+    metrics["noise_rmse"] = rebake_noise(ao, other, covered, options.format)
     return metrics
 
 

@@ -34,6 +34,7 @@ from pydantic import Field
 from baker.bakes.position import fill_at_hits
 from baker.options import Distance, PositiveDistance, Strict
 from baker.registry import MapImage, MapResult, MapType
+from baker.verify import rebake_noise
 
 RAYS_PER_CHUNK = 1 << 16  # rays per worker task (points x samples); results do not depend on it
 
@@ -183,9 +184,7 @@ def verify(options, budgets, ctx):
                             group_caster=ctx.group_caster, progress=None,
                             caster=EmbreeCaster(target.positions, target.faces) if ctx.groups is None else None)
     other, _ = thickness_texels(options, state)
-    step = 1.0 / (255.0 if options.format == "png8" else 65535.0)
-    difference = (thickness - np.round(other / step) * step)[covered]
-    metrics["noise_rmse"] = float(np.sqrt(np.mean(difference ** 2) / 2.0)) if len(difference) else 0.0
+    metrics["noise_rmse"] = rebake_noise(thickness, other, covered, options.format)
     return metrics
 
 
