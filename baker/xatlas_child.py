@@ -19,19 +19,26 @@ def generate(meshes, chart, pack, fit=None):
     import xatlas  # in the child only: the parent never loads xatlas
 
     try:
-        atlas, cpu = _generate(xatlas, meshes, chart, pack)
-        refit = False
-        if fit is not None:
-            scale = min(fit[0] / atlas.width, fit[1] / atlas.height)
-            if scale < 0.97:
-                atlas, more = _generate(xatlas, meshes, chart, dict(pack, resolution=max(1, int(max(fit) * scale))))
-                cpu, refit = cpu + more, True
-        utilization = float(np.mean([atlas.get_utilization(k) for k in range(atlas.atlas_count)] or [0.0]))
-        return ([atlas[m] for m in range(len(meshes))],
-                (int(atlas.width), int(atlas.height), int(atlas.atlas_count), int(atlas.chart_count), utilization,
-                 cpu, refit))
+        atlas, summary = _fitted(lambda options: _generate(xatlas, meshes, chart, options), pack, fit)
+        return [atlas[m] for m in range(len(meshes))], summary
     except Exception as exc:  # noqa: BLE001 - reported to the parent as text
         return f"{type(exc).__name__}: {exc}"
+
+
+def _fitted(make, pack, fit):
+    """make(pack options) -> (atlas, CPU seconds), made again at the resolution that fits ``fit`` when
+    the first comes out more than 3% too large (see ``generate``): the atlas and its summary (width,
+    height, count, charts, utilization, CPU seconds, refit)."""
+    atlas, cpu = make(pack)
+    refit = False
+    if fit is not None:
+        scale = min(fit[0] / atlas.width, fit[1] / atlas.height)
+        if scale < 0.97:
+            atlas, more = make(dict(pack, resolution=max(1, int(max(fit) * scale))))
+            cpu, refit = cpu + more, True
+    utilization = float(np.mean([atlas.get_utilization(k) for k in range(atlas.atlas_count)] or [0.0]))
+    return atlas, (int(atlas.width), int(atlas.height), int(atlas.atlas_count), int(atlas.chart_count), utilization,
+                   cpu, refit)
 
 
 def _generate(xatlas, meshes, chart, pack):
@@ -73,20 +80,12 @@ def pack(parts, options, fit=None):
     import xatlas
 
     try:
-        atlas, cpu = _pack(xatlas, parts, options)
-        refit = False
-        if fit is not None:
-            scale = min(fit[0] / atlas.width, fit[1] / atlas.height)
-            if scale < 0.97:
-                atlas, more = _pack(xatlas, parts, dict(options, resolution=max(1, int(max(fit) * scale))))
-                cpu, refit = cpu + more, True
-        utilization = float(np.mean([atlas.get_utilization(k) for k in range(atlas.atlas_count)] or [0.0]))
+        atlas, summary = _fitted(lambda pack_options: _pack(xatlas, parts, pack_options), options, fit)
         packed = []
         for m, (xref, _, _) in enumerate(parts):
             vertex, faces, uv = atlas[m]
             packed.append((xref[vertex], faces, uv))
-        return (packed, (int(atlas.width), int(atlas.height), int(atlas.atlas_count), int(atlas.chart_count),
-                         utilization, cpu, refit))
+        return packed, summary
     except Exception as exc:  # noqa: BLE001 - reported to the parent as text
         return f"{type(exc).__name__}: {exc}"
 
