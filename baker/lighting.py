@@ -98,6 +98,7 @@ class Scene:
             start += texture.size
         self.texels = np.concatenate(pieces) if pieces else np.zeros(1)
         self.uv = np.zeros((1, 2)) if self.uv0 is None else np.ascontiguousarray(self.uv0, np.float64)
+        self.records = face_records(self.positions, self.faces, self.normals, self.face_normals, self.albedo)
 
     def albedo_at(self, face, bary):
         """(N, 3) albedo at (face, barycentrics): the face's, or its object's texture at uv0."""
@@ -112,41 +113,59 @@ class Scene:
     @property
     def geometry(self):
         """What the kernels read of the scene, as one tuple."""
-        return (self.positions, self.faces, self.normals, self.face_normals, self.albedo, self.face_object, self.uv,
-                self.texels, self.texture_table)
+        return (self.records, self.faces, self.face_object, self.uv, self.texels, self.texture_table)
 
 
-@numba.njit(nogil=True, cache=True)
+RECORD = 32  # float32 words per face record: two 64-byte cache lines
+
+
+def face_records(positions, faces, normals, face_normals, albedo):
+    """What a hit reads of its face, in one place: (F, RECORD) float32, rows 128-byte aligned:
+    the corners' positions (words 0-8), their shading normals (9-17), the unit face normal (18-20)
+    and the face's albedo (21-23). A hit then loads two cache lines, not a line from each of seven
+    arrays (the faces' vertex rows scatter across the vertex arrays on large meshes). float32 is
+    what Embree traces the positions in."""
+    raw = np.zeros(len(faces) * RECORD + 32, np.float32)
+    skip = ((128 - raw.ctypes.data % 128) % 128) // 4  # a record is one 128-byte pair of lines, fetched together
+    records = raw[skip:skip + len(faces) * RECORD].reshape(len(faces), RECORD)
+    records[:, 0:9] = positions[faces].reshape(-1, 9)
+    records[:, 9:18] = normals[faces].reshape(-1, 9)
+    records[:, 18:21] = face_normals
+    records[:, 21:24] = albedo
+    return records
+
+
+@numba.njit(nogil=True, cache=True, inline="always")
 def _surfaces_into(geometry, face, b1, b2, towards, sign, count, point, shading, facing):
     """For samples m < count at (face[m], barycentrics b1[m], b2[m]): the point, unit shading
     normal and face normal, both normals flipped to the side of sign * towards[m] (the side the ray
     came from), into point, shading, facing (>= count, 3)."""
-    positions, faces, normals, face_normals = geometry[0], geometry[1], geometry[2], geometry[3]
+    r = geometry[0]  # indexed in two dimensions: a row view per hit would cost two reference counts
     for m in range(count):
         f, u, v = face[m], np.float64(b1[m]), np.float64(b2[m])
+        w = 1.0 - u - v
         tx, ty, tz = sign * np.float64(towards[m, 0]), sign * np.float64(towards[m, 1]), sign * np.float64(towards[m, 2])
-        v0, v1, v2 = faces[f, 0], faces[f, 1], faces[f, 2]
-        flip = -1.0 if face_normals[f, 0] * tx + face_normals[f, 1] * ty + face_normals[f, 2] * tz < 0 else 1.0
+        flip = -1.0 if r[f, 18] * tx + r[f, 19] * ty + r[f, 20] * tz < 0 else 1.0
         for c in range(3):
-            point[m, c] = positions[v0, c] + u * (positions[v1, c] - positions[v0, c]) + v * (positions[v2, c] - positions[v0, c])
-            shading[m, c] = normals[v0, c] + u * (normals[v1, c] - normals[v0, c]) + v * (normals[v2, c] - normals[v0, c])
-            facing[m, c] = face_normals[f, c] * flip
+            point[m, c] = w * np.float64(r[f, c]) + u * np.float64(r[f, 3 + c]) + v * np.float64(r[f, 6 + c])
+            shading[m, c] = w * np.float64(r[f, 9 + c]) + u * np.float64(r[f, 12 + c]) + v * np.float64(r[f, 15 + c])
+            facing[m, c] = np.float64(r[f, 18 + c]) * flip
         sx, sy, sz = shading[m, 0], shading[m, 1], shading[m, 2]
         scale = flip / max(np.sqrt(sx * sx + sy * sy + sz * sz), 1e-300)
         shading[m, 0], shading[m, 1], shading[m, 2] = sx * scale, sy * scale, sz * scale
 
 
-@numba.njit(nogil=True, cache=True)
+@numba.njit(nogil=True, cache=True, inline="always")
 def _albedos_into(geometry, face, b1, b2, count, out, index, row):
     """The albedo at samples m < count (as _surfaces_into) into out[index[m], row] (3,): the face's, or its
     object's texture (bilinear, clamp to edge, texel centres at +0.5, wrapped uv0) as
     baker.shading.sample_bilinear."""
-    faces, albedo, face_object, uv, texels, table = geometry[1], geometry[4], geometry[5], geometry[6], geometry[7], geometry[8]
+    records, faces, face_object, uv, texels, table = geometry
     for m in range(count):
         f = face[m]
         start, height, width = table[face_object[f], 0], table[face_object[f], 1], table[face_object[f], 2]
         if start < 0:
-            out[index[m], row, 0], out[index[m], row, 1], out[index[m], row, 2] = albedo[f, 0], albedo[f, 1], albedo[f, 2]
+            out[index[m], row, 0], out[index[m], row, 1], out[index[m], row, 2] = records[f, 21], records[f, 22], records[f, 23]
             continue
         b1m, b2m = np.float64(b1[m]), np.float64(b2[m])
         v0, v1, v2 = faces[f, 0], faces[f, 1], faces[f, 2]
@@ -326,7 +345,7 @@ def _sincos_turn(u):
     return (-cos_v if quadrant == 1 or quadrant == 2 else cos_v), (-sin_v if quadrant >= 2 else sin_v)
 
 
-@numba.njit(nogil=True, cache=True)
+@numba.njit(nogil=True, cache=True, inline="always")
 def _direct(kinds, params, colors, counts, salts, table, keys, points, normals, geometric, count, offset, shadow,
             packet, rtc_occluded16, embree_scene, energy):
     """Direct irradiance of every light at points m < count (points, unit shading normals, geometric
@@ -355,8 +374,8 @@ def _direct(kinds, params, colors, counts, salts, table, keys, points, normals, 
                 ray_of[s] = -1
                 if facing > 0.0 and w > 0.0:
                     ray_of[s] = n
-                    origins[n, 0], origins[n, 1], origins[n, 2] = ox, oy, oz
-                    directions[n, 0], directions[n, 1], directions[n, 2] = dx, dy, dz
+                    origins[0, n], origins[1, n], origins[2, n] = ox, oy, oz
+                    directions[0, n], directions[1, n], directions[2, n] = dx, dy, dz
                     tfar[n] = np.inf if distance == np.inf else max(distance * (1.0 - 1e-6) - offset, 0.0)
                     weight[n] = w * facing
                     n += 1
@@ -445,20 +464,23 @@ def _gather(points, normals, geometric, keys, ids, geometry, offset, kinds, para
     path's sums are made in the order of a path traced alone, so the result does not depend on the
     packets. Returns E (P, 3), leak flags (P,) (share of rays hitting back faces over
     LEAK_BACKFACE_SHARE), and the shadow and closest-hit rays cast."""
-    face_normals = geometry[3]
+    records = geometry[0]
     count = len(points)
     energy = np.zeros((count, 3))
     leaked = np.zeros(count, np.bool_)
     packet = packet_buffer()
     width = max(samples, 1)
     room = max(np.sum(counts), width * len(kinds), 1)
-    shadow = (np.empty((room, 3), np.float32), np.empty((room, 3), np.float32), np.empty(room, np.float32),
+    shadow = (np.empty((3, room), np.float32), np.empty((3, room), np.float32), np.empty(room, np.float32),
               np.empty(room), np.empty(room, np.bool_), np.empty(room, np.int64))
     # rays of one point (by sample), and its live paths (by slot): the ray that reached the slot's
     # current hit (sample, direction, face, barycentrics), the surface there, its key
-    origins, directions = np.empty((width, 3), np.float32), np.empty((width, 3), np.float32)
+    origins, directions = np.empty((3, width), np.float32), np.empty((3, width), np.float32)
+    u1s, u2s = np.empty(width, np.float32), np.empty(width, np.float32)  # a point's Sobol' points
+    table_u1, table_u2 = np.ascontiguousarray(table[:, 0]), np.ascontiguousarray(table[:, 1])
     tfar = np.full(width, np.inf, np.float32)
     face, b1, b2 = np.empty(width, np.int64), np.empty(width, np.float32), np.empty(width, np.float32)
+    back = np.empty(width, np.bool_)
     path, path_direction = np.empty(width, np.int64), np.empty((width, 3), np.float32)
     path_face, path_b1, path_b2 = np.empty(width, np.int64), np.empty(width, np.float32), np.empty(width, np.float32)
     at, shading, side = np.empty((width, 3)), np.empty((width, 3)), np.empty((width, 3))
@@ -481,17 +503,21 @@ def _gather(points, normals, geometric, keys, ids, geometry, offset, kinds, para
         nx, ny, nz = normals[i, 0], normals[i, 1], normals[i, 2]
         tx, ty, tz, bx, by, bz = _frame(nx, ny, nz)
         low, high = keys[i] & np.uint64(0xFFFFFFFF), keys[i] >> np.uint64(32)
+        # two plain loops over contiguous rows, which the compiler turns into vector code (one
+        # loop doing both, or rays as (N, 3) rows, is scalar and 8x slower)
         for j in range(samples):
-            origins[j, 0], origins[j, 1], origins[j, 2] = ox, oy, oz
-            directions[j, 0], directions[j, 1], directions[j, 2] = _cosine_in_frame(
-                tx, ty, tz, bx, by, bz, nx, ny, nz, sobol_unit(table[j, 0], low), sobol_unit(table[j, 1], high))
-        intersect_packets(rtc_intersect16, embree_scene, packet, origins, directions, tfar, samples, face, b1, b2)
+            u1s[j], u2s[j] = sobol_unit(table_u1[j], low), sobol_unit(table_u2[j], high)
+        for j in range(samples):
+            origins[0, j], origins[1, j], origins[2, j] = ox, oy, oz
+            directions[0, j], directions[1, j], directions[2, j] = _cosine_in_frame(tx, ty, tz, bx, by, bz, nx, ny, nz,
+                                                                                    u1s[j], u2s[j])
+        intersect_packets(rtc_intersect16, embree_scene, packet, origins, directions, tfar, samples, face, b1, b2, back)
         intersected += samples
         sky_r, sky_g, sky_b = 0.0, 0.0, 0.0
         escaped, backfacing, live = 0, 0, 0
         for j in range(samples):
             f = face[j]
-            dx, dy, dz = directions[j, 0], directions[j, 1], directions[j, 2]
+            dx, dy, dz = directions[0, j], directions[1, j], directions[2, j]
             levels[j] = 0
             if f < 0:
                 if sky_kind == 1:
@@ -503,7 +529,7 @@ def _gather(points, normals, geometric, keys, ids, geometry, offset, kinds, para
                     sky_g += g
                     sky_b += b
                 continue
-            if face_normals[f, 0] * dx + face_normals[f, 1] * dy + face_normals[f, 2] * dz > 0:
+            if back[j]:  # from the packet: the face's record is first read for the paths, in one tight loop
                 backfacing += 1
             if bounces > 0:
                 path[live], path_face[live], path_b1[live], path_b2[live] = j, f, b1[j], b2[j]
@@ -522,16 +548,17 @@ def _gather(points, normals, geometric, keys, ids, geometry, offset, kinds, para
             _albedos_into(geometry, path_face, path_b1, path_b2, live, level_albedo, path, level)
             occluded += _direct(kinds, params, colors, one_each, salts, light_table, path_keys, at, shading, side, live,
                                 offset, shadow, packet, rtc_occluded16, embree_scene, lit)
+            for q in range(live):  # as the point's own rays: plain loops, vector code
+                u1s[q], u2s[q] = random_unit(path_keys[q])
             for q in range(live):
-                u1, u2 = random_unit(path_keys[q])
-                origins[q, 0], origins[q, 1], origins[q, 2] = (np.float32(at[q, 0] + offset * side[q, 0]),
+                origins[0, q], origins[1, q], origins[2, q] = (np.float32(at[q, 0] + offset * side[q, 0]),
                                                                np.float32(at[q, 1] + offset * side[q, 1]),
                                                                np.float32(at[q, 2] + offset * side[q, 2]))
                 nx, ny, nz = shading[q, 0], shading[q, 1], shading[q, 2]
                 tx, ty, tz, bx, by, bz = _frame(nx, ny, nz)
-                directions[q, 0], directions[q, 1], directions[q, 2] = _cosine_in_frame(
-                    tx, ty, tz, bx, by, bz, nx, ny, nz, u1, u2)
-            intersect_packets(rtc_intersect16, embree_scene, packet, origins, directions, tfar, live, face, b1, b2)
+                directions[0, q], directions[1, q], directions[2, q] = _cosine_in_frame(
+                    tx, ty, tz, bx, by, bz, nx, ny, nz, u1s[q], u2s[q])
+            intersect_packets(rtc_intersect16, embree_scene, packet, origins, directions, tfar, live, face, b1, b2, back)
             intersected += live
             onward = 0
             for q in range(live):
@@ -543,17 +570,17 @@ def _gather(points, normals, geometric, keys, ids, geometry, offset, kinds, para
                         r, g, b = sky_color[0], sky_color[1], sky_color[2]
                     else:
                         r, g, b = _sky_radiance(sky_kind, sky_color, sky_texels, sky_size, sky_turn, sky_intensity,
-                                                np.float64(directions[q, 0]), np.float64(directions[q, 1]),
-                                                np.float64(directions[q, 2]))
+                                                np.float64(directions[0, q]), np.float64(directions[1, q]),
+                                                np.float64(directions[2, q]))
                     lr += np.pi * r
                     lg += np.pi * g
                     lb += np.pi * b
                 level_energy[j, level, 0], level_energy[j, level, 1], level_energy[j, level, 2] = lr, lg, lb
                 if face[q] >= 0 and depth > 1:  # the path goes on: keep it, in order
                     path[onward], path_face[onward], path_b1[onward], path_b2[onward] = j, face[q], b1[q], b2[q]
-                    path_direction[onward, 0] = directions[q, 0]
-                    path_direction[onward, 1] = directions[q, 1]
-                    path_direction[onward, 2] = directions[q, 2]
+                    path_direction[onward, 0] = directions[0, q]
+                    path_direction[onward, 1] = directions[1, q]
+                    path_direction[onward, 2] = directions[2, q]
                     onward += 1
             live = onward
         bounced_r, bounced_g, bounced_b = 0.0, 0.0, 0.0

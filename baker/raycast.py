@@ -181,49 +181,54 @@ def packet_buffer():
     return words, words.view(np.uint32), np.zeros(PACKET, np.int32)
 
 
-@numba.njit(cache=True, nogil=True)
-def _fill_packet(packet, origins, directions, tfar, start, count):
-    """Load rays start.. start + PACKET (those below count; the other lanes invalid) into packet."""
-    words, ints, valid = packet
+@numba.njit(cache=True, nogil=True, inline="always")
+def _fill_packet(words, ints, valid, origins, directions, tfar, start, count):
+    """Load rays start.. start + PACKET (those below count; the other lanes invalid) into a packet:
+    each word's lanes are a contiguous run of the (3, N) rows, so the copy is vector loads and stores."""
     for k in range(PACKET):
-        i = start + k
-        if i >= count:
-            valid[k] = 0
-            continue
-        valid[k] = -1
-        words[k], words[PACKET + k], words[2 * PACKET + k] = origins[i, 0], origins[i, 1], origins[i, 2]
+        valid[k] = -1 if start + k < count else 0
+    lanes = min(PACKET, count - start)
+    for k in range(lanes):
+        i = np.uint64(start + k)  # unsigned: no negative-index wrap, so contiguous vector loads, not gathers
+        words[k], words[PACKET + k], words[2 * PACKET + k] = origins[0, i], origins[1, i], origins[2, i]
         words[3 * PACKET + k], words[7 * PACKET + k] = 0.0, 0.0  # tnear, time
-        words[4 * PACKET + k], words[5 * PACKET + k], words[6 * PACKET + k] = directions[i, 0], directions[i, 1], directions[i, 2]
+        words[4 * PACKET + k], words[5 * PACKET + k], words[6 * PACKET + k] = directions[0, i], directions[1, i], directions[2, i]
         words[8 * PACKET + k] = tfar[i]
         ints[9 * PACKET + k], ints[10 * PACKET + k], ints[11 * PACKET + k] = _INVALID, 0, 0  # mask, id, flags
         ints[17 * PACKET + k], ints[18 * PACKET + k], ints[19 * PACKET + k] = _INVALID, _INVALID, _INVALID
 
 
-@numba.njit(cache=True, nogil=True)
-def intersect_packets(rtc_intersect16, scene, packet, origins, directions, tfar, count, face, b1, b2):
-    """Closest hits of rays 0..count-1 (float32 origins, directions (>= count, 3), tfar (>= count,);
-    tnear 0) in packets of PACKET, from a compiled kernel: face (-1: miss), b1, b2 written for each.
-    rtc_intersect16 : EmbreeCaster.intersect16; packet : packet_buffer(). The same hits as
-    intersect1 ray by ray (Embree's packet and single-ray triangle tests agree)."""
+@numba.njit(cache=True, nogil=True, inline="always")
+def intersect_packets(rtc_intersect16, scene, packet, origins, directions, tfar, count, face, b1, b2, back):
+    """Closest hits of rays 0..count-1 (float32 origins, directions (3, >= count): x, y, z rows;
+    tfar (>= count,); tnear 0) in packets of PACKET, from a compiled kernel: face (-1: miss), b1, b2
+    and back (the ray met the face's back: Embree's geometric normal cross(v1 - v0, v2 - v0) points
+    along the ray; False where it missed) written for each. rtc_intersect16 :
+    EmbreeCaster.intersect16; packet : packet_buffer(). The same hits as intersect1 ray by ray
+    (Embree's packet and single-ray triangle tests agree)."""
     words, ints, valid = packet
+    valid_at, words_at = valid.ctypes.data, words.ctypes.data
     for start in range(0, count, PACKET):
-        _fill_packet(packet, origins, directions, tfar, start, count)
-        rtc_intersect16(valid.ctypes.data, scene, words.ctypes.data, 0)
+        _fill_packet(words, ints, valid, origins, directions, tfar, start, count)
+        rtc_intersect16(valid_at, scene, words_at, 0)
         for k in range(min(PACKET, count - start)):
             i = start + k
             if ints[18 * PACKET + k] == _INVALID:
-                face[i], b1[i], b2[i] = -1, 0.0, 0.0
+                face[i], b1[i], b2[i], back[i] = -1, 0.0, 0.0, False
             else:
                 face[i], b1[i], b2[i] = ints[17 * PACKET + k], words[15 * PACKET + k], words[16 * PACKET + k]
+                back[i] = (words[12 * PACKET + k] * words[4 * PACKET + k] + words[13 * PACKET + k] * words[5 * PACKET + k]
+                           + words[14 * PACKET + k] * words[6 * PACKET + k]) > 0
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True, nogil=True, inline="always")
 def occluded_packets(rtc_occluded16, scene, packet, origins, directions, tfar, count, out):
     """Whether anything lies on rays 0..count-1 within [0, tfar] (as intersect_packets): out[i]."""
     words, ints, valid = packet
+    valid_at, words_at = valid.ctypes.data, words.ctypes.data
     for start in range(0, count, PACKET):
-        _fill_packet(packet, origins, directions, tfar, start, count)
-        rtc_occluded16(valid.ctypes.data, scene, words.ctypes.data, 0)
+        _fill_packet(words, ints, valid, origins, directions, tfar, start, count)
+        rtc_occluded16(valid_at, scene, words_at, 0)
         for k in range(min(PACKET, count - start)):
             out[start + k] = words[8 * PACKET + k] < 0  # Embree sets tfar to -inf for an occluded ray
 

@@ -293,12 +293,12 @@ def the_bakes_rays(job, scene, points, shading, geometric, ids, samples):
 
 @numba.njit(nogil=True)
 def _packets_of(rtc_intersect16, rtc_occluded16, embree_scene, origins, directions, tfar, closest):
-    """origins, directions, tfar float32 traced in packets of 16 (the light stage's calls)."""
-    n = len(origins)
+    """origins, directions (3, N), tfar float32 traced in packets of 16 (the light stage's calls)."""
+    n = origins.shape[1]
     packet = packet_buffer()
     face, b1, b2, blocked = np.empty(n, np.int64), np.empty(n, np.float32), np.empty(n, np.float32), np.empty(n, np.bool_)
     if closest:
-        intersect_packets(rtc_intersect16, embree_scene, packet, origins, directions, tfar, n, face, b1, b2)
+        intersect_packets(rtc_intersect16, embree_scene, packet, origins, directions, tfar, n, face, b1, b2, blocked)
     else:
         occluded_packets(rtc_occluded16, embree_scene, packet, origins, directions, tfar, n, blocked)
     return n
@@ -307,25 +307,30 @@ def _packets_of(rtc_intersect16, rtc_occluded16, embree_scene, origins, directio
 def bare_same_rays(scene, rays, packets=False):
     """The_bakes_rays cast by bare Embree in RAY_CHUNK chunks on map_chunks (os.cpu_count() threads):
     rtcIntersect1 / rtcOccluded1 through intersect_raw / occluded_raw, or (packets) rtcIntersect16 /
-    rtcOccluded16 on consecutive rays, as the light stage calls them."""
+    rtcOccluded16 on consecutive rays, as the light stage calls them (its rays as x, y, z rows,
+    laid out so before the clock starts)."""
     caster = scene.caster
-    origins, directions = rays["intersect"]
-    jobs = [("intersect", slice(a, a + RAY_CHUNK)) for a in range(0, len(origins), RAY_CHUNK)]
-    jobs += [("occluded", slice(a, a + RAY_CHUNK)) for a in range(0, len(rays["occluded"][0]), RAY_CHUNK)]
-    inf = np.full(RAY_CHUNK, np.inf, np.float32)
+    jobs = []
+    for kind in ("intersect", "occluded"):
+        o, d = rays[kind][0], rays[kind][1]
+        far = np.full(len(o), np.inf, np.float32) if kind == "intersect" else rays["occluded"][2]
+        for a in range(0, len(o), RAY_CHUNK):
+            s = slice(a, a + RAY_CHUNK)
+            rows = (np.ascontiguousarray(o[s].T), np.ascontiguousarray(d[s].T)) if packets else (o[s], d[s])
+            jobs.append((kind, *rows, far[s]))
 
     def work(item):
-        kind, s = item
-        o, d = rays[kind][0][s], rays[kind][1][s]
-        far = inf[:len(o)].copy() if kind == "intersect" else rays["occluded"][2][s].copy()
+        kind, o, d, far = item
+        far = far.copy()
         if packets:
             return _packets_of(caster.intersect16, caster.occluded16, caster.scene, o, d, far, kind == "intersect")
         if kind == "intersect":
             return caster.intersect_raw(o, d, far)[0].size
         return caster.occluded_raw(o, d, far).size
 
-    work(("intersect", slice(0, 64)))  # compiled before the clock starts
-    work(("occluded", slice(0, 64)))
+    for kind in ("intersect", "occluded"):  # compiled before the clock starts
+        first = next(job for job in jobs if job[0] == kind)
+        work((kind, *(np.ascontiguousarray(a[:, :64]) if packets else a[:64] for a in first[1:3]), first[3][:64]))
     began, cpu = time.perf_counter(), time.process_time()
     cast = sum(map_chunks(work, jobs, threads=os.cpu_count()))
     return {"rays": cast, "wall": time.perf_counter() - began, "cpu": time.process_time() - cpu}
@@ -382,6 +387,8 @@ def main():
     ap.add_argument("--no-blender", action="store_true")
     ap.add_argument("--rays-only", type=int, metavar="SAMPLES",
                     help="only the interleaved rays/s pairs, at SAMPLES samples per texel (no reference, sweep, Blender)")
+    ap.add_argument("--config", type=Path, default=CONFIG,
+                    help="the scene's config (its first job), for --rays-only: e.g. bench/lightmap_dense.yaml")
     a = ap.parse_args()
     size = 256 if a.quick else a.size
     reference_samples, sweep, blender_samples = QUICK if a.quick else FULL
@@ -389,11 +396,13 @@ def main():
     work.mkdir(parents=True, exist_ok=True)
     # byte-compiled as an installed baker is (a checkout under PYTHONDONTWRITEBYTECODE recompiles every process)
     subprocess.run([sys.executable, "-m", "compileall", "-q", str(ROOT / "baker")], check=True)
-    config, base = load_config(CONFIG)
+    if a.config != CONFIG and not a.rays_only:
+        ap.error("--config is for --rays-only (the sweep and Blender's scene are configs/lightmap.yaml's)")
+    config, base = load_config(a.config)
     job = config.jobs[0]
     has_denoise = "denoise" in LightmapJob.model_fields
     threads = os.cpu_count()
-    print(f"baker light map bench: {CONFIG.relative_to(ROOT)} job {job.name}, {size}x{size}, bounces {job.bounces}, "
+    print(f"baker light map bench: {a.config.resolve().relative_to(ROOT)} job {job.name}, {size}x{size}, bounces {job.bounces}, "
           f"{threads} threads (os.cpu_count()); machine shared: same-run ratios only")
 
     if a.rays_only:

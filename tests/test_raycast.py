@@ -130,7 +130,7 @@ def test_intersect_raw_matches_intersect(sphere):
 
 def test_packets_give_the_hits_of_single_rays(sphere):
     """intersect_packets / occluded_packets (the light kernel's RTCRayHit16 calls) against the
-    single-ray path on the same float32 rays, bit for bit, with a ray count that leaves the last
+    single-ray path on the same float32 rays (as (3, N) rows), bit for bit, with a ray count that leaves the last
     packet part-filled (its invalid lanes must not write) and per-ray tfar that stops some rays
     short of the sphere."""
     import numba
@@ -139,23 +139,31 @@ def test_packets_give_the_hits_of_single_rays(sphere):
 
     @numba.njit
     def traced(rtc_intersect16, rtc_occluded16, scene, origins, directions, tfar):
-        n = len(origins)
+        n = origins.shape[1]
         face, b1, b2 = np.full(n + 5, -7, np.int64), np.full(n + 5, 9, np.float32), np.zeros(n + 5, np.float32)
-        blocked = np.zeros(n + 5, np.bool_)
+        blocked, back = np.zeros(n + 5, np.bool_), np.ones(n + 5, np.bool_)
         packet = packet_buffer()
-        intersect_packets(rtc_intersect16, scene, packet, origins, directions, tfar, n, face, b1, b2)
+        intersect_packets(rtc_intersect16, scene, packet, origins, directions, tfar, n, face, b1, b2, back)
         occluded_packets(rtc_occluded16, scene, packet, origins, directions, tfar, n, blocked)
-        return face, b1, b2, blocked
+        return face, b1, b2, blocked, back
 
     origins, directions = frozen_rays(n=1003, seed=9)
     o32, d32 = origins.astype(np.float32), directions.astype(np.float32)
     far = np.random.default_rng(2).uniform(0.5, 3.0, len(o32)).astype(np.float32)
     caster = EmbreeCaster(*sphere)
-    face, b1, b2, blocked = traced(caster.intersect16, caster.occluded16, caster.scene, o32, d32, far)
+    face, b1, b2, blocked, back = traced(caster.intersect16, caster.occluded16, caster.scene, np.ascontiguousarray(o32.T),
+                                   np.ascontiguousarray(d32.T), far)
     single_face, _, single_b1, single_b2 = caster.intersect_raw(o32, d32, far.copy())
     n = len(o32)
     assert 100 < np.sum(single_face >= 0) < n - 100  # hits and misses both
     assert np.array_equal(face[:n], single_face) and np.all(face[n:] == -7) and np.all(b1[n:] == 9)
     assert np.array_equal(b1[:n], single_b1) and np.array_equal(b2[:n], single_b2)
     assert np.array_equal(blocked[:n], caster.occluded_raw(o32, d32, far)) and not blocked[n:].any()
+    # back: the hit face's normal (right-handed corners) points along the ray; False on a miss
+    vertices, faces = sphere
+    corners = np.asarray(vertices)[np.asarray(faces)[np.maximum(face[:n], 0)]]
+    along = np.einsum("ij,ij->i", np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), d32) > 0
+    hit = face[:n] >= 0
+    assert 10 < np.sum(back[:n] & hit) < np.sum(hit) - 10  # rays from inside and outside the sphere
+    assert np.array_equal(back[:n], along & hit) and np.all(back[n:])
     assert np.array_equal(blocked[:n], single_face >= 0)
