@@ -346,6 +346,23 @@ def _sincos_turn(u):
 
 
 @numba.njit(nogil=True, cache=True, inline="always")
+def _shadow_sample(kind, p, points, normals, geometric, keys, salt, table, offset, m, j, s, toward, weight, far):
+    """Sample j of a light (kind, its params as a 16-tuple, its key salt) at point m into slot s:
+    the direction (toward (3, >= s), float32), the weight w (n.w) (weight[s]; -1 where the surface
+    faces away or the light sends nothing) and the segment's end (far[s])."""
+    ox, oy, oz = (points[m, 0] + offset * geometric[m, 0], points[m, 1] + offset * geometric[m, 1],
+                  points[m, 2] + offset * geometric[m, 2])
+    k = keys[m] ^ salt
+    low, high = k & np.uint64(0xFFFFFFFF), k >> np.uint64(32)
+    a, c = np.float64(sobol_unit(table[j, 0], low)), np.float64(sobol_unit(table[j, 1], high))
+    dx, dy, dz, w, distance = _light_sample(kind, p, ox, oy, oz, a, c)
+    facing = normals[m, 0] * dx + normals[m, 1] * dy + normals[m, 2] * dz
+    toward[0, s], toward[1, s], toward[2, s] = dx, dy, dz
+    weight[s] = w * facing if facing > 0.0 and w > 0.0 else -1.0
+    far[s] = np.inf if distance == np.inf else max(distance * (1.0 - 1e-6) - offset, 0.0)
+
+
+@numba.njit(nogil=True, cache=True, inline="always")
 def _direct(kinds, params, colors, counts, salts, table, keys, points, normals, geometric, count, offset, shadow,
             packet, rtc_occluded16, embree_scene, energy):
     """Direct irradiance of every light at points m < count (points, unit shading normals, geometric
@@ -354,32 +371,61 @@ def _direct(kinds, params, colors, counts, salts, table, keys, points, normals, 
     segment ends short of the light), the rays of all the points traced together in packets.
     Returns the shadow rays cast (samples the surface faces and the light sends light to; the
     others cast nothing). shadow: scratch (origins, directions, tfar, weight, blocked, ray of each
-    sample) with room for count * sum(counts) rays."""
-    origins, directions, tfar, weight, blocked, ray_of = shadow
-    n, s = 0, 0
+    sample, and each sample's direction, weight and end) with room for count * sum(counts) rays.
+
+    The samples are made a light at a time in loops of one light kind (the branches on the kind
+    fold away) along the longer of points and samples, which the compiler turns into vector code;
+    then the rays the surface faces are packed in (point, light, sample) order."""
+    origins, directions, tfar, weight, blocked, ray_of, toward, sample_weight, far = shadow
+    per_point = np.sum(counts)
+    first = 0
+    for light in range(len(kinds)):
+        p = (params[light, 0], params[light, 1], params[light, 2], params[light, 3], params[light, 4],
+             params[light, 5], params[light, 6], params[light, 7], params[light, 8], params[light, 9],
+             params[light, 10], params[light, 11], params[light, 12], params[light, 13], params[light, 14],
+             params[light, 15])
+        kind, salt, samples = kinds[light], salts[light], counts[light]
+        if count >= samples:  # along the points
+            for j in range(samples):
+                if kind == SUN:
+                    for m in range(count):
+                        _shadow_sample(SUN, p, points, normals, geometric, keys, salt, table, offset, m, j,
+                                       m * per_point + first + j, toward, sample_weight, far)
+                elif kind == RECT:
+                    for m in range(count):
+                        _shadow_sample(RECT, p, points, normals, geometric, keys, salt, table, offset, m, j,
+                                       m * per_point + first + j, toward, sample_weight, far)
+                else:
+                    for m in range(count):
+                        _shadow_sample(kind, p, points, normals, geometric, keys, salt, table, offset, m, j,
+                                       m * per_point + first + j, toward, sample_weight, far)
+        else:  # along the samples
+            for m in range(count):
+                if kind == SUN:
+                    for j in range(samples):
+                        _shadow_sample(SUN, p, points, normals, geometric, keys, salt, table, offset, m, j,
+                                       m * per_point + first + j, toward, sample_weight, far)
+                elif kind == RECT:
+                    for j in range(samples):
+                        _shadow_sample(RECT, p, points, normals, geometric, keys, salt, table, offset, m, j,
+                                       m * per_point + first + j, toward, sample_weight, far)
+                else:
+                    for j in range(samples):
+                        _shadow_sample(kind, p, points, normals, geometric, keys, salt, table, offset, m, j,
+                                       m * per_point + first + j, toward, sample_weight, far)
+        first += samples
+    n = 0
     for m in range(count):
         ox, oy, oz = (points[m, 0] + offset * geometric[m, 0], points[m, 1] + offset * geometric[m, 1],
                       points[m, 2] + offset * geometric[m, 2])
-        for light in range(len(kinds)):
-            p = (params[light, 0], params[light, 1], params[light, 2], params[light, 3], params[light, 4],
-                 params[light, 5], params[light, 6], params[light, 7], params[light, 8], params[light, 9],
-                 params[light, 10], params[light, 11], params[light, 12], params[light, 13], params[light, 14],
-                 params[light, 15])
-            k = keys[m] ^ salts[light]
-            low, high = k & np.uint64(0xFFFFFFFF), k >> np.uint64(32)
-            for j in range(counts[light]):
-                a, c = np.float64(sobol_unit(table[j, 0], low)), np.float64(sobol_unit(table[j, 1], high))
-                dx, dy, dz, w, distance = _light_sample(kinds[light], p, ox, oy, oz, a, c)
-                facing = normals[m, 0] * dx + normals[m, 1] * dy + normals[m, 2] * dz
-                ray_of[s] = -1
-                if facing > 0.0 and w > 0.0:
-                    ray_of[s] = n
-                    origins[0, n], origins[1, n], origins[2, n] = ox, oy, oz
-                    directions[0, n], directions[1, n], directions[2, n] = dx, dy, dz
-                    tfar[n] = np.inf if distance == np.inf else max(distance * (1.0 - 1e-6) - offset, 0.0)
-                    weight[n] = w * facing
-                    n += 1
-                s += 1
+        for s in range(m * per_point, (m + 1) * per_point):
+            ray_of[s] = -1
+            if sample_weight[s] >= 0.0:
+                ray_of[s] = n
+                origins[0, n], origins[1, n], origins[2, n] = ox, oy, oz
+                directions[0, n], directions[1, n], directions[2, n] = toward[0, s], toward[1, s], toward[2, s]
+                tfar[n], weight[n] = far[s], sample_weight[s]
+                n += 1
     occluded_packets(rtc_occluded16, embree_scene, packet, origins, directions, tfar, n, blocked)
     s = 0
     for m in range(count):
@@ -472,7 +518,8 @@ def _gather(points, normals, geometric, keys, ids, geometry, offset, kinds, para
     width = max(samples, 1)
     room = max(np.sum(counts), width * len(kinds), 1)
     shadow = (np.empty((3, room), np.float32), np.empty((3, room), np.float32), np.empty(room, np.float32),
-              np.empty(room), np.empty(room, np.bool_), np.empty(room, np.int64))
+              np.empty(room), np.empty(room, np.bool_), np.empty(room, np.int64),
+              np.empty((3, room), np.float32), np.empty(room), np.empty(room, np.float32))
     # rays of one point (by sample), and its live paths (by slot): the ray that reached the slot's
     # current hit (sample, direction, face, barycentrics), the surface there, its key
     origins, directions = np.empty((3, width), np.float32), np.empty((3, width), np.float32)

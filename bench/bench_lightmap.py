@@ -347,6 +347,7 @@ def interleaved_pairs(job, scene, points, shading, geometric, ids, sky, samples,
     rays = the_bakes_rays(job, scene, points[pick], shading[pick], geometric[pick], ids[pick], samples)
     ratios = {(kind, key): [] for kind in ("random rays", "its rays, 1 at a time", "its rays, packets of 16")
               for key in ("wall", "cpu")}
+    rates = {kind: [] for kind in ("light stage", "random rays", "its rays, 1 at a time", "its rays, packets of 16")}
     for _ in range(PAIRS):
         bake = profile_light(job, scene, points, shading, geometric, ids, sky, samples, cprofile=False)
         bares = {"random rays": bare_embree(scene, points, shading, geometric, job.lights, bake["rays"], split, raw=True),
@@ -354,8 +355,12 @@ def interleaved_pairs(job, scene, points, shading, geometric, ids, sky, samples,
                  "its rays, packets of 16": bare_same_rays(scene, rays, packets=True)}
         for (kind, key), values in ratios.items():
             values.append((bake["rays"] / bake[key]) / (bares[kind]["rays"] / bares[kind][key]))
+        for kind, run in {"light stage": bake, **bares}.items():
+            rates[kind].append(run["rays"] / run["wall"] / 1e6)
     print(f"  interleaved in this process, {PAIRS} rounds: {texels}-texel light stage ({bake['rays']} rays) vs bare "
           f"Embree (the bake's own rays rebuilt: {sum(len(r[0]) for r in rays.values())}):")
+    print("    M rays per wall second, by round: " + "; ".join(f"{kind} {', '.join(f'{r:.2f}' for r in values)}"
+                                                        for kind, values in rates.items()))
     for (kind, key), values in ratios.items():
         print(f"    vs {kind:24s} per {key:4s} second: ratios {', '.join(f'{r:.3f}' for r in values)}, "
               f"median {np.median(values):.3f}")
