@@ -135,7 +135,7 @@ def face_records(positions, faces, normals, face_normals, albedo):
     return records
 
 
-@numba.njit(nogil=True, cache=True, inline="always")
+@numba.njit(nogil=True, cache=True)
 def _surfaces_into(geometry, face, b1, b2, towards, sign, count, point, shading, facing):
     """For samples m < count at (face[m], barycentrics b1[m], b2[m]): the point, unit shading
     normal and face normal, both normals flipped to the side of sign * towards[m] (the side the ray
@@ -155,7 +155,7 @@ def _surfaces_into(geometry, face, b1, b2, towards, sign, count, point, shading,
         shading[m, 0], shading[m, 1], shading[m, 2] = sx * scale, sy * scale, sz * scale
 
 
-@numba.njit(nogil=True, cache=True, inline="always")
+@numba.njit(nogil=True, cache=True)
 def _albedos_into(geometry, face, b1, b2, count, out, index, row):
     """The albedo at samples m < count (as _surfaces_into) into out[index[m], row] (3,): the face's, or its
     object's texture (bilinear, clamp to edge, texel centres at +0.5, wrapped uv0) as
@@ -345,7 +345,7 @@ def _sincos_turn(u):
     return (-cos_v if quadrant == 1 or quadrant == 2 else cos_v), (-sin_v if quadrant >= 2 else sin_v)
 
 
-@numba.njit(nogil=True, cache=True, inline="always")
+@numba.njit(nogil=True, cache=True)
 def _shadow_sample(kind, p, points, normals, geometric, keys, salt, table, offset, m, j, s, toward, weight, far):
     """Sample j of a light (kind, its params as a 16-tuple, its key salt) at point m into slot s:
     the direction (toward (3, >= s), float32), the weight w (n.w) (weight[s]; -1 where the surface
@@ -362,7 +362,7 @@ def _shadow_sample(kind, p, points, normals, geometric, keys, salt, table, offse
     far[s] = np.inf if distance == np.inf else max(distance * (1.0 - 1e-6) - offset, 0.0)
 
 
-@numba.njit(nogil=True, cache=True, inline="always")
+@numba.njit(nogil=True, cache=True)
 def _direct(kinds, params, colors, counts, salts, table, keys, points, normals, geometric, count, offset, shadow,
             packet, rtc_occluded16, embree_scene, energy):
     """Direct irradiance of every light at points m < count (points, unit shading normals, geometric

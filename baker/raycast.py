@@ -198,7 +198,7 @@ def _fill_packet(words, ints, valid, origins, directions, tfar, start, count):
         ints[17 * PACKET + k], ints[18 * PACKET + k], ints[19 * PACKET + k] = _INVALID, _INVALID, _INVALID
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=True, nogil=True)
 def intersect_packets(rtc_intersect16, scene, packet, origins, directions, tfar, count, face, b1, b2, back):
     """Closest hits of rays 0..count-1 (float32 origins, directions (3, >= count): x, y, z rows;
     tfar (>= count,); tnear 0) in packets of PACKET, from a compiled kernel: face (-1: miss), b1, b2
@@ -221,7 +221,7 @@ def intersect_packets(rtc_intersect16, scene, packet, origins, directions, tfar,
                            + words[14 * PACKET + k] * words[6 * PACKET + k]) > 0
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
+@numba.njit(cache=True, nogil=True)
 def occluded_packets(rtc_occluded16, scene, packet, origins, directions, tfar, count, out):
     """Whether anything lies on rays 0..count-1 within [0, tfar] (as intersect_packets): out[i]."""
     words, ints, valid = packet
