@@ -54,6 +54,10 @@ from baker.parallel import map_chunks
 from baker.raycast import intersect_packets, occluded_packets, packet_buffer
 from baker.shading import lerp, unit
 
+# The per-ray kernels (_gather, _direct, _shadow_sample, _surfaces_into) compile with numpy's error
+# model: a float division by zero gives inf / nan (which the job's nan_fraction counts) where
+# Python's model checks every division and raises, and those checks kept the sample loops from
+# becoming vector code.
 LEAK_BACKFACE_SHARE = 0.5
 DENOISE_MARGIN = 16  # texels of context around each chart for the denoiser
 TEXELS_PER_CHUNK = 1024
@@ -135,7 +139,7 @@ def face_records(positions, faces, normals, face_normals, albedo):
     return records
 
 
-@numba.njit(nogil=True, cache=True)
+@numba.njit(nogil=True, cache=True, error_model="numpy")
 def _surfaces_into(geometry, face, b1, b2, towards, sign, count, point, shading, facing):
     """For samples m < count at (face[m], barycentrics b1[m], b2[m]): the point, unit shading
     normal and face normal, both normals flipped to the side of sign * towards[m] (the side the ray
@@ -345,7 +349,7 @@ def _sincos_turn(u):
     return (-cos_v if quadrant == 1 or quadrant == 2 else cos_v), (-sin_v if quadrant >= 2 else sin_v)
 
 
-@numba.njit(nogil=True, cache=True)
+@numba.njit(nogil=True, cache=True, error_model="numpy")
 def _shadow_sample(kind, p, points, normals, geometric, keys, salt, table, offset, m, j, s, toward, weight, far):
     """Sample j of a light (kind, its params as a 16-tuple, its key salt) at point m into slot s:
     the direction (toward (3, >= s), float32), the weight w (n.w) (weight[s]; -1 where the surface
@@ -362,7 +366,7 @@ def _shadow_sample(kind, p, points, normals, geometric, keys, salt, table, offse
     far[s] = np.inf if distance == np.inf else max(distance * (1.0 - 1e-6) - offset, 0.0)
 
 
-@numba.njit(nogil=True, cache=True)
+@numba.njit(nogil=True, cache=True, error_model="numpy")
 def _direct(kinds, params, colors, counts, salts, table, keys, points, normals, geometric, count, offset, shadow,
             packet, rtc_occluded16, embree_scene, energy):
     """Direct irradiance of every light at points m < count (points, unit shading normals, geometric
@@ -497,7 +501,7 @@ def _sky_table(sky):
             np.array([[c, 0, -s], [0, 1, 0], [s, 0, c]]), float(sky.intensity))
 
 
-@numba.njit(nogil=True, cache=True)
+@numba.njit(nogil=True, cache=True, error_model="numpy")
 def _gather(points, normals, geometric, keys, ids, geometry, offset, kinds, params, colors, counts, salts, light_table,
             sky_kind, sky_color, sky_texels, sky_size, sky_turn, sky_intensity, samples, table, bounces, bases,
             rtc_occluded16, rtc_intersect16, embree_scene):
