@@ -2,6 +2,7 @@
 writes docs/lightmap_chart.png; not a test.
 
     python bench/bench_lightmap.py [--size 1024] [--quick] [--no-blender] [--rays-only SAMPLES]
+    python bench/bench_lightmap.py --rays-only 64 --config bench/lightmap_dense.yaml  # 92.6k triangles
 
 Scene: configs/lightmap.yaml's job (Spot and the bunny on a ground plane, a sun, a rect light, a
 constant sky, 1 bounce), loaded with baker.config.load_config and re-run with size, samples,
@@ -22,7 +23,7 @@ light_samples, seed (and denoise) overridden. Work files go to /tmp/baker_lightm
    interleaved pairs of (that light stage, bare intersect_raw/occluded_raw on as many rays of the same split):
    the median of their ratios is the figure the target is judged on (the load falls on both alike),
    per wall second and per CPU second (all threads: steadier when other work shares the cores).
-   --rays-only SAMPLES runs only these pairs.
+   --rays-only SAMPLES runs only these pairs, on --config's scene if given (its first job).
 4. Blender (unless --no-blender): bench/blender_lightmap.py with $BPY_PYTHON (default
    /tmp/bpyvenv/bin/python): its closed-form calibration, then Cycles DIFFUSE bakes of baker's
    scene.glb into the same atlas at 16, 32, 64, 128 samples (--quick: 16, 64, 256), each a whole bpy process; RMSE against
