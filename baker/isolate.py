@@ -369,9 +369,16 @@ class ForkServer:
     Like Worker, it is in its own session: a Ctrl-C at the terminal reaches only this process.
     """
 
-    def __init__(self, *, warm=None):
+    def __init__(self, *, warm=None, forked=None):
+        """warm : "module:function" the server calls once before it serves (see Worker).
+        forked : (pid, socket) of a server this process forked itself (baker.__main__, which then
+            runs ``serve_forks`` in the child), adopted instead of starting one."""
         self._pids, self._codes, self._requests = {}, {}, 0
         self.process = self._socket = None
+        if forked is not None:
+            pid, self._socket = forked
+            self.process = _Child(pid)
+            return
         try:
             ours, theirs = socket.socketpair(socket.AF_UNIX, socket.SOCK_SEQPACKET)
         except (AttributeError, OSError):  # no such sockets (macOS): every worker starts afresh
@@ -494,6 +501,32 @@ class _Forked:
         self.send_signal(signal.SIGKILL)
 
 
+class _Child:
+    """The process handle of a child this process forked itself: what ForkServer uses of subprocess.Popen."""
+
+    def __init__(self, pid):
+        self.pid, self.returncode = pid, None
+
+    def poll(self):
+        if self.returncode is None:
+            pid, status = os.waitpid(self.pid, os.WNOHANG)
+            if pid:
+                self.returncode = os.waitstatus_to_exitcode(status)
+        return self.returncode
+
+    def wait(self, timeout=None):
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while self.poll() is None:
+            if deadline is not None and time.monotonic() >= deadline:
+                raise subprocess.TimeoutExpired(f"fork server {self.pid}", timeout)
+            time.sleep(0.005)
+        return self.returncode
+
+    def kill(self):
+        if self.poll() is None:
+            os.kill(self.pid, signal.SIGKILL)
+
+
 def _ended(pid) -> bool:
     """Whether process ``pid`` has ended: gone, or a zombie (its parent, the fork server, died
     before reaping it, and the process it was handed to need not reap it: a container's first
@@ -560,6 +593,33 @@ def _fork_server(control_fd, warm=None):
             os.close(fd)
         children += 1
         _report(control, ("forked", request, pid))
+
+
+def serve_forks(control_fd, warm=None):
+    """In a child that a bare ``baker`` process forked before its own imports (baker.__main__):
+    become the fork server ``python -m baker.isolate --fork-server`` would be (its own session,
+    stdin from /dev/null, no other inherited file, baker importable as _child_env makes it), then
+    serve (``_fork_server``); never returns."""
+    code = 1
+    try:
+        os.setsid()
+        null = os.open(os.devnull, os.O_RDONLY)
+        os.dup2(null, 0)
+        os.close(null)
+        for name in os.listdir("/proc/self/fd") if os.path.isdir("/proc/self/fd") else ():
+            if int(name) > 2 and int(name) != control_fd:
+                try:
+                    os.close(int(name))
+                except OSError:  # the listing's own descriptor, closed already
+                    pass
+        os.environ["PYTHONPATH"] = _child_env(None)["PYTHONPATH"]
+        _fork_server(control_fd, warm)
+    except BaseException:  # noqa: BLE001 - the parent sees the server gone and starts workers afresh
+        import traceback
+
+        traceback.print_exc()
+    finally:
+        os._exit(code)
 
 
 def _report(control, message):

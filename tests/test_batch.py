@@ -32,14 +32,15 @@ def bumps(x, y):
             BUMP * w * np.sin(w * x) * np.cos(w * y))
 
 
+# the `baker` command's entry point (baker.__main__, which forks the workers' fork server first thing)
 def baker(*args, env=None):
-    return subprocess.run([sys.executable, "-m", "baker.cli", *map(str, args)], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "baker", *map(str, args)], capture_output=True, text=True,
                           env={**os.environ, **(env or {})}, timeout=600)
 
 
-def start_baker(*args, env=None):
-    return subprocess.Popen([sys.executable, "-m", "baker.cli", *map(str, args)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, env={**os.environ, **(env or {})})
+def start_baker(*args, env=None, pass_fds=()):
+    return subprocess.Popen([sys.executable, "-m", "baker", *map(str, args)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, env={**os.environ, **(env or {})}, pass_fds=pass_fds)
 
 
 HANG_IN_AO = {"BAKER_TEST_HANG_IN_STAGE": "ao"}  # fault injection: a job stops in its AO stage until killed
@@ -193,6 +194,38 @@ def test_a_killed_run_leaves_no_job_looking_complete(tmp_path):
     assert result.returncode == 0 and "up-to-date b" in result.stderr and "up-to-date a" not in result.stderr
     assert report(tmp_path, "a")["status"] == "ok"
     assert not [p for p in (tmp_path / "out").rglob("*") if ".tmp-" in p.name]
+
+
+def parent_pid(pid):
+    with open(f"/proc/{pid}/stat") as file:
+        return int(file.read().rsplit(")", 1)[1].split()[1])
+
+
+def test_the_baker_command_forks_its_server_bare_and_in_a_session_of_its_own(tmp_path):
+    """`baker run` forks the workers' fork server from itself before its own imports: the server is
+    the command's child, in a session of its own (a Ctrl-C at the terminal reaches only the
+    command), reads /dev/null and holds no file but the standard streams, its socket and its
+    SIGCHLD wake-up pipe (not a pipe the command inherited); the job runs in the server's child;
+    killing the command ends both."""
+    path = batch(tmp_path, ["a"])
+    inherited, keep = os.pipe()
+    try:
+        run = start_baker("run", path, "--jobs", "1", env=HANG_IN_AO, pass_fds=(inherited,))
+        worker = worker_pid(tmp_path / "out" / "a" / "bake.log")
+        server = parent_pid(worker)
+        assert parent_pid(server) == run.pid
+        assert os.getsid(server) == server != os.getsid(run.pid)
+        files = {int(fd): os.readlink(f"/proc/{server}/fd/{fd}") for fd in os.listdir(f"/proc/{server}/fd")}
+        assert files[0] == os.devnull
+        assert os.readlink(f"/proc/{run.pid}/fd/{inherited}") == os.readlink(f"/proc/self/fd/{inherited}")
+        others = sorted(target.split(":")[0] for fd, target in files.items() if fd > 2)
+        assert others == ["pipe", "pipe", "socket"], files
+    finally:
+        os.close(inherited)
+        os.close(keep)
+    run.kill()
+    run.communicate()
+    wait_for(lambda: not alive(server) and not alive(worker), timeout_s=30)
 
 
 @pytest.mark.parametrize("stop", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
