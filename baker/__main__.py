@@ -12,15 +12,20 @@ through an exception (argparse's usage errors, ``--help``, ``--version``, Ctrl-C
 takes the ordinary way.
 """
 
+import gc
 import os
 import sys
 
 
 def main() -> int:
+    gc.disable()  # during the imports, as in the fork server's warm-up (baker.isolate._warm)
     started = []
     if sys.argv[1:2] == ["run"]:
         started.append(_start_fork_server())
     from baker.cli import main as cli_main
+
+    gc.freeze()
+    gc.enable()
 
     code = cli_main(started=started)
     sys.stdout.flush()

@@ -12,6 +12,7 @@ an out-of-memory kill becomes an exception in the caller instead of a dead batch
 """
 
 import faulthandler
+import gc
 import importlib
 import multiprocessing
 import os
@@ -272,12 +273,23 @@ def _child_env(env):
 
 
 def _warm(warm):
+    """Call ``warm`` ("module:function") with the garbage collector off, then freeze what it made.
+
+    The warm-up's imports make ~190,000 objects and almost no garbage (0.6 MiB more memory without
+    collections): collecting while they were made took 15-30% of the warm-up. Frozen
+    (``gc.freeze``), they are never traversed again by this process's collections nor by those of
+    the workers forked from it (whose collections then also leave the pages they share with the
+    server unwritten: the fork recipe of the gc module's documentation)."""
     if warm:
         module, name = warm.split(":")
+        gc.disable()
         try:
             getattr(importlib.import_module(module), name)()
         except Exception:  # noqa: BLE001, S110 - the call that needs it reports the problem
             pass
+        finally:
+            gc.freeze()
+            gc.enable()
 
 
 def _serve(tasks_fd, results_fd, lifeline_fd, warm=None):

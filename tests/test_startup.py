@@ -3,6 +3,7 @@ scipy and numpy ones on the way, checked against those (scipy's connected compon
 k-means steps the unwrap used before, kept here as the reference)."""
 
 import ctypes
+import gc
 import hashlib
 import os
 import subprocess
@@ -120,7 +121,8 @@ def test_a_worker_bakes_without_scipy_and_as_in_process(tmp_path):
 
 def test_pool_workers_are_forked_warm_from_one_server_and_crashes_keep_their_status(tmp_path):
     """`baker run`'s workers come from one ForkServer: each is its child (not this process's), has
-    the warm-up's modules before its first call and its own environment; the server holds no
+    the warm-up's modules before its first call (frozen out of its garbage collections) and its own
+    environment; the server holds no
     thread (the one it forks from is its only one: no pool, no Embree device). A forked worker's
     segfault, exit and time-out are reported as a fresh worker's are (signal, code, native trace).
     Once the server is closed a worker starts afresh, as a child of this process."""
@@ -131,6 +133,8 @@ def test_pool_workers_are_forked_warm_from_one_server_and_crashes_keep_their_sta
             assert worker.call(os.getppid) == server.process.pid
             assert _modules(worker, ["trimesh", "numba", "baker.projection"]) == ["trimesh", "numba", "baker.projection"]
             assert worker.call(eval, "__import__('os').environ['BAKER_THREADS']") == str(k + 1)
+            # the warm-up ran with the collector off; its objects are frozen, the worker collects the rest
+            assert worker.call(gc.isenabled) and worker.call(gc.get_freeze_count) > 50_000
         assert len(os.listdir(f"/proc/{server.process.pid}/task")) == 1
         trace = tmp_path / "trace.txt"
         with pytest.raises(ChildFailed, match="crashed with SIGSEGV") as crash:
