@@ -26,6 +26,7 @@ from baker.io.images import EXTENSIONS, write_image
 from baker.io.mesh import load_mesh, load_meshes
 from baker.mesh import SHARP_ANGLE, faceted_fraction, shading, weld
 from baker.options import Distance, MapSize, Strict, width_height
+from baker.parallel import default_threads, map_chunks
 from baker.registry import JobType
 from baker.unwrap import UV, UVKeep
 
@@ -359,12 +360,20 @@ def _write_output(state, name, pixels, fmt, metadata, slots):
     slot, a tuple, or None); returns the file's name."""
     run = state.run
     file = delivery.output_stem(state.job, name) + EXTENSIONS[fmt]
-    write_image(run.out_dir / file, pixels, fmt=fmt, metadata=metadata)
-    write_thumbnail(run.out_dir, file, pixels)  # from memory: the report need not read the map back
     slots = (slots,) if isinstance(slots, str) else slots or ()
-    if slots:
-        png = delivery.glb_png(file.rsplit(".", 1)[0], pixels, fmt, metadata)
-        state.textures.update({slot: png for slot in slots})
+
+    def write_master():
+        write_image(run.out_dir / file, pixels, fmt=fmt, metadata=metadata)
+
+    def write_previews():
+        write_thumbnail(run.out_dir, file, pixels)  # from memory: the report need not read the map back
+        return delivery.glb_png(file.rsplit(".", 1)[0], pixels, fmt, metadata) if slots else None
+
+    # the master beside the thumbnail and the GLB's 8-bit copy, on two threads where the job has
+    # them: each encoder deflates a few pieces, and the other fills its idle thread (2048^2 normal
+    # map: 0.52-0.69 s against 0.72-0.98 s one after the other); in order on one thread
+    _, png = map_chunks(lambda write: write(), (write_master, write_previews), threads=min(2, default_threads()))
+    state.textures.update({slot: png for slot in slots})
     return file
 
 
