@@ -3,6 +3,7 @@ same run, repeated and alternated (baseline, this tree, baseline, ...), medians.
 
     python bench/bench_startup.py                      # baseline: main; 5 repeats
     python bench/bench_startup.py --baseline-ref HEAD~3 --repeats 3 --cases whole,unwrap
+    python bench/bench_startup.py --repeats 5 --cases first      # the time to the first job alone
 
 Cases (each figure is a whole process, timed from outside):
 - whole: `baker run` of bench_scale's 70k row (the bunny's 69,451 faces as binary PLY onto
@@ -13,6 +14,9 @@ Cases (each figure is a whole process, timed from outside):
   target <= 2x (issue 14).
 - batch: bench_batch's 10-job batch (Spot, 512², normal + AO 16) with --jobs 2: wall and the
   overhead per job, (wall x 2 - sum of stage times) / 10: target <= 0.3 s (issue 15).
+- first: the time to the first job alone: `baker run` of one tiny job (bench_batch's Spot job at
+  64², normal + AO 16), 2 x --repeats pairs (about 2 s each): when its worker's call starts (the
+  fork server's start and warm-up, the handoff), the wall and the CPU of the process tree.
 - unwrap: the bunny through ``unwrap_xatlas(clusters="auto")`` at a 2048² pack in a process of its
   own (as bench_unwrap's targets: clustering, the xatlas child's start, xatlas): wall, and with
   --single the one-mesh unwrap before clusters once, for the ratio (target <= 0.25x, issue 20).
@@ -137,6 +141,24 @@ def batch_case(paths, repeats, work):
     return rows
 
 
+def first_case(paths, repeats, work):
+    from bench_batch import write_config
+
+    rows = {}
+    for name in paths:
+        folder = work / f"first-{name}"
+        folder.mkdir()
+        run_baker(paths[name], write_config(folder / "bake.yaml", 1, size=64))  # numba cache warmed
+        rows[name] = []
+    for _ in range(2 * repeats):
+        for name, tree in paths.items():
+            wall, before, cpu = run_baker(tree, work / f"first-{name}" / "bake.yaml")
+            rows[name].append({"wall": wall, "before_job": before, "cpu": cpu, "loadavg": load()})
+            print(f"first {name:8s}: job started at {before:4.2f} s, wall {wall:5.2f} s ({cpu:5.2f} s CPU)  "
+                  f"(load avg {load():.1f})", flush=True)
+    return rows
+
+
 def unwrap_child():
     """In a process of its own: the bunny through unwrap_xatlas(clusters='auto'); prints JSON."""
     import numpy as np
@@ -230,6 +252,14 @@ def main():
                                f"{median(rows[name], 'overhead'):.2f} s/job (first job starts at "
                                f"{median(rows[name], 'before_job'):.2f} s)")
             summary.append(f"  this / baseline: wall {median(rows['this'], 'wall') / median(rows['baseline'], 'wall'):.3f}, "
+                           f"CPU {median(rows['this'], 'cpu') / median(rows['baseline'], 'cpu'):.3f}")
+        if "first" in cases:
+            rows = first_case(paths, args.repeats, work)
+            for name in paths:
+                summary.append(f"one 64² job: {name:8s} job starts at {median(rows[name], 'before_job'):.3f} s, wall "
+                               f"{median(rows[name], 'wall'):.3f} s, {median(rows[name], 'cpu'):.3f} s CPU")
+            summary.append(f"  this / baseline: job start {median(rows['this'], 'before_job') / median(rows['baseline'], 'before_job'):.3f}, "
+                           f"wall {median(rows['this'], 'wall') / median(rows['baseline'], 'wall'):.3f}, "
                            f"CPU {median(rows['this'], 'cpu') / median(rows['baseline'], 'cpu'):.3f}")
         if "unwrap" in cases:
             rows, before = unwrap_case(paths, max(1, args.repeats // 2), args.single)
