@@ -21,6 +21,7 @@ from fixtures import arrays, grid, write_obj
 
 from baker.batch import run_on_dask_worker
 from baker.config import load_config
+from baker.io.html import thumbnail_name
 
 BUMP = 0.05  # height of the high-poly's bumps over the flat low-poly
 
@@ -149,6 +150,15 @@ def test_jobs_2_and_jobs_1_give_byte_identical_outputs(tmp_path):
     assert len(one) >= 3 * 3 and one == two  # normal.png, ao.png, mesh.glb (and thumbnails) per job
     assert baker("run", path, "--jobs", "2", "--threads", "1", "--out", tmp_path / "three").returncode == 0
     assert digests(tmp_path / "three") == one
+    # each map's thumbnail (made from memory, beside the map's own encoding with two threads) is written
+    # after the map and before report.json, so report.html takes it as it is instead of reading the map back
+    for out in (tmp_path / "one", tmp_path / "three"):  # two threads a job, one
+        for job in ("a", "b", "c"):
+            folder = out / job
+            outputs = json.loads((folder / "report.json").read_text())["outputs"]
+            for map_file in (outputs["normal"], outputs["ao"]):
+                written = [(folder / name).stat().st_mtime_ns for name in (map_file, thumbnail_name(map_file), "report.json")]
+                assert written == sorted(written), (out, job, map_file)
 
 
 def test_a_killed_worker_fails_its_job_and_is_replaced(tmp_path):

@@ -106,3 +106,15 @@ def test_weld_merges_equal_positions_only():
     assert np.array_equal(welded.positions, positions[[0, 1, 2, 4]])
     already = weld(welded)  # an already welded mesh comes back as it is
     assert np.array_equal(already.positions, welded.positions) and np.array_equal(already.faces, welded.faces)
+
+
+@pytest.mark.parametrize("shape, channels", [((700, 513, 3), 3), ((300, 256, 2), 3), ((1000, 40), 1), ((64, 64, 5), 4)])
+def test_a_thumbnail_is_its_own_thumbnail(shape, channels):
+    """A job makes a map's thumbnail beside the map's encoding and writes it once the map is written
+    (write_thumbnail of thumbnail(pixels)): the same pixels as from the map's pixels directly."""
+    from baker.io.html import THUMBNAIL, thumbnail
+
+    pixels = np.random.default_rng(5).uniform(-0.2, 1.2, shape).astype(np.float32)
+    small = thumbnail(pixels)
+    assert max(small.shape[:2]) <= THUMBNAIL and small.shape[2] == channels
+    np.testing.assert_array_equal(thumbnail(small), small)

@@ -180,7 +180,16 @@ def thumbnail_name(file):
 
 def write_thumbnail(job_dir, file, pixels):
     """A small PNG preview of the map ``file`` (EXR/HDR tone-mapped by clamping to [0, 1]),
-    from its pixels (H, W) or (H, W, C): thumbs/<file>.png in the job folder, for report.html."""
+    from its pixels (H, W) or (H, W, C), or from ``thumbnail(pixels)`` made before (a thumbnail is
+    its own): thumbs/<file>.png in the job folder, for report.html. Write it after the map: the
+    report makes it again from the file when it is older (``_thumbnail``)."""
+    write_image(job_dir / thumbnail_name(file), thumbnail(pixels), fmt="png8", colour="srgb")
+
+
+def thumbnail(pixels):
+    """The preview of a map's pixels (H, W) or (H, W, C): box-filtered to at most THUMBNAIL pixels
+    a side, a two-channel map shown as RG, at most 4 channels, clipped to [0, 1]; (h, w, c) float32.
+    ``thumbnail(thumbnail(p))`` equals ``thumbnail(p)`` exactly (its box is one texel)."""
     pixels = np.asarray(pixels, np.float32)
     pixels = pixels[..., None] if pixels.ndim == 2 else pixels
     height, width = pixels.shape[:2]
@@ -190,7 +199,7 @@ def write_thumbnail(job_dir, file, pixels):
     if small.shape[2] == 2:  # two-channel maps (e.g. a BRDF LUT): show as RG
         small = np.concatenate([small, np.zeros_like(small[..., :1])], axis=2)
     # a display image: the stored values shown as they are (tagged sRGB, no curve applied)
-    write_image(job_dir / thumbnail_name(file), np.clip(small[..., :4], 0.0, 1.0), fmt="png8", colour="srgb")
+    return np.clip(small[..., :4], 0.0, 1.0)
 
 
 def _e(text):

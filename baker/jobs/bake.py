@@ -21,7 +21,7 @@ from baker.errors import MeshError
 from baker.groups import (GroupBudgets, Groups, check_overrides, group_cages, group_caster, group_shading,
                           match_groups, ray_distances)
 from baker.io.gltf import write_glb
-from baker.io.html import write_thumbnail
+from baker.io.html import thumbnail, write_thumbnail
 from baker.io.images import EXTENSIONS, write_image
 from baker.io.mesh import load_mesh, load_meshes
 from baker.mesh import SHARP_ANGLE, faceted_fraction, shading, weld
@@ -365,14 +365,14 @@ def _write_output(state, name, pixels, fmt, metadata, slots):
     def write_master():
         write_image(run.out_dir / file, pixels, fmt=fmt, metadata=metadata)
 
-    def write_previews():
-        write_thumbnail(run.out_dir, file, pixels)  # from memory: the report need not read the map back
-        return delivery.glb_png(file.rsplit(".", 1)[0], pixels, fmt, metadata) if slots else None
+    def previews():  # from memory: the report need not read the map back
+        return thumbnail(pixels), delivery.glb_png(file.rsplit(".", 1)[0], pixels, fmt, metadata) if slots else None
 
     # the master beside the thumbnail and the GLB's 8-bit copy, on two threads where the job has
     # them: each encoder deflates a few pieces, and the other fills its idle thread (2048^2 normal
     # map: 0.52-0.69 s against 0.72-0.98 s one after the other); in order on one thread
-    _, png = map_chunks(lambda write: write(), (write_master, write_previews), threads=min(2, default_threads()))
+    _, (small, png) = map_chunks(lambda task: task(), (write_master, previews), threads=min(2, default_threads()))
+    write_thumbnail(run.out_dir, file, small)  # after the map, so that the report takes it as it is
     state.textures.update({slot: png for slot in slots})
     return file
 
