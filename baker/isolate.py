@@ -276,7 +276,7 @@ def _warm(warm):
     """Call ``warm`` ("module:function") with the garbage collector off, then freeze what it made.
 
     The warm-up's imports make ~190,000 objects and almost no garbage (0.6 MiB more memory without
-    collections): collecting while they were made took 15-30% of the warm-up. Frozen
+    collections): collecting while they were made took 10-30% of the warm-up (docs/farm.md). Frozen
     (``gc.freeze``), they are never traversed again by this process's collections nor by those of
     the workers forked from it (whose collections then also leave the pages they share with the
     server unwritten: the fork recipe of the gc module's documentation)."""
@@ -612,7 +612,6 @@ def serve_forks(control_fd, warm=None):
     become the fork server ``python -m baker.isolate --fork-server`` would be (its own session,
     stdin from /dev/null, no other inherited file, baker importable as _child_env makes it), then
     serve (``_fork_server``); never returns."""
-    code = 1
     try:
         os.setsid()
         null = os.open(os.devnull, os.O_RDONLY)
@@ -631,7 +630,7 @@ def serve_forks(control_fd, warm=None):
 
         traceback.print_exc()
     finally:
-        os._exit(code)
+        os._exit(1)
 
 
 def _report(control, message):
