@@ -219,8 +219,8 @@ def test_the_baker_command_forks_its_server_bare_and_in_a_session_of_its_own(tmp
     killing the command ends both."""
     path = batch(tmp_path, ["a"])
     inherited, keep = os.pipe()
+    run = start_baker("run", path, "--jobs", "1", env=HANG_IN_AO, pass_fds=(inherited,))
     try:
-        run = start_baker("run", path, "--jobs", "1", env=HANG_IN_AO, pass_fds=(inherited,))
         worker = worker_pid(tmp_path / "out" / "a" / "bake.log")
         server = parent_pid(worker)
         assert parent_pid(server) == run.pid
@@ -233,8 +233,8 @@ def test_the_baker_command_forks_its_server_bare_and_in_a_session_of_its_own(tmp
     finally:
         os.close(inherited)
         os.close(keep)
-    run.kill()
-    run.communicate()
+        run.kill()  # also when an assert failed: the job hangs until its command is gone
+        run.communicate()
     wait_for(lambda: not alive(server) and not alive(worker), timeout_s=30)
 
 
