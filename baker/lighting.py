@@ -377,8 +377,7 @@ def _direct(kinds, params, colors, counts, salts, table, keys, points, normals, 
     others cast nothing). shadow: scratch (origins, directions, tfar, weight, blocked, ray of each
     sample, and each sample's direction, weight and end) with room for count * sum(counts) rays.
 
-    The samples are made a light at a time in loops of one light kind (the branches on the kind
-    fold away) along the longer of points and samples, which the compiler turns into vector code;
+    The samples are made a light at a time, in a loop of one light kind (its branches fold away),
     then the rays the surface faces are packed in (point, light, sample) order."""
     origins, directions, tfar, weight, blocked, ray_of, toward, sample_weight, far = shadow
     per_point = np.sum(counts)
@@ -389,34 +388,19 @@ def _direct(kinds, params, colors, counts, salts, table, keys, points, normals, 
              params[light, 10], params[light, 11], params[light, 12], params[light, 13], params[light, 14],
              params[light, 15])
         kind, salt, samples = kinds[light], salts[light], counts[light]
-        if count >= samples:  # along the points
-            for j in range(samples):
-                if kind == SUN:
-                    for m in range(count):
-                        _shadow_sample(SUN, p, points, normals, geometric, keys, salt, table, offset, m, j,
-                                       m * per_point + first + j, toward, sample_weight, far)
-                elif kind == RECT:
-                    for m in range(count):
-                        _shadow_sample(RECT, p, points, normals, geometric, keys, salt, table, offset, m, j,
-                                       m * per_point + first + j, toward, sample_weight, far)
-                else:
-                    for m in range(count):
-                        _shadow_sample(kind, p, points, normals, geometric, keys, salt, table, offset, m, j,
-                                       m * per_point + first + j, toward, sample_weight, far)
-        else:  # along the samples
-            for m in range(count):
-                if kind == SUN:
-                    for j in range(samples):
-                        _shadow_sample(SUN, p, points, normals, geometric, keys, salt, table, offset, m, j,
-                                       m * per_point + first + j, toward, sample_weight, far)
-                elif kind == RECT:
-                    for j in range(samples):
-                        _shadow_sample(RECT, p, points, normals, geometric, keys, salt, table, offset, m, j,
-                                       m * per_point + first + j, toward, sample_weight, far)
-                else:
-                    for j in range(samples):
-                        _shadow_sample(kind, p, points, normals, geometric, keys, salt, table, offset, m, j,
-                                       m * per_point + first + j, toward, sample_weight, far)
+        for m in range(count):  # one loop per light kind: the compiler folds the kind's branches away
+            if kind == SUN:
+                for j in range(samples):
+                    _shadow_sample(SUN, p, points, normals, geometric, keys, salt, table, offset, m, j,
+                                   m * per_point + first + j, toward, sample_weight, far)
+            elif kind == RECT:
+                for j in range(samples):
+                    _shadow_sample(RECT, p, points, normals, geometric, keys, salt, table, offset, m, j,
+                                   m * per_point + first + j, toward, sample_weight, far)
+            else:
+                for j in range(samples):
+                    _shadow_sample(kind, p, points, normals, geometric, keys, salt, table, offset, m, j,
+                                   m * per_point + first + j, toward, sample_weight, far)
         first += samples
     n = 0
     for m in range(count):
