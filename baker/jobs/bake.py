@@ -369,8 +369,8 @@ def _write_output(state, name, pixels, fmt, metadata, slots):
         return thumbnail(pixels), delivery.glb_png(file.rsplit(".", 1)[0], pixels, fmt, metadata) if slots else None
 
     # the master beside the thumbnail and the GLB's 8-bit copy, on two threads where the job has
-    # them: each encoder deflates a few pieces, and the other fills its idle thread (2048^2 normal
-    # map: 0.52-0.69 s against 0.72-0.98 s one after the other); in order on one thread
+    # them (2048^2 normal map, one run at low load: 0.52-0.69 s against 0.72-0.98 s one after the
+    # other; no gain measured when the other core is busy); in order on one thread
     _, (small, png) = map_chunks(lambda task: task(), (write_master, previews), threads=min(2, default_threads()))
     write_thumbnail(run.out_dir, file, small)  # after the map, so that the report takes it as it is
     state.textures.update({slot: png for slot in slots})
