@@ -617,12 +617,8 @@ def serve_forks(control_fd, warm=None):
         null = os.open(os.devnull, os.O_RDONLY)
         os.dup2(null, 0)
         os.close(null)
-        for name in os.listdir("/proc/self/fd") if os.path.isdir("/proc/self/fd") else ():
-            if int(name) > 2 and int(name) != control_fd:
-                try:
-                    os.close(int(name))
-                except OSError:  # the listing's own descriptor, closed already
-                    pass
+        os.closerange(3, control_fd)
+        os.closerange(control_fd + 1, os.sysconf("SC_OPEN_MAX"))
         os.environ["PYTHONPATH"] = _child_env(None)["PYTHONPATH"]
         _fork_server(control_fd, warm)
     except BaseException:  # noqa: BLE001 - the parent sees the server gone and starts workers afresh
