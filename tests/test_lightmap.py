@@ -203,6 +203,37 @@ def test_seams_are_measured_blended_and_a_broken_seam_fails_verify(tmp_path):
     assert "seam_p95" in {c["metric"] for c in result["checks"] if not c["passed"]}
 
 
+def test_verify_rebakes_on_the_atlas_scene_glb_delivers(tmp_path):
+    """Verify's seed + 1 re-bake reads the atlas from scene.glb (bit for bit the UVs the bake
+    rasterised), not a fresh unwrap, which would land on other texels if xatlas made other charts
+    (as padding 12 instead of 4 makes here): noise_rmse stays the seed-to-seed noise. A scene.glb
+    of another scene is an error naming the file."""
+    import shutil
+
+    from baker.io.gltf import read_scene_atlas
+    from baker.jobs.lightmap import _atlas, _load
+
+    plane(tmp_path / "plane.obj")
+    box(tmp_path / "cube.obj", [1, 1, 1], centre=[0, 0.8, 0])
+    job = dict(objects=[{"mesh": "plane.obj"}, {"mesh": "cube.obj"}], size=128, samples=32, bounces=1,
+               sky={"color": [0.3, 0.3, 0.3]}, lights=[{"type": "sun", "direction": [0.3, -1, 0.5]}])
+    config, out, _, _ = bake(tmp_path, **job)
+    parts = _load(config, {key: tmp_path / path for key, path in config.input_files().items()})
+    uv, faces = read_scene_atlas(out / "scene.glb")
+    baked = _atlas(config, parts)
+    np.testing.assert_array_equal(uv[faces], baked.uv[baked.faces])
+    moved = config.model_copy(update={"padding": 12})
+    other = _atlas(moved, parts)
+    assert np.abs(other.uv[other.faces] - uv[faces]).max() > 2 / 128  # charts more than two texels away
+    result = verify_job(moved, base_dir=tmp_path, out_dir=out)
+    assert result["passed"], result
+    assert result["metrics"]["lightmap"]["noise_rmse"] < 0.5 * config.verify.noise_rmse
+    _, alone, _, _ = bake(tmp_path, folder="alone", **dict(job, objects=job["objects"][:1]))
+    shutil.copyfile(alone / "scene.glb", out / "scene.glb")
+    result = verify_job(config, base_dir=tmp_path, out_dir=out)
+    assert not result["passed"] and any("scene.glb" in e and "not this job's bake" in e for e in result["errors"]), result
+
+
 def test_charts_thinner_than_a_texel_still_get_texels(tmp_path):
     """A long thin strip (a 4 x 0.01 sliver beside the plane) packs into a chart under a texel
     wide at 64^2: no texel centre lies in it, yet conservative coverage gives it lit texels."""

@@ -189,6 +189,39 @@ def write_scene_glb(path, objects, *, texture, name="scene"):
     write_bytes_atomic(path, _glb_bytes(document, binary))
 
 
+def stored_uv(uv):
+    """``uv`` (V, 2) bottom-left as ``write_scene_glb`` stores it and ``read_scene_atlas`` reads it
+    back: float32 u and float32 1 - v. The round trip is exact for v in [0, 1 - 1e-9] (1 - y is exact
+    in float64 for a float32 y >= 2^-30), so a bake on these UVs rasterises what the file delivers."""
+    stored = flip_v(uv).astype(np.float32)
+    return flip_v(stored)
+
+
+def _read(path):
+    """(document, view_bytes(index), accessor(index)) of a GLB; raises ValueError, KeyError, ... on a bad one."""
+    data = Path(path).read_bytes()
+    magic, version, length = struct.unpack_from("<4sII", data)
+    if magic != b"glTF" or version != 2 or length != len(data):
+        raise ValueError("not a complete glTF 2.0 binary (bad header or truncated)")
+    json_length, _ = struct.unpack_from("<I4s", data, 12)
+    document = json.loads(data[20:20 + json_length])
+    binary_length, _ = struct.unpack_from("<I4s", data, 20 + json_length)
+    binary = data[28 + json_length:28 + json_length + binary_length]
+    views = document["bufferViews"]
+
+    def view_bytes(index):
+        view = views[index]
+        return binary[view.get("byteOffset", 0):view.get("byteOffset", 0) + view["byteLength"]]
+
+    def accessor(index):
+        acc = document["accessors"][index]
+        dtype = np.float32 if acc["componentType"] == FLOAT else np.uint32
+        width = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}[acc["type"]]
+        return np.frombuffer(view_bytes(acc["bufferView"]), dtype, count=acc["count"] * width).reshape(acc["count"], width)
+
+    return document, view_bytes, accessor
+
+
 def read_glb(path) -> dict:
     """Read back a GLB written by ``write_glb`` (one primitive, float32 attributes, uint32 indices).
 
@@ -199,26 +232,7 @@ def read_glb(path) -> dict:
 
     path = Path(path)
     try:
-        data = path.read_bytes()
-        magic, version, length = struct.unpack_from("<4sII", data)
-        if magic != b"glTF" or version != 2 or length != len(data):
-            raise ValueError("not a complete glTF 2.0 binary (bad header or truncated)")
-        json_length, _ = struct.unpack_from("<I4s", data, 12)
-        document = json.loads(data[20:20 + json_length])
-        binary_length, _ = struct.unpack_from("<I4s", data, 20 + json_length)
-        binary = data[28 + json_length:28 + json_length + binary_length]
-        views = document["bufferViews"]
-
-        def view_bytes(index):
-            view = views[index]
-            return binary[view.get("byteOffset", 0):view.get("byteOffset", 0) + view["byteLength"]]
-
-        def accessor(index):
-            acc = document["accessors"][index]
-            dtype = np.float32 if acc["componentType"] == FLOAT else np.uint32
-            width = {"SCALAR": 1, "VEC2": 2, "VEC3": 3, "VEC4": 4}[acc["type"]]
-            return np.frombuffer(view_bytes(acc["bufferView"]), dtype, count=acc["count"] * width).reshape(acc["count"], width)
-
+        document, view_bytes, accessor = _read(path)
         primitive = document["meshes"][0]["primitives"][0]
         attributes = primitive["attributes"]
         material = document.get("materials", [{}])[primitive.get("material", 0)] if document.get("materials") else {}
@@ -235,3 +249,23 @@ def read_glb(path) -> dict:
         }
     except (OSError, ValueError, KeyError, IndexError, struct.error) as exc:
         raise MeshError(f"{path}: cannot read baked GLB ({type(exc).__name__}: {exc})") from exc
+
+
+def read_scene_atlas(path):
+    """The light-map atlas of a GLB written by ``write_scene_glb``: (uv1 (V', 2) bottom-left, faces
+    (F, 3) int64 into it), the objects' primitives in node order, each object's vertices after the
+    ones before. Raises MeshError naming the file if it is not such a GLB."""
+    from baker.errors import MeshError
+
+    path = Path(path)
+    try:
+        document, _, accessor = _read(path)
+        uv, faces, offset = [], [], 0
+        for node in document["nodes"]:
+            primitive = document["meshes"][node["mesh"]]["primitives"][0]
+            uv.append(flip_v(accessor(primitive["attributes"]["TEXCOORD_1"])))
+            faces.append(accessor(primitive["indices"]).reshape(-1, 3).astype(np.int64) + offset)
+            offset += len(uv[-1])
+        return np.concatenate(uv), np.concatenate(faces)
+    except (OSError, ValueError, KeyError, IndexError, struct.error) as exc:
+        raise MeshError(f"{path}: cannot read the light-mapped scene GLB ({type(exc).__name__}: {exc})") from exc

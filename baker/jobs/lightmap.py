@@ -22,6 +22,7 @@ from pydantic import Field, model_validator
 
 from baker.conventions import linear_to_srgb, srgb_to_linear
 from baker.errors import BakerError
+from baker.io.gltf import stored_uv
 from baker.io.images import read_image, write_image
 from baker.io.mesh import load_mesh
 from baker.options import MapSize, Strict, width_height
@@ -267,7 +268,26 @@ def _atlas(job, parts):
         raise BakerError(f"{job.name}: at texels_per_unit {job.texels_per_unit:g} the charts need "
                          f"{layout.counts['atlas_count']} atlases of {max(width, height)} texels; "
                          "lower texels_per_unit or raise size")
+    layout.uv = stored_uv(layout.uv)  # the UVs scene.glb delivers, bit for bit: verify re-bakes on them
     return layout
+
+
+def _delivered_atlas(ctx, parts, shape):
+    """The atlas scene.glb delivers, as an Unwrap over the scene's faces at the stored map's ``shape``:
+    verify re-bakes on the bake's own texels, whatever charts xatlas would make now (a crash retry,
+    in the bake or in verify, packs other ones)."""
+    from baker.io.gltf import read_scene_atlas
+    from baker.unwrap import Unwrap
+
+    path = ctx.out_dir / ctx.report["outputs"].get("mesh", "scene.glb")
+    uv, faces = read_scene_atlas(path)
+    vertex_map = np.full(len(uv), -1, np.int64)
+    if faces.shape == parts["faces"].shape:
+        vertex_map[faces] = parts["faces"]
+    if faces.shape != parts["faces"].shape or not np.array_equal(vertex_map[faces], parts["faces"]):
+        raise BakerError(f"{path}: its {len(faces)} faces do not follow the scene's {len(parts['faces'])}: "
+                         "not this job's bake (bake it again)")
+    return Unwrap(uv, faces, vertex_map, counts={"atlas_width": shape[1], "atlas_height": shape[0]})
 
 
 def map_size(job, atlas):
@@ -382,7 +402,8 @@ def _glb_objects(parts, atlas):
 # ------------------------------------------------------------------------------------------- verify
 def verify(job, ctx):
     """NaN and leak shares from the files and the report, and the per-texel noise: the same bake
-    with seed + 1 (from the inputs), RMS difference / sqrt 2, relative to the mean irradiance."""
+    with seed + 1 (from the inputs, on the atlas scene.glb delivers), RMS difference / sqrt 2,
+    relative to the mean irradiance; seam_p95 over that atlas."""
     stored, _ = ctx.read_map("lightmap")
     covered = stored[..., 3] > 0.5
     energy = stored[..., :3][covered].astype(np.float64)
@@ -391,7 +412,7 @@ def verify(job, ctx):
     from baker.lighting import seam_jumps
 
     parts = _load(job, {key: ctx.base_dir / path for key, path in job.input_files().items()})
-    atlas = _atlas(job, parts)
+    atlas = _delivered_atlas(ctx, parts, stored.shape)
     metrics["seam_p95"] = seam_jumps(stored[..., :3].astype(np.float64), parts["positions"][atlas.vertex_map],
                                      atlas.faces, atlas.uv)[0]["seam_p95"]
     other = _light(job, parts, atlas, seed=job.seed + 1)["E"]
