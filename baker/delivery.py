@@ -29,7 +29,7 @@ from typing import Literal
 import numpy as np
 from pydantic import Field
 
-from baker.io.images import dither_to_8bit, png_bytes
+from baker.io.images import dither_to_8bit, png_bytes, quantise
 from baker.options import Strict
 
 CHANNELS = "rgba"
@@ -151,18 +151,12 @@ def orm_slots(pack, slot_of) -> tuple[str, ...]:
     return ()
 
 
-# zlib level of the GLB's 8-bit copies: a 2048^2 dithered normal map takes 0.24 s for 2.3 MB at
-# level 3 against 0.80 s for 1.9 MB at 6 (the masters beside it keep PNG_LEVELS)
-GLB_PNG_LEVEL = 3
-
-
 def glb_png(stem, pixels, fmt, metadata):
     """(name, 8-bit PNG bytes) the GLB embeds for a map stored as ``fmt``: an 8-bit master's values
     as they are, else the master's values dithered to 8 bits; untagged, the master's metadata kept."""
     if fmt == "png8":
         pixels = np.asarray(pixels, np.float32)
-        data = np.rint(np.clip(pixels[..., None] if pixels.ndim == 2 else pixels, 0.0, 1.0) * 255.0).astype(np.uint8)
-        return stem, png_bytes(data, metadata=metadata, colour=None, level=GLB_PNG_LEVEL)
+        data = quantise(pixels[..., None] if pixels.ndim == 2 else pixels, np.uint8)
+        return stem, png_bytes(data, metadata=metadata, colour=None)
     data = dither_to_8bit(pixels)
-    return stem, png_bytes(data, metadata={**metadata, "baker:dither": "16x16 Bayer, from the master"}, colour=None,
-                           level=GLB_PNG_LEVEL)
+    return stem, png_bytes(data, metadata={**metadata, "baker:dither": "16x16 Bayer, from the master"}, colour=None)

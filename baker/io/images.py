@@ -13,12 +13,11 @@ Deliverables: ``dither_to_8bit`` turns a map into 8-bit values with a 16 x 16 Ba
 (deterministic; exact where the values are already 8-bit), for the 8-bit PNGs a GLB embeds next to
 the 16-bit / EXR masters (viewers truncate 16-bit PNGs to 8 bits, which bands).
 Reading, and writing EXR and HDR, go through OpenImageIO. PNG is written here (``_png``): the
-rows Paeth-filtered in a compiled loop and deflated in pieces on the thread pool, joined into one
-zlib stream (each piece but the last ends in a full flush, so the pieces concatenate, as pigz
-does); the pieces are a fixed number of rows, so the bytes do not depend on the thread count.
-Measured on the bunny's 2048^2 16-bit normal map on a loaded 2-core machine: 1.3-1.8 s against
-4.1-6.2 s through OpenImageIO (libpng, zlib level 3) for a file of the same size (9.61 against
-9.59 MB); any PNG decoder reads it (tests/test_images.py: OpenImageIO and zlib round trips).
+values quantised and the rows Paeth-filtered in compiled loops, deflated by ISA-L (``isal``, the
+zlib format, 4-30x zlib's speed) in pieces on the thread pool, joined into one zlib stream (each
+piece but the last ends in a full flush, so the pieces concatenate, as pigz does); the pieces are
+a fixed number of rows, so the bytes do not depend on the thread count. Any PNG decoder reads it
+(tests/test_images.py: a decoder written from the specification, Pillow and OpenImageIO).
 """
 
 import functools
@@ -34,10 +33,11 @@ from baker.io.files import atomic_path
 # storage format name -> OpenImageIO pixel type
 PIXEL_TYPES = {"png8": "uint8", "png16": "uint16", "exr": "half", "exr32": "float", "hdr": "float"}
 EXTENSIONS = {"png8": ".png", "png16": ".png", "exr": ".exr", "exr32": ".exr", "hdr": ".hdr"}
-# zlib level per PNG format (with the Paeth filter), measured: 16-bit level 1 gives the size of
-# libpng's adaptive filters at level 3, in a fraction of the time; 8-bit maps keep more redundancy
-# for the higher levels to find (see PNG_LEVELS in docs/speed.md)
-PNG_LEVELS = {"png8": 6, "png16": 1}
+# ISA-L's deflate level (0-3) for every PNG, measured on the bunny's 2048^2 maps (docs/speed.md):
+# 16-bit normal map 0.077 s for 8.79 MB (zlib level 1: 0.345 s, 9.33 MB); 8-bit maps the size of
+# zlib's level 3 (+2%) at 8-12x its speed, 11-15% larger than zlib's level 6 at 25-35x; levels 2
+# and 3 are no smaller on these maps
+PNG_LEVEL = 1
 PNG_PIECE_BYTES = 1 << 22  # filtered bytes per deflate piece (rounded to whole rows)
 COLOUR_SPACES = ("linear", "srgb")
 # Rec. 709 / sRGB primaries and D65 white point: red x, y, green x, y, blue x, y, white x, y
@@ -115,8 +115,7 @@ def write_image(path, pixels, *, fmt=None, metadata=None, colour="linear"):
     if fmt.startswith("png"):
         if channels not in _PNG_COLOUR:
             raise ImageError(f"{path}: a PNG holds 1 to 4 channels, not {channels}")
-        scale = 255.0 if pixel_type == "uint8" else 65535.0
-        data = np.rint(np.clip(pixels, 0.0, 1.0) * scale).astype(np.uint8 if scale == 255.0 else np.uint16)
+        data = quantise(pixels, np.uint8 if pixel_type == "uint8" else np.uint16)
         encoded = png_bytes(data, metadata=metadata, colour=colour)
         with atomic_path(path) as tmp:
             Path(tmp).write_bytes(encoded)
@@ -143,14 +142,22 @@ def write_image(path, pixels, *, fmt=None, metadata=None, colour="linear"):
 _PNG_COLOUR = {1: 0, 2: 4, 3: 2, 4: 6}  # channels -> PNG colour type (grey, grey + alpha, RGB, RGBA)
 
 
-def png_bytes(data, *, metadata=None, colour="linear", level=None):
+def png_bytes(data, *, metadata=None, colour="linear"):
     """The PNG file bytes of ``data`` (H, W, C) uint8 or uint16 (C 1..4), tagged ``colour``, with
     ``metadata`` (and Software: baker) as text chunks; what ``write_image`` writes. colour None: no
     colour chunks, for a PNG inside a glTF file (whose texture slot says how it is encoded: glTF
-    viewers must ignore PNG colour chunks, and the Khronos validator warns of them). level: zlib's
-    (default PNG_LEVELS by bit depth)."""
-    level = PNG_LEVELS["png8" if data.dtype == np.uint8 else "png16"] if level is None else level
-    return _png(data, {"Software": "baker", **(metadata or {})}, level, colour)
+    viewers must ignore PNG colour chunks, and the Khronos validator warns of them)."""
+    return _png(data, {"Software": "baker", **(metadata or {})}, colour)
+
+
+def quantise(pixels, dtype):
+    """round(clip(pixels, 0, 1) * max) as ``dtype`` (np.uint8 or np.uint16), in float32 arithmetic
+    as numpy's ``np.rint(np.clip(p, 0, 1) * 65535.0).astype(np.uint16)`` computes it (ties to
+    even), in one compiled pass; NaN gives 0. pixels (H, W, C) float32."""
+    pixels = np.ascontiguousarray(pixels, np.float32)
+    out = np.empty(pixels.shape, dtype)
+    _quantise()(pixels.reshape(-1), np.float32(np.iinfo(dtype).max), out.reshape(-1))
+    return out
 
 
 def dither_to_8bit(pixels):
@@ -165,7 +172,7 @@ def dither_to_8bit(pixels):
     """
     pixels = np.asarray(pixels, np.float32)
     pixels = pixels[:, :, None] if pixels.ndim == 2 else pixels
-    master = np.rint(np.clip(pixels, 0.0, 1.0) * 65535.0).astype(np.uint16)  # the 16-bit values v
+    master = quantise(pixels, np.uint16)  # the 16-bit values v
     out = np.empty(master.shape, np.uint8)
     _dither()(master, _bayer(), out)
     return out
@@ -181,9 +188,11 @@ def _bayer():
     return index
 
 
-def _png(data, text, level, colour):
+def _png(data, text, colour):
     """PNG file bytes of ``data`` (H, W, C) uint8 or uint16: IHDR, the colour chunks of ``colour``
     (cICP, sRGB for sRGB, gAMA, cHRM; none for None), a tEXt chunk per ``text`` item, the IDAT pieces, IEND."""
+    from isal import isal_zlib
+
     from baker.parallel import map_chunks
 
     height, width, channels = data.shape
@@ -197,7 +206,7 @@ def _png(data, text, level, colour):
         start = starts[index]
         stop = min(start + rows, height)
         _paeth()(raw, channels * depth // 8, filtered, start, stop)
-        deflate = zlib.compressobj(level, zlib.DEFLATED, -15, 9)
+        deflate = isal_zlib.compressobj(PNG_LEVEL, zlib.DEFLATED, -15, 9)
         last = index == len(starts) - 1
         return deflate.compress(filtered[start:stop]) + deflate.flush(zlib.Z_FINISH if last else zlib.Z_FULL_FLUSH)
 
@@ -240,6 +249,22 @@ def _dither():
                     out[y, x, c] = k + (1 if 512 * (scaled - 65535 * k) + bias >= 65535 * 512 else 0)
 
     return dither
+
+
+@functools.cache
+def _quantise():
+    """The compiled quantiser (numba imported on first use: off the `baker schema` path)."""
+    import numba
+
+    @numba.njit(cache=True, nogil=True)
+    def quantise(pixels, top, out):
+        """out[i] = rint(min(max(pixels[i], 0), 1) * top) in float32; NaN -> 0."""
+        for i in range(pixels.size):
+            v = pixels[i]
+            v = np.float32(0.0) if not v > 0 else (np.float32(1.0) if v > 1 else v)
+            out[i] = np.rint(v * top)
+
+    return quantise
 
 
 @functools.cache
