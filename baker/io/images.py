@@ -212,10 +212,10 @@ def _png(data, text, colour):
 
     pieces = list(map_chunks(piece, range(len(starts))))
     pieces[0] = b"\x78\x01" + pieces[0]  # zlib header: deflate, 32K window
-    pieces[-1] += struct.pack(">I", zlib.adler32(filtered))
+    pieces[-1] += struct.pack(">I", isal_zlib.adler32(filtered))
 
     def chunk(tag, body):
-        return struct.pack(">I", len(body)) + tag + body + struct.pack(">I", zlib.crc32(body, zlib.crc32(tag)))
+        return struct.pack(">I", len(body)) + tag + body + struct.pack(">I", isal_zlib.crc32(body, isal_zlib.crc32(tag)))
 
     header = struct.pack(">IIBBBBB", width, height, depth, _PNG_COLOUR[channels], 0, 0, 0)
     colour_chunks = []
