@@ -534,10 +534,15 @@ def uv_overlap_stats(uv, faces, height, width, *, supersample=1):
     Returns dict(covered_texels=int, overlapping_texels=int, overlap_fraction=float), the fraction
     being overlapping / covered texels (0.0 when nothing is covered).
     """
-    covered = overlapping = 0
-    for t in rasterize_uv(uv, faces, height, width, supersample=supersample):
-        covered += int(np.count_nonzero(t.coverage > 0))
-        overlapping += int(np.count_nonzero(t.claims >= 2))
+    raster = UVRasterizer(uv, faces, height, width, supersample=supersample)
+
+    def counts(window, _):
+        t = raster.tile(*window)
+        return int(np.count_nonzero(t.coverage > 0)), int(np.count_nonzero(t.claims >= 2))
+
+    totals = []
+    run_tiles(counts, tile_grid(height, width, 256), None, totals.append, threads=None)
+    covered, overlapping = (sum(column) for column in zip(*totals)) if totals else (0, 0)
     return dict(covered_texels=covered, overlapping_texels=overlapping,
                 overlap_fraction=overlapping / covered if covered else 0.0)
 
