@@ -154,7 +154,8 @@ def unwrap_xatlas(positions, faces, *, chart, pack, timeout_s, source="<mesh>", 
     16): a crash retries once with twice the clusters, folds once with twice the clusters or 'auto''s
     count if that is more (counted as ``xatlas_crashed_clusters`` / ``xatlas_folded_clusters``, the N
     that failed); a crash on the retry fails, folds left after it are counted as
-    ``uv_folded_faces`` (they overlap, which the bake reports and verify fails); a time-out does not retry.
+    ``uv_folded_faces`` (they overlap, which the bake reports and verify fails); a time-out, a child
+    that could not start and one that exited with a code do not retry.
     counts: xatlas_clusters (N in all), xatlas_charts, xatlas_utilization (chart texels / atlas texels),
     atlas_width, atlas_height, atlas_count; xatlas_s (wall time, the child's start included) and
     xatlas_cpu_s (the child's CPU time in xatlas, all its threads: steadier on a loaded machine).
@@ -184,12 +185,13 @@ def unwrap_xatlas(positions, faces, *, chart, pack, timeout_s, source="<mesh>", 
         try:
             result = _xatlas(_cluster_meshes(apart_positions * scale, apart_faces, labels), chart, pack, fit, timeout_s)
         except ChildFailed as failure:
-            crashed = not failure.how.startswith("timed out")
-            if crashed and "xatlas_crashed_clusters" not in counts:
+            # a native crash (a signal) is xatlas's: retried; a child that did not start or exited
+            # with a code would do the same again with any clusters, and a time-out is the user's limit
+            if failure.how.startswith("crashed") and "xatlas_crashed_clusters" not in counts:
                 counts["xatlas_crashed_clusters"] = int(labels.max()) + 1
                 counts_per_group = counts_per_group * 2
                 continue
-            how = failure.how if crashed else f"{failure.how} (uv.timeout_s)"
+            how = f"{failure.how} (uv.timeout_s)" if failure.how.startswith("timed out") else failure.how
             raise UnwrapError(_xatlas_failure(source, faces, how, int(labels.max()) + 1,
                                               counts.get("xatlas_crashed_clusters"))) from None
         if isinstance(result, str):

@@ -46,6 +46,23 @@ def test_a_crash_retries_with_twice_the_clusters_and_folds_with_twice_again():
     assert uv_overlap_stats(result.uv, result.faces, 1024, 1024)["overlap_fraction"] == 0.0
 
 
+def test_a_child_that_cannot_start_fails_at_once_without_a_retry():
+    """From a script on standard input the xatlas child cannot start (it imports the main script):
+    the unwrap fails with that reason, and does not retry as after a crash (other clusters would
+    give another atlas)."""
+    import subprocess
+    import sys
+
+    script = ("import numpy as np\nfrom baker.unwrap import unwrap_xatlas\n"
+              "from baker.errors import UnwrapError\n"
+              "p = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0.]]); f = np.array([[0, 1, 2], [1, 3, 2]])\n"
+              "try:\n    unwrap_xatlas(p, f, chart={}, pack={}, timeout_s=60)\n"
+              "except UnwrapError as e:\n    print(e)\n")
+    done = subprocess.run([sys.executable, "-"], input=script, capture_output=True, text=True, timeout=120)
+    assert "xatlas could not start a child process" in done.stdout and "in 1 cluster." in done.stdout, done
+    assert "after a crash" not in done.stdout
+
+
 def test_folded_faces_are_those_wound_against_their_chart():
     """A 4x4 grid as one chart (0 folded); its top row's v mirrored about the row's lower edge makes
     those 8 triangles overlap the row beneath while still sharing its edge (8 folded); a second,
