@@ -51,10 +51,10 @@ def write_config(path, jobs, *, size=512):
 
 
 def baker_run(tree, config, out, *args):
-    """Wall seconds of `python -m baker.cli run` with baker imported from ``tree``."""
+    """Wall seconds of `python -m baker run` (the `baker` command) with baker imported from ``tree``."""
     env = {**os.environ, "PYTHONPATH": str(tree)}
     started = time.perf_counter()
-    result = subprocess.run([sys.executable, "-m", "baker.cli", "run", str(config), "--out", str(out), "--quiet",
+    result = subprocess.run([sys.executable, "-m", "baker", "run", str(config), "--out", str(out), "--quiet",
                              *args], env=env, capture_output=True, text=True, cwd=tempfile.gettempdir(), check=False)
     wall = time.perf_counter() - started
     if result.returncode != 0:

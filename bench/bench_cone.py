@@ -84,7 +84,7 @@ def baker_run_seconds(size):
                 maps: {cone: {kind: relaxed, tiling: wrap, height: h.png}}
             """))
         start = time.perf_counter()
-        done = subprocess.run([sys.executable, "-m", "baker.cli", "run", str(folder / "bake.yaml"), "--quiet"],
+        done = subprocess.run([sys.executable, "-m", "baker", "run", str(folder / "bake.yaml"), "--quiet"],
                               capture_output=True, text=True)
         seconds = time.perf_counter() - start
         if done.returncode != 0:

@@ -35,7 +35,7 @@ def config(folder, size, groups):
 
 def run(path):
     began = time.perf_counter()
-    result = subprocess.run([sys.executable, "-m", "baker.cli", "run", str(path), "--quiet", "--force"], capture_output=True, text=True)
+    result = subprocess.run([sys.executable, "-m", "baker", "run", str(path), "--quiet", "--force"], capture_output=True, text=True)
     wall = time.perf_counter() - began
     if result.returncode:
         raise SystemExit(result.stderr)

@@ -54,7 +54,7 @@ def run(work, name, size, maps, seed=0, **fields):
             maps: {json.dumps(maps)}
         """) + "".join(f"    {key}: {json.dumps(value)}\n" for key, value in fields.items()))
     began = time.perf_counter()
-    done = subprocess.run([sys.executable, "-m", "baker.cli", "run", str(config), "--force"], capture_output=True, text=True)
+    done = subprocess.run([sys.executable, "-m", "baker", "run", str(config), "--force"], capture_output=True, text=True)
     wall = time.perf_counter() - began
     if done.returncode:
         raise SystemExit(f"{name}: baker run failed\n{done.stdout}\n{done.stderr}")

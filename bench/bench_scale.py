@@ -85,7 +85,7 @@ def baker_row(high, size, work):
     config = work / f"scale_{high.stem}_{size}.yaml"
     config.write_text(f"output: out\njobs:\n  - name: scale\n    type: bake\n    low: {LOW}\n    high: {high}\n"
                       f"    size: {size}\n    maps:\n      normal:\n")
-    wall, rss, code = run_measured([sys.executable, "-m", "baker.cli", "run", str(config), "--quiet"])
+    wall, rss, code = run_measured([sys.executable, "-m", "baker", "run", str(config), "--quiet"])
     report = json.loads((work / "out" / "scale" / "report.json").read_text())
     if code or report.get("status") != "ok":
         raise SystemExit(f"baker run failed on {high.name} at {size}: {report.get('error')}")

@@ -75,7 +75,7 @@ jobs:
       normal: {{high_normals: smooth}}
 """)
     start = time.perf_counter()
-    done = subprocess.run([sys.executable, "-m", "baker.cli", "run", str(config), "--verify", "--quiet"],
+    done = subprocess.run([sys.executable, "-m", "baker", "run", str(config), "--verify", "--quiet"],
                           capture_output=True, text=True, cwd=folder)
     wall = time.perf_counter() - start
     report_path = folder / f"out_{name}_{clusters}" / name / "report.json"

@@ -171,7 +171,7 @@ def baker_run(folder, name, job):
     config = folder / f"{name}.yaml"
     config.write_text(yaml.safe_dump({"output": "out", "jobs": [{"name": name, "type": "bake", **job}]}))
     began = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "baker.cli", "run", str(config)], check=True, capture_output=True)
+    subprocess.run([sys.executable, "-m", "baker", "run", str(config)], check=True, capture_output=True)
     return time.perf_counter() - began, folder / "out" / name
 
 

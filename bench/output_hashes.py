@@ -100,7 +100,7 @@ def hash_tree(out, dump=None):
 
 
 def run(config, out):
-    command = [sys.executable, "-m", "baker.cli", "run", str(config), "--out", str(out), "--quiet", "--verify"]
+    command = [sys.executable, "-m", "baker", "run", str(config), "--out", str(out), "--quiet", "--verify"]
     done = subprocess.run(command, capture_output=True, text=True)
     print(f"{config.name}: exit {done.returncode}", file=sys.stderr)
     return done.returncode

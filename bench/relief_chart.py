@@ -49,7 +49,7 @@ def bunny_height(size=512):
                 supersample: 1
                 maps: {{height: }}
             """))
-        done = subprocess.run([sys.executable, "-m", "baker.cli", "run", str(folder / "bake.yaml"), "--quiet"],
+        done = subprocess.run([sys.executable, "-m", "baker", "run", str(folder / "bake.yaml"), "--quiet"],
                               capture_output=True, text=True)
         if done.returncode != 0:
             raise SystemExit(done.stdout + done.stderr)
