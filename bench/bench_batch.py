@@ -51,10 +51,12 @@ def write_config(path, jobs, *, size=512):
 
 
 def baker_run(tree, config, out, *args):
-    """Wall seconds of `python -m baker run` (the `baker` command) with baker imported from ``tree``."""
+    """Wall seconds of `python -m baker run` (the `baker` command) with baker imported from ``tree``
+    (a tree from before the command's own entry point, baker/__main__.py: `python -m baker.cli run`)."""
     env = {**os.environ, "PYTHONPATH": str(tree)}
+    entry = "baker" if (Path(tree) / "baker" / "__main__.py").is_file() else "baker.cli"
     started = time.perf_counter()
-    result = subprocess.run([sys.executable, "-m", "baker", "run", str(config), "--out", str(out), "--quiet",
+    result = subprocess.run([sys.executable, "-m", entry, "run", str(config), "--out", str(out), "--quiet",
                              *args], env=env, capture_output=True, text=True, cwd=tempfile.gettempdir(), check=False)
     wall = time.perf_counter() - started
     if result.returncode != 0:
