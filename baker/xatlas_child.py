@@ -8,6 +8,8 @@ import time
 
 import numpy as np
 
+CHART_TEXELS_ACROSS = 16  # the chart pass's density: texels per square root of a mesh's mean face area (see charts)
+
 
 def generate(meshes, chart, pack, fit=None):
     """One xatlas atlas of ``meshes`` [(positions (V_m, 3) float32, faces (F_m, 3) uint32)], each added
@@ -57,21 +59,36 @@ def _generate(xatlas, meshes, chart, pack):
 
 def charts(meshes, chart):
     """The charts of each of ``meshes`` (as ``generate``) on its own: [(xref, faces, uv)] per mesh, uv
-    in the mesh's units (texels_per_unit 1, not packed with the others), and xatlas's CPU seconds; or
-    an error string. A mesh's charts depend on that mesh alone, so the meshes may be split over
-    several processes and ``pack`` gives the same atlas whichever way they were."""
+    in the mesh's units (not packed with the others), and xatlas's CPU seconds; or an error string.
+    A mesh's charts depend on that mesh alone, so the meshes may be split over several processes and
+    ``pack`` gives the same atlas whichever way they were.
+
+    xatlas can only give a mesh's charts packed: it stretches each chart, axis by axis, to a whole
+    number of texels (a chart 1.3 x 0.4 texels becomes 2 x 1), and ``pack`` keeps that shape. So the
+    charts are made at CHART_TEXELS_ACROSS texels across a mean face of the mesh, where that rounding
+    is a few % for a one-face chart, and their uv scaled back to the mesh's units. That is
+    CHART_TEXELS_ACROSS^2 = 256 texels a face, whatever the faces' sizes: the pass's cost (xatlas
+    rasterises and places every chart) grows with the face count, as the charting does."""
     import xatlas
 
     try:
         out, cpu = [], 0.0
         for mesh in meshes:
-            atlas, seconds = _generate(xatlas, [mesh], chart, {"texels_per_unit": 1.0, "padding": 0})
+            density = _chart_density(*mesh)
+            atlas, seconds = _generate(xatlas, [mesh], chart, {"texels_per_unit": density, "padding": 0})
             xref, faces, uv = atlas[0]
-            out.append((xref, faces, uv * np.array([atlas.width, atlas.height], np.float32)))
+            out.append((xref, faces, uv * (np.array([atlas.width, atlas.height], np.float64) / density)))
             cpu += seconds
         return out, cpu
     except Exception as exc:  # noqa: BLE001 - reported to the parent as text
         return f"{type(exc).__name__}: {exc}"
+
+
+def _chart_density(positions, faces):
+    """Texels per unit that put CHART_TEXELS_ACROSS texels across a mean face of the mesh."""
+    corners = positions.astype(np.float64)[faces]
+    area = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1).mean()
+    return float(CHART_TEXELS_ACROSS / np.sqrt(area)) if np.isfinite(area) and area > 0 else 1.0
 
 
 def pack(parts, options, fit=None):

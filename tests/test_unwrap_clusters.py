@@ -236,6 +236,34 @@ def test_a_fit_packs_again_in_the_same_child_as_two_unwraps_would():
     assert np.array_equal(fitted.uv, expected)
 
 
+def test_small_charts_keep_the_density_of_large_ones_in_clusters():
+    """xatlas can only give a mesh's charts packed, each stretched axis by axis to whole texels; made
+    at 1 texel per unit (about a mean edge), a box face of 1.3 x 1.9 units came out 2 x 2 and the
+    boxes beside an icosphere(5) (the clustered path, 6 clusters) 1.29x as dense as the sphere. At
+    600 texels per metre a box face is ~24 texels across, so the pack's own rounding is <= ~4% per
+    axis: the boxes' density is the sphere's within 8%, and the sphere's is the one asked for
+    (area-weighted median over each object's faces; the layout is fixed, so these are exact reruns)."""
+    parts = [trimesh.creation.icosphere(subdivisions=5)]
+    for k in range(8):
+        box = trimesh.creation.box([0.04, 0.06, 0.028])
+        box.apply_translation([1.3 + 0.2 * k, 0.1 * k, 0.0])
+        parts.append(box)
+    labels = np.concatenate([np.full(len(part.faces), k) for k, part in enumerate(parts)])
+    mesh = trimesh.util.concatenate(parts)
+    positions, faces = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    result = unwrap_xatlas(positions, faces, chart={}, pack={"resolution": 4096, "padding": 2, "texels_per_unit": 600.0},
+                           timeout_s=300, clusters="auto")
+    assert result.counts["xatlas_clusters"] == 6
+    uv = result.uv * [result.counts["atlas_width"], result.counts["atlas_height"]]  # texels
+    corners, texels = positions[result.vertex_map][result.faces], uv[result.faces]
+    area = 0.5 * np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]), axis=1)
+    a, b = texels[:, 1] - texels[:, 0], texels[:, 2] - texels[:, 0]
+    density = np.sqrt(0.5 * np.abs(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0]) / area)  # texels per metre
+    sphere, boxes = np.median(density[labels == 0]), np.median(density[labels > 0])
+    assert sphere == pytest.approx(600.0, rel=0.03)
+    assert 1.0 <= boxes / sphere <= 1.08, (boxes, sphere)
+
+
 def test_the_clustered_atlas_does_not_depend_on_the_core_count(tmp_path):
     """Spot's remesh (23k faces) in 6 clusters: its charts are made in one xatlas child per core,
     then packed together; on one core (a child process pinned with taskset) the atlas is the same,
