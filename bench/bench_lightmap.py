@@ -39,6 +39,7 @@ fills them from their neighbours, Cycles bakes the dark inside), less those Cycl
 
 import argparse
 import cProfile
+import gc
 import io
 import json
 import os
@@ -337,8 +338,8 @@ def bare_same_rays(scene, rays, packets=False):
     return {"rays": cast, "wall": time.perf_counter() - began, "cpu": time.process_time() - cpu}
 
 
-def interleaved_pairs(job, scene, points, shading, geometric, ids, sky, samples, split, texels):
-    """PAIRS rounds of (the light stage on the probe texels; bare Embree on as many rays of the same
+def interleaved_pairs(job, scene, points, shading, geometric, ids, sky, samples, split, texels, pairs=PAIRS):
+    """``pairs`` rounds of (the light stage on the probe texels; bare Embree on as many rays of the same
     split, random texels and directions; bare Embree on the_bakes_rays of the same texels, one ray
     at a time and in packets of 16), in this process, one after the other so that the machine's load
     falls on all alike: rays per wall second and per CPU second (all threads; steadier when other
@@ -346,10 +347,15 @@ def interleaved_pairs(job, scene, points, shading, geometric, ids, sky, samples,
     target is judged on the bake's own rays against the faster of the two bare calls."""
     pick = np.linspace(0, len(points) - 1, min(PROFILE_TEXELS, len(points))).astype(np.int64)
     rays = the_bakes_rays(job, scene, points[pick], shading[pick], geometric[pick], ids[pick], samples)
+    # as in a job's worker (baker.isolate._warm): the imports' objects frozen, so that the garbage
+    # collector's full passes over them (9% of a one-thread light stage here, by perf) stay out of
+    # the rounds; the worker's light stage shows none
+    gc.collect()
+    gc.freeze()
     ratios = {(kind, key): [] for kind in ("random rays", "its rays, 1 at a time", "its rays, packets of 16")
               for key in ("wall", "cpu")}
     rates = {kind: [] for kind in ("light stage", "random rays", "its rays, 1 at a time", "its rays, packets of 16")}
-    for _ in range(PAIRS):
+    for _ in range(pairs):
         bake = profile_light(job, scene, points, shading, geometric, ids, sky, samples, cprofile=False)
         bares = {"random rays": bare_embree(scene, points, shading, geometric, job.lights, bake["rays"], split, raw=True),
                  "its rays, 1 at a time": bare_same_rays(scene, rays),
@@ -358,7 +364,7 @@ def interleaved_pairs(job, scene, points, shading, geometric, ids, sky, samples,
             values.append((bake["rays"] / bake[key]) / (bares[kind]["rays"] / bares[kind][key]))
         for kind, run in {"light stage": bake, **bares}.items():
             rates[kind].append(run["rays"] / run["wall"] / 1e6)
-    print(f"  interleaved in this process, {PAIRS} rounds: {texels}-texel light stage ({bake['rays']} rays) vs bare "
+    print(f"  interleaved in this process, {pairs} rounds: {texels}-texel light stage ({bake['rays']} rays) vs bare "
           f"Embree (the bake's own rays rebuilt: {sum(len(r[0]) for r in rays.values())}):")
     print("    M rays per wall second, by round: " + "; ".join(f"{kind} {', '.join(f'{r:.2f}' for r in values)}"
                                                         for kind, values in rates.items()))
@@ -393,6 +399,7 @@ def main():
     ap.add_argument("--no-blender", action="store_true")
     ap.add_argument("--rays-only", type=int, metavar="SAMPLES",
                     help="only the interleaved rays/s pairs, at SAMPLES samples per texel (no reference, sweep, Blender)")
+    ap.add_argument("--pairs", type=int, default=PAIRS, help=f"rounds of the rays/s pairs (default {PAIRS})")
     ap.add_argument("--config", type=Path, default=CONFIG,
                     help="the scene's config (its first job), for --rays-only: e.g. bench/lightmap_dense.yaml")
     a = ap.parse_args()
@@ -417,7 +424,7 @@ def main():
         total = max(sum(probe["rays_by_kind"].values()), 1)
         split = {kind: probe["rays_by_kind"][kind] / total for kind in ("intersect", "occluded")}
         print(f"rays/s at {a.rays_only} samples, {size}^2 ({probe['texels']} texels, split {split}):")
-        interleaved_pairs(job, scene, points, shading, geometric, ids, sky, a.rays_only, split, probe["texels"])
+        interleaved_pairs(job, scene, points, shading, geometric, ids, sky, a.rays_only, split, probe["texels"], a.pairs)
         return
 
     # 1. reference
@@ -496,7 +503,7 @@ def main():
         print(f"  ratio bake / bare ({label}) = {bake_rate / rate:.3f} (target >= {TARGET_RAYS}: {verdict})")
     print(f"  in-bake split (counted in the probe run): {kinds}")
     # the same comparison in this process, interleaved so that the machine's load falls on both alike
-    interleaved_pairs(job, scene, points, shading, geometric, ids, sky, top["samples"], split, probe["texels"])
+    interleaved_pairs(job, scene, points, shading, geometric, ids, sky, top["samples"], split, probe["texels"], a.pairs)
     thread_s = probe["wall"] * probe["threads"]
     print(f"\nlight stage probe ({probe['texels']} texels, {top['samples']} samples, {probe['threads']} threads, "
           f"{probe['rays']} rays, {probe['wall']:.2f} s wall = {thread_s:.2f} thread-s, {probe['rays'] / probe['wall'] / 1e6:.2f} Mrays/s; "
