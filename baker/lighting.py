@@ -593,8 +593,15 @@ def _gather(points, normals, geometric, keys, ids, geometry, offset, kinds, para
                 tx, ty, tz, bx, by, bz = _frame(nx, ny, nz)
                 directions[0, q], directions[1, q], directions[2, q] = _cosine_in_frame(
                     tx, ty, tz, bx, by, bz, nx, ny, nz, u1s[q], u2s[q])
-            intersect_packets(rtc_intersect16, embree_scene, packet, origins, directions, tfar, live, face, b1, b2, back)
-            intersected += live
+            if depth > 1:
+                intersect_packets(rtc_intersect16, embree_scene, packet, origins, directions, tfar, live, face, b1, b2,
+                                  back)
+                intersected += live
+            else:  # the last level's rays only see the sky or not: Embree's any-hit query, cheaper than the closest
+                occluded_packets(rtc_occluded16, embree_scene, packet, origins, directions, tfar, live, back)
+                occluded += live
+                for q in range(live):
+                    face[q] = 0 if back[q] else -1
             onward = 0
             for q in range(live):
                 j = path[q]

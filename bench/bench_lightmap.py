@@ -75,7 +75,7 @@ TARGET_RAYS = 0.85       # bake rays/s >= 0.85 x bare Embree
 TARGET_BLENDER = 0.5     # baker <= 0.5 x Blender's time at equal RMSE
 PROFILE_TEXELS = 16384   # texels of the in-process light-stage profile
 RAY_CHUNK = 65536
-PAIRS = 3                # interleaved (light stage, bare Embree) pairs for the rays/s ratio
+PAIRS = 7                # interleaved (light stage, bare Embree) pairs for the rays/s ratio
 
 
 def light_samples(samples):
@@ -252,8 +252,9 @@ def the_bakes_rays(job, scene, points, shading, geometric, ids, samples):
     rays (light_samples to each sized light, one to the others; towards the sun's direction / the
     light's centre, those the surface faces), then its ``samples`` Sobol' cosine rays keyed as the
     bake keys them; then from each of their hits (untimed pre-pass) one shadow ray per light and one
-    cosine ray onwards (bounces >= 1). Returns {"intersect": (origins, directions), "occluded":
-    (origins, directions, tfar)}, float32."""
+    cosine ray onwards (bounces >= 1; an any-hit ray, as the bake's last level casts it, when
+    bounces is 1). Returns {"intersect": (origins, directions), "occluded": (origins, directions,
+    tfar)}, float32."""
     from baker.occlusion import point_keys, sample_unit_square
 
     def shadow(origin, normal, sized):
@@ -289,6 +290,10 @@ def the_bakes_rays(job, scene, points, shading, geometric, ids, samples):
     at_origin = at + scene.offset * at_side
     first, second = shadow(origin, shading, light_samples(samples)), shadow(at_origin, at_shading, 1)
     f32 = lambda a: np.ascontiguousarray(a, np.float32)
+    if job.bounces == 1:
+        last = (at_origin, onward, np.full(len(at_origin), np.inf))
+        return {"intersect": (f32(starts), f32(directions)),
+                "occluded": tuple(f32(np.concatenate([a, b, c])) for a, b, c in zip(first, second, last))}
     return {"intersect": (f32(np.concatenate([starts, at_origin])), f32(np.concatenate([directions, onward]))),
             "occluded": tuple(f32(np.concatenate([a, b])) for a, b in zip(first, second))}
 
