@@ -181,23 +181,6 @@ def packet_buffer():
     return words, words.view(np.uint32), np.zeros(PACKET, np.int32)
 
 
-@numba.njit(cache=True, nogil=True, inline="always")
-def _fill_packet(words, ints, valid, origins, directions, tfar, start, count):
-    """Load rays start.. start + PACKET (those below count; the other lanes invalid) into a packet:
-    each word's lanes are a contiguous run of the (3, N) rows, so the copy is vector loads and stores."""
-    for k in range(PACKET):
-        valid[k] = -1 if start + k < count else 0
-    lanes = min(PACKET, count - start)
-    for k in range(lanes):
-        i = np.uint64(start + k)  # unsigned: no negative-index wrap, so contiguous vector loads, not gathers
-        words[k], words[PACKET + k], words[2 * PACKET + k] = origins[0, i], origins[1, i], origins[2, i]
-        words[3 * PACKET + k], words[7 * PACKET + k] = 0.0, 0.0  # tnear, time
-        words[4 * PACKET + k], words[5 * PACKET + k], words[6 * PACKET + k] = directions[0, i], directions[1, i], directions[2, i]
-        words[8 * PACKET + k] = tfar[i]
-        ints[9 * PACKET + k], ints[10 * PACKET + k], ints[11 * PACKET + k] = _INVALID, 0, 0  # mask, id, flags
-        ints[17 * PACKET + k], ints[18 * PACKET + k], ints[19 * PACKET + k] = _INVALID, _INVALID, _INVALID
-
-
 @numba.njit(cache=True, nogil=True)
 def intersect_packets(rtc_intersect16, scene, packet, origins, directions, tfar, count, face, b1, b2, back):
     """Closest hits of rays 0..count-1 (float32 origins, directions (3, >= count): x, y, z rows;
@@ -209,7 +192,21 @@ def intersect_packets(rtc_intersect16, scene, packet, origins, directions, tfar,
     words, ints, valid = packet
     valid_at, words_at = valid.ctypes.data, words.ctypes.data
     for start in range(0, count, PACKET):
-        _fill_packet(words, ints, valid, origins, directions, tfar, start, count)
+        # the packet's fill, written out here and in occluded_packets: as a function of its own (inlined
+        # by numba or called) it cost a reference count of each array it took, per packet (NRT_incref
+        # and NRT_decref: ~7% of the light stage's time, by perf); each word's lanes are a contiguous
+        # run of the (3, N) rows, so the copy is vector loads and stores
+        for k in range(PACKET):
+            valid[k] = -1 if start + k < count else 0
+        for k in range(min(PACKET, count - start)):
+            i = np.uint64(start + k)  # unsigned: no negative-index wrap, so contiguous vector loads, not gathers
+            words[k], words[PACKET + k], words[2 * PACKET + k] = origins[0, i], origins[1, i], origins[2, i]
+            words[3 * PACKET + k], words[7 * PACKET + k] = 0.0, 0.0  # tnear, time
+            words[4 * PACKET + k], words[5 * PACKET + k] = directions[0, i], directions[1, i]
+            words[6 * PACKET + k] = directions[2, i]
+            words[8 * PACKET + k] = tfar[i]
+            ints[9 * PACKET + k], ints[10 * PACKET + k], ints[11 * PACKET + k] = _INVALID, 0, 0  # mask, id, flags
+            ints[17 * PACKET + k], ints[18 * PACKET + k], ints[19 * PACKET + k] = _INVALID, _INVALID, _INVALID
         rtc_intersect16(valid_at, scene, words_at, 0)
         for k in range(min(PACKET, count - start)):
             i = start + k
@@ -227,7 +224,17 @@ def occluded_packets(rtc_occluded16, scene, packet, origins, directions, tfar, c
     words, ints, valid = packet
     valid_at, words_at = valid.ctypes.data, words.ctypes.data
     for start in range(0, count, PACKET):
-        _fill_packet(words, ints, valid, origins, directions, tfar, start, count)
+        for k in range(PACKET):  # the fill of intersect_packets
+            valid[k] = -1 if start + k < count else 0
+        for k in range(min(PACKET, count - start)):
+            i = np.uint64(start + k)  # unsigned: no negative-index wrap, so contiguous vector loads, not gathers
+            words[k], words[PACKET + k], words[2 * PACKET + k] = origins[0, i], origins[1, i], origins[2, i]
+            words[3 * PACKET + k], words[7 * PACKET + k] = 0.0, 0.0  # tnear, time
+            words[4 * PACKET + k], words[5 * PACKET + k] = directions[0, i], directions[1, i]
+            words[6 * PACKET + k] = directions[2, i]
+            words[8 * PACKET + k] = tfar[i]
+            ints[9 * PACKET + k], ints[10 * PACKET + k], ints[11 * PACKET + k] = _INVALID, 0, 0  # mask, id, flags
+            ints[17 * PACKET + k], ints[18 * PACKET + k], ints[19 * PACKET + k] = _INVALID, _INVALID, _INVALID
         rtc_occluded16(valid_at, scene, words_at, 0)
         for k in range(min(PACKET, count - start)):
             out[start + k] = words[8 * PACKET + k] < 0  # Embree sets tfar to -inf for an occluded ray
