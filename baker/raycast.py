@@ -189,13 +189,26 @@ def intersect_packets(rtc_intersect16, scene, packet, origins, directions, tfar,
     along the ray; False where it missed) written for each. rtc_intersect16 :
     EmbreeCaster.intersect16; packet : packet_buffer(). The same hits as intersect1 ray by ray
     (Embree's packet and single-ray triangle tests agree)."""
+    _packets(rtc_intersect16, scene, packet, origins, directions, tfar, count, True, face, b1, b2, back)
+
+
+@numba.njit(cache=True, nogil=True)
+def occluded_packets(rtc_occluded16, scene, packet, origins, directions, tfar, count, out):
+    """Whether anything lies on rays 0..count-1 within [0, tfar] (as intersect_packets): out[i]."""
+    _packets(rtc_occluded16, scene, packet, origins, directions, tfar, count, False, np.empty(0, np.int64),
+             np.empty(0, np.float32), np.empty(0, np.float32), out)
+
+
+@numba.njit(cache=True, nogil=True)
+def _packets(rtc_call16, scene, packet, origins, directions, tfar, count, closest, face, b1, b2, flag):
+    """intersect_packets (closest: face, b1, b2, flag = back) and occluded_packets (flag = occluded).
+    The fill is in this loop, not a function of its own: inlined by numba or called, that cost a
+    reference count of each array it took, per packet (NRT_incref and NRT_decref: ~7% of the light
+    stage's time, by perf). Each word's lanes are a contiguous run of the (3, N) rows, so the copy
+    is vector loads and stores."""
     words, ints, valid = packet
     valid_at, words_at = valid.ctypes.data, words.ctypes.data
     for start in range(0, count, PACKET):
-        # the packet's fill, written out here and in occluded_packets: as a function of its own (inlined
-        # by numba or called) it cost a reference count of each array it took, per packet (NRT_incref
-        # and NRT_decref: ~7% of the light stage's time, by perf); each word's lanes are a contiguous
-        # run of the (3, N) rows, so the copy is vector loads and stores
         for k in range(PACKET):
             valid[k] = -1 if start + k < count else 0
         for k in range(min(PACKET, count - start)):
@@ -207,37 +220,19 @@ def intersect_packets(rtc_intersect16, scene, packet, origins, directions, tfar,
             words[8 * PACKET + k] = tfar[i]
             ints[9 * PACKET + k], ints[10 * PACKET + k], ints[11 * PACKET + k] = _INVALID, 0, 0  # mask, id, flags
             ints[17 * PACKET + k], ints[18 * PACKET + k], ints[19 * PACKET + k] = _INVALID, _INVALID, _INVALID
-        rtc_intersect16(valid_at, scene, words_at, 0)
+        rtc_call16(valid_at, scene, words_at, 0)
+        if not closest:
+            for k in range(min(PACKET, count - start)):
+                flag[start + k] = words[8 * PACKET + k] < 0  # Embree sets tfar to -inf for an occluded ray
+            continue
         for k in range(min(PACKET, count - start)):
             i = start + k
             if ints[18 * PACKET + k] == _INVALID:
-                face[i], b1[i], b2[i], back[i] = -1, 0.0, 0.0, False
+                face[i], b1[i], b2[i], flag[i] = -1, 0.0, 0.0, False
             else:
                 face[i], b1[i], b2[i] = ints[17 * PACKET + k], words[15 * PACKET + k], words[16 * PACKET + k]
-                back[i] = (words[12 * PACKET + k] * words[4 * PACKET + k] + words[13 * PACKET + k] * words[5 * PACKET + k]
+                flag[i] = (words[12 * PACKET + k] * words[4 * PACKET + k] + words[13 * PACKET + k] * words[5 * PACKET + k]
                            + words[14 * PACKET + k] * words[6 * PACKET + k]) > 0
-
-
-@numba.njit(cache=True, nogil=True)
-def occluded_packets(rtc_occluded16, scene, packet, origins, directions, tfar, count, out):
-    """Whether anything lies on rays 0..count-1 within [0, tfar] (as intersect_packets): out[i]."""
-    words, ints, valid = packet
-    valid_at, words_at = valid.ctypes.data, words.ctypes.data
-    for start in range(0, count, PACKET):
-        for k in range(PACKET):  # the fill of intersect_packets
-            valid[k] = -1 if start + k < count else 0
-        for k in range(min(PACKET, count - start)):
-            i = np.uint64(start + k)  # unsigned: no negative-index wrap, so contiguous vector loads, not gathers
-            words[k], words[PACKET + k], words[2 * PACKET + k] = origins[0, i], origins[1, i], origins[2, i]
-            words[3 * PACKET + k], words[7 * PACKET + k] = 0.0, 0.0  # tnear, time
-            words[4 * PACKET + k], words[5 * PACKET + k] = directions[0, i], directions[1, i]
-            words[6 * PACKET + k] = directions[2, i]
-            words[8 * PACKET + k] = tfar[i]
-            ints[9 * PACKET + k], ints[10 * PACKET + k], ints[11 * PACKET + k] = _INVALID, 0, 0  # mask, id, flags
-            ints[17 * PACKET + k], ints[18 * PACKET + k], ints[19 * PACKET + k] = _INVALID, _INVALID, _INVALID
-        rtc_occluded16(valid_at, scene, words_at, 0)
-        for k in range(min(PACKET, count - start)):
-            out[start + k] = words[8 * PACKET + k] < 0  # Embree sets tfar to -inf for an occluded ray
 
 
 @numba.njit(cache=True, nogil=True)
