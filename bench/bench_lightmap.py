@@ -369,6 +369,7 @@ def interleaved_pairs(job, scene, points, shading, geometric, ids, sky, samples,
             values.append((bake["rays"] / bake[key]) / (bares[kind]["rays"] / bares[kind][key]))
         for kind, run in {"light stage": bake, **bares}.items():
             rates[kind].append(run["rays"] / run["wall"] / 1e6)
+    gc.unfreeze()  # collectable again at exit (nanobind reports the OpenImageIO objects it finds alive then)
     print(f"  interleaved in this process, {pairs} rounds: {texels}-texel light stage ({bake['rays']} rays) vs bare "
           f"Embree (the bake's own rays rebuilt: {sum(len(r[0]) for r in rays.values())}):")
     print("    M rays per wall second, by round: " + "; ".join(f"{kind} {', '.join(f'{r:.2f}' for r in values)}"
