@@ -242,7 +242,7 @@ def test_small_charts_keep_the_density_of_large_ones_in_clusters():
     boxes beside an icosphere(5) (the clustered path, 6 clusters) 1.29x as dense as the sphere. At
     600 texels per metre a box face is ~24 texels across, so the pack's own rounding is <= ~4% per
     axis: the boxes' density is the sphere's within 8%, and the sphere's is the one asked for
-    (area-weighted median over each object's faces; the layout is fixed, so these are exact reruns)."""
+    (the median over each object's faces; the layout is fixed, so these are exact reruns)."""
     parts = [trimesh.creation.icosphere(subdivisions=5)]
     for k in range(8):
         box = trimesh.creation.box([0.04, 0.06, 0.028])
