@@ -195,8 +195,9 @@ def intersect_packets(rtc_intersect16, scene, packet, origins, directions, tfar,
 @numba.njit(cache=True, nogil=True)
 def occluded_packets(rtc_occluded16, scene, packet, origins, directions, tfar, count, out):
     """Whether anything lies on rays 0..count-1 within [0, tfar] (as intersect_packets): out[i]."""
-    _packets(rtc_occluded16, scene, packet, origins, directions, tfar, count, False, np.empty(0, np.int64),
-             np.empty(0, np.float32), np.empty(0, np.float32), out)
+    # out stands in for the closest-hit outputs too, which this query never writes: empty arrays
+    # made per call cost ~2% of a 16-sample light stage (allocations and their reference counts)
+    _packets(rtc_occluded16, scene, packet, origins, directions, tfar, count, False, out, out, out, out)
 
 
 @numba.njit(cache=True, nogil=True)
