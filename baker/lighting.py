@@ -39,6 +39,9 @@ from dataclasses import dataclass
 
 import numba
 import numpy as np
+from llvmlite import ir as llvm_ir
+from numba.core import cgutils
+from numba.extending import intrinsic
 
 from baker.conventions import orthonormal_basis
 from baker.occlusion import (
@@ -54,13 +57,17 @@ from baker.parallel import map_chunks
 from baker.raycast import intersect_packets, occluded_packets, packet_buffer
 from baker.shading import lerp, unit
 
-# The per-ray kernels (_gather, _direct, _shadow_sample, _surfaces_into) compile with numpy's error
+# The per-ray kernels (_gather, _direct, _light_samples, _surfaces_into) compile with numpy's error
 # model: a float division by zero gives inf / nan (which the job's nan_fraction counts) where
 # Python's model checks every division and raises, and those checks kept the sample loops from
 # becoming vector code.
 LEAK_BACKFACE_SHARE = 0.5
 DENOISE_MARGIN = 16  # texels of context around each chart for the denoiser
+# a thread-pool task: 64-1024 texels, about RAYS_PER_CHUNK cosine rays (so that at high sample counts
+# the tasks are many and the threads finish together); results do not depend on it
 TEXELS_PER_CHUNK = 1024
+RAYS_PER_CHUNK = 65536
+RAYS_PER_BLOCK = 1024  # _gather's cosine rays in one block of points (the paths' rays fill packets across them)
 F32 = np.float32
 
 
@@ -102,7 +109,8 @@ class Scene:
             start += texture.size
         self.texels = np.concatenate(pieces) if pieces else np.zeros(1)
         self.uv = np.zeros((1, 2)) if self.uv0 is None else np.ascontiguousarray(self.uv0, np.float64)
-        self.records = face_records(self.positions, self.faces, self.normals, self.face_normals, self.albedo)
+        self.records = face_records(self.positions, self.faces, self.normals, self.face_normals, self.albedo,
+                                    self.texture_table[self.face_object, 0] >= 0)
 
     def albedo_at(self, face, bary):
         """(N, 3) albedo at (face, barycentrics): the face's, or its object's texture at uv0."""
@@ -123,12 +131,12 @@ class Scene:
 RECORD = 32  # float32 words per face record: two 64-byte cache lines
 
 
-def face_records(positions, faces, normals, face_normals, albedo):
+def face_records(positions, faces, normals, face_normals, albedo, textured):
     """What a hit reads of its face, in one place: (F, RECORD) float32, rows 128-byte aligned:
-    the corners' positions (words 0-8), their shading normals (9-17), the unit face normal (18-20)
-    and the face's albedo (21-23). A hit then loads two cache lines, not a line from each of seven
-    arrays (the faces' vertex rows scatter across the vertex arrays on large meshes). float32 is
-    what Embree traces the positions in."""
+    the corners' positions (words 0-8), their shading normals (9-17), the unit face normal (18-20),
+    the face's albedo (21-23) and 1 where its object's albedo is a texture (24; textured (F,) bool).
+    A hit then loads two cache lines, not a line from each of seven arrays (the faces' vertex rows
+    scatter across the vertex arrays on large meshes). float32 is what Embree traces the positions in."""
     raw = np.zeros(len(faces) * RECORD + 32, np.float32)
     skip = ((128 - raw.ctypes.data % 128) % 128) // 4  # a record is one 128-byte pair of lines, fetched together
     records = raw[skip:skip + len(faces) * RECORD].reshape(len(faces), RECORD)
@@ -136,7 +144,23 @@ def face_records(positions, faces, normals, face_normals, albedo):
     records[:, 9:18] = normals[faces].reshape(-1, 9)
     records[:, 18:21] = face_normals
     records[:, 21:24] = albedo
+    records[:, 24] = textured
     return records
+
+
+@intrinsic
+def _prefetch(typingctx, address):
+    """Ask the core to fetch the cache line at an address (an unsigned integer) ahead of its use:
+    LLVM's prefetch (read, keep in all cache levels), which numba does not offer."""
+    def codegen(context, builder, signature, args):
+        i32 = llvm_ir.IntType(32)
+        # named for a typed i8* (older LLVMs); newer ones read it as their opaque pointer, as they
+        # do numba's own memset and memcpy
+        function = cgutils.get_or_insert_function(builder.module, llvm_ir.FunctionType(
+            llvm_ir.VoidType(), [cgutils.voidptr_t, i32, i32, i32]), "llvm.prefetch.p0i8")
+        builder.call(function, [builder.inttoptr(args[0], cgutils.voidptr_t), i32(0), i32(3), i32(1)])
+        return context.get_dummy_value()
+    return numba.types.void(numba.types.uintp), codegen
 
 
 @numba.njit(nogil=True, cache=True, error_model="numpy")
@@ -152,11 +176,22 @@ def _surfaces_into(geometry, face, b1, b2, towards, sign, count, point, shading,
         flip = -1.0 if r[f, 18] * tx + r[f, 19] * ty + r[f, 20] * tz < 0 else 1.0
         for c in range(3):
             point[m, c] = w * np.float64(r[f, c]) + u * np.float64(r[f, 3 + c]) + v * np.float64(r[f, 6 + c])
-            shading[m, c] = w * np.float64(r[f, 9 + c]) + u * np.float64(r[f, 12 + c]) + v * np.float64(r[f, 15 + c])
+            shading[m, c] = (w * np.float64(r[f, 9 + c]) + u * np.float64(r[f, 12 + c])
+                             + v * np.float64(r[f, 15 + c])) * flip
             facing[m, c] = np.float64(r[f, 18 + c]) * flip
+    for m in range(count):  # made unit in a loop of their own, which the compiler makes vector code
         sx, sy, sz = shading[m, 0], shading[m, 1], shading[m, 2]
-        scale = flip / max(np.sqrt(sx * sx + sy * sy + sz * sz), 1e-300)
+        scale = 1.0 / max(np.sqrt(sx * sx + sy * sy + sz * sz), 1e-300)
         shading[m, 0], shading[m, 1], shading[m, 2] = sx * scale, sy * scale, sz * scale
+
+
+@numba.njit(nogil=True, cache=True, inline="always")
+def _prefetch_record(records_at, f):
+    """Prefetch face f's record (its two cache lines) from face_records' data at records_at: a
+    bounce hit's first read of it is otherwise a cache miss (the records of a scene's faces do not
+    fit the core's cache), the slowest load of the light stage."""
+    _prefetch(records_at + np.uint64(f) * np.uint64(4 * RECORD))
+    _prefetch(records_at + np.uint64(f) * np.uint64(4 * RECORD) + np.uint64(64))
 
 
 @numba.njit(nogil=True, cache=True)
@@ -167,10 +202,10 @@ def _albedos_into(geometry, face, b1, b2, count, out, index, row):
     records, faces, face_object, uv, texels, table = geometry
     for m in range(count):
         f = face[m]
-        start, height, width = table[face_object[f], 0], table[face_object[f], 1], table[face_object[f], 2]
-        if start < 0:
+        if records[f, 24] == 0.0:  # the face's own albedo, in the record the hit has read already
             out[index[m], row, 0], out[index[m], row, 1], out[index[m], row, 2] = records[f, 21], records[f, 22], records[f, 23]
             continue
+        start, height, width = table[face_object[f], 0], table[face_object[f], 1], table[face_object[f], 2]
         b1m, b2m = np.float64(b1[m]), np.float64(b2[m])
         v0, v1, v2 = faces[f, 0], faces[f, 1], faces[f, 2]
         u = (uv[v0, 0] + b1m * (uv[v1, 0] - uv[v0, 0]) + b2m * (uv[v2, 0] - uv[v0, 0])) % 1.0
@@ -221,7 +256,8 @@ def irradiance(scene, points, normals, geometric, ids, lights, sky, *, bounces=1
     """
     points, normals, geometric = (np.ascontiguousarray(a, np.float64) for a in (points, normals, geometric))
     ids = np.ascontiguousarray(ids, np.int64)
-    chunks = [slice(a, min(a + TEXELS_PER_CHUNK, len(points))) for a in range(0, len(points), TEXELS_PER_CHUNK)]
+    per_chunk = min(TEXELS_PER_CHUNK, max(64, RAYS_PER_CHUNK // max(samples, 1)))
+    chunks = [slice(a, min(a + per_chunk, len(points))) for a in range(0, len(points), per_chunk)]
     energy = np.zeros((len(points), 3))
     leaked = np.zeros(len(points), bool)
     rays = 0
@@ -350,70 +386,112 @@ def _sincos_turn(u):
 
 
 @numba.njit(nogil=True, cache=True, error_model="numpy")
-def _shadow_sample(kind, p, points, normals, geometric, keys, salt, table, offset, m, j, s, toward, weight, far):
-    """Sample j of a light (kind, its params as a 16-tuple, its key salt) at point m into slot s:
-    the direction (toward (3, >= s), float32), the weight w (n.w) (weight[s]; -1 where the surface
-    faces away or the light sends nothing) and the segment's end (far[s])."""
-    ox, oy, oz = (points[m, 0] + offset * geometric[m, 0], points[m, 1] + offset * geometric[m, 1],
-                  points[m, 2] + offset * geometric[m, 2])
-    k = keys[m] ^ salt
-    low, high = k & np.uint64(0xFFFFFFFF), k >> np.uint64(32)
-    a, c = np.float64(sobol_unit(table[j, 0], low)), np.float64(sobol_unit(table[j, 1], high))
+def _light_samples(kind, p, inputs, n, offset, results, start):
+    """Samples s < n of one light (kind, its params as a 16-tuple) from inputs (8, >= n): the ray's
+    origin (rows 0-2), the unit shading normal there (3-5) and the sample's point in [0, 1)^2 (6, 7);
+    into column start + s of results (5, ...): ``_shadow_ray``'s direction, weight and segment end.
+    A loop per kind, so that the kind's branches fold away (with the inputs and the results each one
+    array, the compiler then makes the loops vector code); the loop body takes and returns scalars
+    only, as a helper taking the arrays would count references to them in the loop."""
+    if kind == SUN:
+        for s in range(n):
+            t = np.uint64(start + s)
+            results[0, t], results[1, t], results[2, t], results[3, t], results[4, t] = _shadow_ray(
+                SUN, p, inputs[0, s], inputs[1, s], inputs[2, s], inputs[3, s], inputs[4, s], inputs[5, s],
+                inputs[6, s], inputs[7, s], offset)
+    elif kind == RECT:
+        for s in range(n):
+            t = np.uint64(start + s)
+            results[0, t], results[1, t], results[2, t], results[3, t], results[4, t] = _shadow_ray(
+                RECT, p, inputs[0, s], inputs[1, s], inputs[2, s], inputs[3, s], inputs[4, s], inputs[5, s],
+                inputs[6, s], inputs[7, s], offset)
+    else:
+        for s in range(n):
+            t = np.uint64(start + s)
+            results[0, t], results[1, t], results[2, t], results[3, t], results[4, t] = _shadow_ray(
+                kind, p, inputs[0, s], inputs[1, s], inputs[2, s], inputs[3, s], inputs[4, s], inputs[5, s],
+                inputs[6, s], inputs[7, s], offset)
+
+
+@numba.njit(nogil=True, cache=True, inline="always")
+def _shadow_ray(kind, p, ox, oy, oz, nx, ny, nz, a, c, offset):
+    """The shadow ray of a light's sample (a, c) from origin o with unit shading normal n: the unit
+    direction to the light, the weight w (n.w) (-1 where the surface faces away or the light sends
+    nothing) and the segment's end (short of the light; inf for a sun)."""
     dx, dy, dz, w, distance = _light_sample(kind, p, ox, oy, oz, a, c)
-    facing = normals[m, 0] * dx + normals[m, 1] * dy + normals[m, 2] * dz
-    toward[0, s], toward[1, s], toward[2, s] = dx, dy, dz
-    weight[s] = w * facing if facing > 0.0 and w > 0.0 else -1.0
-    far[s] = np.inf if distance == np.inf else max(distance * (1.0 - 1e-6) - offset, 0.0)
+    facing = nx * dx + ny * dy + nz * dz
+    weight = w * facing if facing > 0.0 and w > 0.0 else -1.0
+    end = np.inf if distance == np.inf else max(distance * (1.0 - 1e-6) - offset, 0.0)
+    return dx, dy, dz, weight, end
 
 
 @numba.njit(nogil=True, cache=True, error_model="numpy")
-def _direct(kinds, params, colors, counts, salts, table, keys, points, normals, geometric, count, offset, shadow,
-            packet, rtc_occluded16, embree_scene, energy):
+def _direct(kinds, params, colors, counts, salts, table_u1, table_u2, keys, points, normals, geometric, count, offset,
+            shadow, packet, rtc_occluded16, embree_scene, energy):
     """Direct irradiance of every light at points m < count (points, unit shading normals, geometric
     normals (>= count, 3), keys (>= count,)) into energy[m] (3,): counts[l] shadow rays of light l
-    per point, its Sobol' points Owen-scrambled by key ^ salts[l] (float32, Embree's type; the
-    segment ends short of the light), the rays of all the points traced together in packets.
-    Returns the shadow rays cast (samples the surface faces and the light sends light to; the
-    others cast nothing). shadow: scratch (origins, directions, tfar, weight, blocked, ray of each
-    sample, and each sample's direction, weight and end) with room for count * sum(counts) rays.
+    per point, its Sobol' points (the table's columns table_u1, table_u2) Owen-scrambled by
+    key ^ salts[l] (float32, Embree's type; the segment ends short of the light), the rays of all
+    the points traced together in packets. Returns the shadow rays cast (samples the surface faces
+    and the light sends light to; the others cast nothing). shadow: scratch (origins, directions,
+    tfar, weight, blocked, ray of each sample; the samples' inputs (8, room) and results (5, room))
+    with room for count * sum(counts) rays.
 
-    The samples are made a light at a time, in a loop of one light kind (its branches fold away),
-    then the rays the surface faces are packed in (point, light, sample) order."""
-    origins, directions, tfar, weight, blocked, ray_of, toward, sample_weight, far = shadow
+    The samples are made a light at a time (``_light_samples``, all the points' samples of the light
+    in one vector loop), then the rays the surface faces are packed in (point, light, sample) order."""
+    origins, directions, tfar, weight, blocked, ray_of, inputs, results = shadow
     per_point = np.sum(counts)
-    first = 0
+    start = 0  # the light's first column in results: its samples point by point
     for light in range(len(kinds)):
         p = (params[light, 0], params[light, 1], params[light, 2], params[light, 3], params[light, 4],
              params[light, 5], params[light, 6], params[light, 7], params[light, 8], params[light, 9],
              params[light, 10], params[light, 11], params[light, 12], params[light, 13], params[light, 14],
              params[light, 15])
-        kind, salt, samples = kinds[light], salts[light], counts[light]
-        for m in range(count):  # one loop per light kind: the compiler folds the kind's branches away
-            if kind == SUN:
-                for j in range(samples):
-                    _shadow_sample(SUN, p, points, normals, geometric, keys, salt, table, offset, m, j,
-                                   m * per_point + first + j, toward, sample_weight, far)
-            elif kind == RECT:
-                for j in range(samples):
-                    _shadow_sample(RECT, p, points, normals, geometric, keys, salt, table, offset, m, j,
-                                   m * per_point + first + j, toward, sample_weight, far)
-            else:
-                for j in range(samples):
-                    _shadow_sample(kind, p, points, normals, geometric, keys, salt, table, offset, m, j,
-                                   m * per_point + first + j, toward, sample_weight, far)
-        first += samples
+        salt, samples = salts[light], counts[light]
+        # the samples' inputs, in loops the compiler makes vector code: over the points where each
+        # has one sample (a path's), else over each point's samples
+        for m in range(count if samples == 1 else 0):
+            k = keys[m] ^ salt
+            inputs[6, m] = np.float64(sobol_unit(table_u1[0], k & np.uint64(0xFFFFFFFF)))
+            inputs[7, m] = np.float64(sobol_unit(table_u2[0], k >> np.uint64(32)))
+            for c in range(3):
+                inputs[c, m] = points[m, c] + offset * geometric[m, c]
+                inputs[3 + c, m] = normals[m, c]
+        for m in range(count if samples > 1 else 0):
+            k = keys[m] ^ salt
+            low, high = k & np.uint64(0xFFFFFFFF), k >> np.uint64(32)
+            row = m * samples
+            for j in range(samples):
+                s = np.uint64(row + j)
+                inputs[6, s] = np.float64(sobol_unit(table_u1[j], low))
+                inputs[7, s] = np.float64(sobol_unit(table_u2[j], high))
+            ox, oy, oz = (points[m, 0] + offset * geometric[m, 0], points[m, 1] + offset * geometric[m, 1],
+                          points[m, 2] + offset * geometric[m, 2])
+            nx, ny, nz = normals[m, 0], normals[m, 1], normals[m, 2]
+            for j in range(samples):
+                s = np.uint64(row + j)
+                inputs[0, s], inputs[1, s], inputs[2, s] = ox, oy, oz
+                inputs[3, s], inputs[4, s], inputs[5, s] = nx, ny, nz
+        _light_samples(kinds[light], p, inputs, count * samples, offset, results, start)
+        start += count * samples
     n = 0
     for m in range(count):
         ox, oy, oz = (points[m, 0] + offset * geometric[m, 0], points[m, 1] + offset * geometric[m, 1],
                       points[m, 2] + offset * geometric[m, 2])
-        for s in range(m * per_point, (m + 1) * per_point):
-            ray_of[s] = -1
-            if sample_weight[s] >= 0.0:
-                ray_of[s] = n
-                origins[0, n], origins[1, n], origins[2, n] = ox, oy, oz
-                directions[0, n], directions[1, n], directions[2, n] = toward[0, s], toward[1, s], toward[2, s]
-                tfar[n], weight[n] = far[s], sample_weight[s]
-                n += 1
+        slot, start = m * per_point, 0
+        for light in range(len(kinds)):
+            samples = counts[light]
+            for j in range(samples):
+                s = np.uint64(start + m * samples + j)
+                ray_of[slot] = -1
+                if results[3, s] >= 0.0:
+                    ray_of[slot] = n
+                    origins[0, n], origins[1, n], origins[2, n] = ox, oy, oz
+                    directions[0, n], directions[1, n], directions[2, n] = results[0, s], results[1, s], results[2, s]
+                    tfar[n], weight[n] = results[4, s], results[3, s]
+                    n += 1
+                slot += 1
+            start += count * samples
     occluded_packets(rtc_occluded16, embree_scene, packet, origins, directions, tfar, n, blocked)
     s = 0
     for m in range(count):
@@ -493,30 +571,38 @@ def _gather(points, normals, geometric, keys, ids, geometry, offset, kinds, para
     then ``samples`` cosine rays per point (Sobol', scrambled by the point's key); an escaped ray
     sees the sky, one that hits a surface (with bounces >= 1) the surface's Lambertian radiance, by
     a path of up to ``bounces`` levels: at each, one sample of each light and one cosine ray onwards
-    (random, keyed by the ray's id and the level). A point's rays go to Embree together, in packets:
-    its shadow rays, its cosine rays, then level by level its paths' shadow and onward rays; each
-    path's sums are made in the order of a path traced alone, so the result does not depend on the
-    packets. Returns E (P, 3), leak flags (P,) (share of rays hitting back faces over
-    LEAK_BACKFACE_SHARE), and the shadow and closest-hit rays cast."""
-    records = geometry[0]
+    (random, keyed by the ray's id and the level). The points go in blocks of about RAYS_PER_BLOCK
+    cosine rays, and a block's rays go to Embree together, in packets: its points' shadow rays,
+    their cosine rays, then level by level the paths' shadow and onward rays. So the packets are
+    full and each step is one call (and one long loop) per block, not one per point. Each point's
+    and each path's sums are made in the order of a point traced alone, so the result does not
+    depend on the blocks or the packets. Returns E (P, 3), leak flags (P,) (share of rays hitting
+    back faces over LEAK_BACKFACE_SHARE), and the shadow and closest-hit rays cast."""
     count = len(points)
     energy = np.zeros((count, 3))
     leaked = np.zeros(count, np.bool_)
+    records_at = geometry[0].ctypes.data
     packet = packet_buffer()
-    width = max(samples, 1)
-    room = max(np.sum(counts), width * len(kinds), 1)
+    # a block's cosine rays about RAYS_PER_BLOCK, its points' shadow rays at most 4x that (many light samples)
+    block = max(min(RAYS_PER_BLOCK // max(samples, 1), 4 * RAYS_PER_BLOCK // max(np.sum(counts), 1)), 1)
+    width = block * max(samples, 1)
+    room = max(block * np.sum(counts), width * len(kinds), 1)
     shadow = (np.empty((3, room), np.float32), np.empty((3, room), np.float32), np.empty(room, np.float32),
-              np.empty(room), np.empty(room, np.bool_), np.empty(room, np.int64),
-              np.empty((3, room), np.float32), np.empty(room), np.empty(room, np.float32))
-    # rays of one point (by sample), and its live paths (by slot): the ray that reached the slot's
-    # current hit (sample, direction, face, barycentrics), the surface there, its key
+              np.empty(room), np.empty(room, np.bool_), np.empty(room, np.int64), np.empty((8, room)),
+              np.empty((5, room)))
+    # a block's rays (by point-major sample g = point * samples + sample), and its live paths (by
+    # slot): the path's number k (the block's first hits in order, so a point's paths are
+    # consecutive and in sample order; its levels' sums are kept by k), the ray that reached its
+    # current hit (direction, face, barycentrics), the surface there, its key
     origins, directions = np.empty((3, width), np.float32), np.empty((3, width), np.float32)
-    u1s, u2s = np.empty(width, np.float32), np.empty(width, np.float32)  # a point's Sobol' points
+    u1s, u2s = np.empty(width, np.float32), np.empty(width, np.float32)  # the block's Sobol' points
     table_u1, table_u2 = np.ascontiguousarray(table[:, 0]), np.ascontiguousarray(table[:, 1])
+    light_u1, light_u2 = np.ascontiguousarray(light_table[:, 0]), np.ascontiguousarray(light_table[:, 1])
     tfar = np.full(width, np.inf, np.float32)
     face, b1, b2 = np.empty(width, np.int64), np.empty(width, np.float32), np.empty(width, np.float32)
     back = np.empty(width, np.bool_)
-    path, path_direction = np.empty(width, np.int64), np.empty((width, 3), np.float32)
+    path, path_id = np.empty(width, np.int64), np.empty(width, np.uint64)
+    path_direction = np.empty((width, 3), np.float32)
     path_face, path_b1, path_b2 = np.empty(width, np.int64), np.empty(width, np.float32), np.empty(width, np.float32)
     at, shading, side = np.empty((width, 3)), np.empty((width, 3)), np.empty((width, 3))
     path_keys, lit = np.empty(width, np.uint64), np.empty((width, 3))
@@ -524,66 +610,88 @@ def _gather(points, normals, geometric, keys, ids, geometry, offset, kinds, para
     level_energy = np.empty((width, max(bounces, 1), 3))
     level_albedo = np.empty((width, max(bounces, 1), 3))
     one_each = np.ones_like(counts)  # a bounce samples each light once
-    direct = np.empty((1, 3))
+    direct, sky_sum = np.empty((block, 3)), np.empty((block, 3))
+    escaped, backfacing = np.empty(block, np.int64), np.empty(block, np.int64)
+    started, first_path = np.empty(block, np.int64), np.empty(block, np.int64)
     occluded, intersected = 0, 0
-    for i in range(count):
-        occluded += _direct(kinds, params, colors, counts, salts, light_table, keys[i:i + 1], points[i:i + 1],
-                            normals[i:i + 1], geometric[i:i + 1], 1, offset, shadow, packet, rtc_occluded16, embree_scene,
-                            direct)
+    for first in range(0, count, block):
+        n_points = min(block, count - first)
+        last = first + n_points
+        occluded += _direct(kinds, params, colors, counts, salts, light_u1, light_u2, keys[first:last],
+                            points[first:last], normals[first:last], geometric[first:last], n_points, offset, shadow,
+                            packet, rtc_occluded16, embree_scene, direct)
         if samples == 0:
-            energy[i, 0], energy[i, 1], energy[i, 2] = direct[0, 0], direct[0, 1], direct[0, 2]
+            for t in range(n_points):
+                for c in range(3):
+                    energy[first + t, c] = direct[t, c]
             continue
-        ox, oy, oz = (np.float32(points[i, 0] + offset * geometric[i, 0]), np.float32(points[i, 1] + offset * geometric[i, 1]),
-                      np.float32(points[i, 2] + offset * geometric[i, 2]))
-        nx, ny, nz = normals[i, 0], normals[i, 1], normals[i, 2]
-        tx, ty, tz, bx, by, bz = _frame(nx, ny, nz)
-        low, high = keys[i] & np.uint64(0xFFFFFFFF), keys[i] >> np.uint64(32)
-        # two plain loops over contiguous rows, which the compiler turns into vector code (one
-        # loop doing both, or rays as (N, 3) rows, is scalar and 8x slower)
-        for j in range(samples):
-            u1s[j], u2s[j] = sobol_unit(table_u1[j], low), sobol_unit(table_u2[j], high)
-        for j in range(samples):
-            origins[0, j], origins[1, j], origins[2, j] = ox, oy, oz
-            directions[0, j], directions[1, j], directions[2, j] = _cosine_in_frame(tx, ty, tz, bx, by, bz, nx, ny, nz,
-                                                                                    u1s[j], u2s[j])
-        intersect_packets(rtc_intersect16, embree_scene, packet, origins, directions, tfar, samples, face, b1, b2, back)
-        intersected += samples
-        sky_r, sky_g, sky_b = 0.0, 0.0, 0.0
-        escaped, backfacing, live = 0, 0, 0
-        for j in range(samples):
-            f = face[j]
-            dx, dy, dz = directions[0, j], directions[1, j], directions[2, j]
-            levels[j] = 0
-            if f < 0:
-                if sky_kind == 1:
-                    escaped += 1
-                elif sky_kind == 2:
-                    r, g, b = _sky_radiance(sky_kind, sky_color, sky_texels, sky_size, sky_turn, sky_intensity,
-                                            np.float64(dx), np.float64(dy), np.float64(dz))
-                    sky_r += r
-                    sky_g += g
-                    sky_b += b
-                continue
-            if back[j]:  # from the packet: the face's record is first read for the paths, in one tight loop
-                backfacing += 1
-            if bounces > 0:
-                path[live], path_face[live], path_b1[live], path_b2[live] = j, f, b1[j], b2[j]
-                path_direction[live, 0], path_direction[live, 1], path_direction[live, 2] = dx, dy, dz
-                live += 1
-        # the paths from the hits, level k at depth bounces - k, all of the point's paths a level at a time
-        started = live
+        for t in range(n_points):
+            i = first + t
+            ox, oy, oz = (np.float32(points[i, 0] + offset * geometric[i, 0]),
+                          np.float32(points[i, 1] + offset * geometric[i, 1]),
+                          np.float32(points[i, 2] + offset * geometric[i, 2]))
+            nx, ny, nz = normals[i, 0], normals[i, 1], normals[i, 2]
+            tx, ty, tz, bx, by, bz = _frame(nx, ny, nz)
+            low, high = keys[i] & np.uint64(0xFFFFFFFF), keys[i] >> np.uint64(32)
+            row = t * samples
+            # two plain loops over contiguous rows, which the compiler turns into vector code (one
+            # loop doing both, or rays as (N, 3) rows, is scalar and 8x slower); the index unsigned,
+            # which spares numba's negative-index wrap (that would keep the loops scalar)
+            for j in range(samples):
+                g = np.uint64(row + j)
+                u1s[g], u2s[g] = sobol_unit(table_u1[j], low), sobol_unit(table_u2[j], high)
+            for j in range(samples):
+                g = np.uint64(row + j)
+                origins[0, g], origins[1, g], origins[2, g] = ox, oy, oz
+                directions[0, g], directions[1, g], directions[2, g] = _cosine_in_frame(
+                    tx, ty, tz, bx, by, bz, nx, ny, nz, u1s[g], u2s[g])
+        rays = n_points * samples
+        intersect_packets(rtc_intersect16, embree_scene, packet, origins, directions, tfar, rays, face, b1, b2, back)
+        intersected += rays
+        live = 0
+        for t in range(n_points):
+            row = t * samples
+            sky_r, sky_g, sky_b = 0.0, 0.0, 0.0
+            escaped_t, backfacing_t, started_t = 0, 0, live
+            for j in range(samples):  # counts over the point's rays (vector code; a miss is never a back face)
+                g = np.uint64(row + j)
+                escaped_t += face[g] < 0
+                backfacing_t += back[g]
+            if sky_kind == 2:  # the image's radiance towards each escaped ray, in sample order
+                for j in range(samples):
+                    g = np.uint64(row + j)
+                    if face[g] < 0:
+                        r, gr, b = _sky_radiance(sky_kind, sky_color, sky_texels, sky_size, sky_turn, sky_intensity,
+                                                 np.float64(directions[0, g]), np.float64(directions[1, g]),
+                                                 np.float64(directions[2, g]))
+                        sky_r += r
+                        sky_g += gr
+                        sky_b += b
+            for j in range(samples if bounces > 0 else 0):  # the hits start paths, in sample order
+                g = np.uint64(row + j)
+                f = face[g]
+                if f >= 0:
+                    _prefetch_record(records_at, f)
+                    path[live], levels[live] = live, 0
+                    path_face[live], path_b1[live], path_b2[live] = f, b1[g], b2[g]
+                    path_id[live] = np.uint64(ids[first + t] * samples + j) * np.uint64(0x9E3779B97F4A7C15)
+                    path_direction[live, 0], path_direction[live, 1] = directions[0, g], directions[1, g]
+                    path_direction[live, 2] = directions[2, g]
+                    live += 1
+            sky_sum[t, 0], sky_sum[t, 1], sky_sum[t, 2] = sky_r, sky_g, sky_b
+            escaped[t], backfacing[t], started[t], first_path[t] = escaped_t, backfacing_t, live - started_t, started_t
+        # the paths from the hits, level k at depth bounces - k, all of the block's paths a level at a time
         for level in range(bounces):
             if live == 0:
                 break
             depth = bounces - level
             _surfaces_into(geometry, path_face, path_b1, path_b2, path_direction, -1.0, live, at, shading, side)
             for q in range(live):
-                key_id = np.uint64(ids[i] * samples + path[q]) * np.uint64(0x9E3779B97F4A7C15)
-                path_keys[q] = mix64(key_id + bases[depth])
+                path_keys[q] = mix64(path_id[q] + bases[depth])
             _albedos_into(geometry, path_face, path_b1, path_b2, live, level_albedo, path, level)
-            occluded += _direct(kinds, params, colors, one_each, salts, light_table, path_keys, at, shading, side, live,
-                                offset, shadow, packet, rtc_occluded16, embree_scene, lit)
-            for q in range(live):  # as the point's own rays: plain loops, vector code
+            occluded += _direct(kinds, params, colors, one_each, salts, light_u1, light_u2, path_keys, at, shading,
+                                side, live, offset, shadow, packet, rtc_occluded16, embree_scene, lit)
+            for q in range(live):  # as the points' own rays: plain loops, vector code
                 u1s[q], u2s[q] = random_unit(path_keys[q])
             for q in range(live):
                 origins[0, q], origins[1, q], origins[2, q] = (np.float32(at[q, 0] + offset * side[q, 0]),
@@ -604,53 +712,57 @@ def _gather(points, normals, geometric, keys, ids, geometry, offset, kinds, para
                     face[q] = 0 if back[q] else -1
             onward = 0
             for q in range(live):
-                j = path[q]
+                k = path[q]
                 lr, lg, lb = lit[q, 0], lit[q, 1], lit[q, 2]
-                levels[j] += 1
+                levels[k] += 1
                 if face[q] < 0 and sky_kind != 0:
                     if sky_kind == 1:
-                        r, g, b = sky_color[0], sky_color[1], sky_color[2]
+                        r, gr, b = sky_color[0], sky_color[1], sky_color[2]
                     else:
-                        r, g, b = _sky_radiance(sky_kind, sky_color, sky_texels, sky_size, sky_turn, sky_intensity,
-                                                np.float64(directions[0, q]), np.float64(directions[1, q]),
-                                                np.float64(directions[2, q]))
+                        r, gr, b = _sky_radiance(sky_kind, sky_color, sky_texels, sky_size, sky_turn, sky_intensity,
+                                                 np.float64(directions[0, q]), np.float64(directions[1, q]),
+                                                 np.float64(directions[2, q]))
                     lr += np.pi * r
-                    lg += np.pi * g
+                    lg += np.pi * gr
                     lb += np.pi * b
-                level_energy[j, level, 0], level_energy[j, level, 1], level_energy[j, level, 2] = lr, lg, lb
+                level_energy[k, level, 0], level_energy[k, level, 1], level_energy[k, level, 2] = lr, lg, lb
                 if face[q] >= 0 and depth > 1:  # the path goes on: keep it, in order
-                    path[onward], path_face[onward], path_b1[onward], path_b2[onward] = j, face[q], b1[q], b2[q]
+                    _prefetch_record(records_at, face[q])
+                    path[onward], path_id[onward] = k, path_id[q]
+                    path_face[onward], path_b1[onward], path_b2[onward] = face[q], b1[q], b2[q]
                     path_direction[onward, 0] = directions[0, q]
                     path_direction[onward, 1] = directions[1, q]
                     path_direction[onward, 2] = directions[2, q]
                     onward += 1
             live = onward
-        bounced_r, bounced_g, bounced_b = 0.0, 0.0, 0.0
-        for j in range(samples if started > 0 else 0):  # in sample order, each path folded from its deepest level
-            deepest = levels[j] - 1
-            rr, rg, rb = 0.0, 0.0, 0.0
-            for level in range(deepest, -1, -1):  # each level adds the one below it
-                er, eg, eb = level_energy[j, level, 0], level_energy[j, level, 1], level_energy[j, level, 2]
-                if level < deepest:
-                    er += np.pi * rr
-                    eg += np.pi * rg
-                    eb += np.pi * rb
-                rr = level_albedo[j, level, 0] / np.pi * er
-                rg = level_albedo[j, level, 1] / np.pi * eg
-                rb = level_albedo[j, level, 2] / np.pi * eb
-            bounced_r += rr
-            bounced_g += rg
-            bounced_b += rb
-        for c in range(3):
-            total = 0.0
-            if sky_kind == 1:
-                total += escaped * sky_color[c]
-            elif sky_kind == 2:
-                total += (sky_r, sky_g, sky_b)[c]
-            if bounces > 0:
-                total += (bounced_r, bounced_g, bounced_b)[c]
-            energy[i, c] = (direct[0, 0], direct[0, 1], direct[0, 2])[c] + np.pi * total / samples
-        leaked[i] = backfacing / samples > LEAK_BACKFACE_SHARE
+        for t in range(n_points):
+            bounced_r, bounced_g, bounced_b = 0.0, 0.0, 0.0
+            # the point's paths in sample order (its other rays add 0), each folded from its deepest level
+            for k in range(first_path[t], first_path[t] + started[t]):
+                deepest = levels[k] - 1
+                rr, rg, rb = 0.0, 0.0, 0.0
+                for level in range(deepest, -1, -1):  # each level adds the one below it
+                    er, eg, eb = level_energy[k, level, 0], level_energy[k, level, 1], level_energy[k, level, 2]
+                    if level < deepest:
+                        er += np.pi * rr
+                        eg += np.pi * rg
+                        eb += np.pi * rb
+                    rr = level_albedo[k, level, 0] / np.pi * er
+                    rg = level_albedo[k, level, 1] / np.pi * eg
+                    rb = level_albedo[k, level, 2] / np.pi * eb
+                bounced_r += rr
+                bounced_g += rg
+                bounced_b += rb
+            for c in range(3):
+                total = 0.0
+                if sky_kind == 1:
+                    total += escaped[t] * sky_color[c]
+                elif sky_kind == 2:
+                    total += sky_sum[t, c]
+                if bounces > 0:
+                    total += (bounced_r, bounced_g, bounced_b)[c]
+                energy[first + t, c] = direct[t, c] + np.pi * total / samples
+            leaked[first + t] = backfacing[t] / samples > LEAK_BACKFACE_SHARE
     return energy, leaked, occluded, intersected
 
 

@@ -98,7 +98,9 @@ def baker_run(work, d):
     path = work / f"{d['name']}.yaml"
     path.write_text(yaml.safe_dump({"output": str(work / "out"), "jobs": [d]}, sort_keys=False))
     began = time.perf_counter()
-    done = subprocess.run([sys.executable, "-m", "baker", "run", str(path), "--quiet"], capture_output=True, text=True)
+    # --force: a bake of this work folder from an earlier tree would otherwise be "up to date" (same baker version)
+    done = subprocess.run([sys.executable, "-m", "baker", "run", str(path), "--quiet", "--force"], capture_output=True,
+                          text=True)
     wall = time.perf_counter() - began
     if done.returncode != 0:
         raise SystemExit(f"baker run {path} failed:\n{done.stdout}\n{done.stderr}")

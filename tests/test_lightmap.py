@@ -167,6 +167,14 @@ def test_reruns_and_thread_counts_are_bit_identical(tmp_path):
     one = irradiance(*args, bounces=2, samples=8, threads=1)[0]
     two = irradiance(*args, bounces=2, samples=8, threads=2)[0]
     assert np.array_equal(one, two) and one.max() > 0
+    # a point's E depends on its id and the seed only, not on the points whose rays share its
+    # block and packets: the points shuffled, and some alone
+    order = np.random.default_rng(1).permutation(len(points))
+    shuffled = irradiance(scene, *(a[order] for a in args[1:5]), *args[5:], bounces=2, samples=8, threads=1)[0]
+    assert np.array_equal(shuffled, one[order])
+    for i in (0, 77, len(points) - 1):
+        alone = irradiance(scene, *(a[i:i + 1] for a in args[1:5]), *args[5:], bounces=2, samples=8, threads=1)[0]
+        assert np.array_equal(alone[0], one[i]), i
 
 
 @pytest.mark.parametrize("job, message", [
@@ -384,3 +392,26 @@ def test_the_kernels_sincos_matches_libm():
     got = np.array([_sincos_turn(x) for x in u])
     assert np.abs(got[:, 0] - np.cos(2 * np.pi * u)).max() < 3e-9
     assert np.abs(got[:, 1] - np.sin(2 * np.pi * u)).max() < 3e-9
+
+
+def test_a_bounce_reads_a_textured_objects_albedo_from_its_texture():
+    """A furnace sphere whose albedo is a texture of constant 0.6 bounces as one of albedo 0.6, however
+    unlike its faces' own albedo (0.2 here, which a textured object does not use)."""
+    from baker.lighting import Scene, irradiance
+    from baker.raycast import EmbreeCaster
+
+    sphere = trimesh.creation.icosphere(subdivisions=2, radius=2.0)
+    faces, normals = sphere.faces[:, ::-1], -sphere.vertex_normals  # facing in
+    config = Config.model_validate({"jobs": [{"name": "x", "type": "lightmap", "objects": [{"mesh": "s.obj"}],
+                                              "lights": [{"type": "point", "position": [0, 0, 0]}]}]}).jobs[0]
+    energy = {}
+    for name, albedo, textures in (("constant", 0.6, None), ("texture", 0.2, {0: np.full((4, 4, 3), 0.6)})):
+        scene = Scene(sphere.vertices, faces, normals, np.full((len(faces), 3), albedo), np.zeros(len(faces), int),
+                      EmbreeCaster(sphere.vertices, faces), uv0=np.full((len(sphere.vertices), 2), 0.3), textures=textures)
+        energy[name] = irradiance(scene, sphere.vertices * 0.999, normals, normals, np.arange(len(normals)),
+                                  config.lights, None, bounces=1, samples=16)[0]
+    direct = irradiance(scene, sphere.vertices * 0.999, normals, normals, np.arange(len(normals)), config.lights, None,
+                        bounces=0, samples=16)[0]
+    assert (energy["constant"] > 1.5 * direct).all()  # the bounce adds 0.6 of the direct light, about
+    # the same up to the float32 the face records keep a constant albedo in (0.6 -> 0.60000002)
+    np.testing.assert_allclose(energy["texture"], energy["constant"], rtol=1e-7)
