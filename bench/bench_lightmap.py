@@ -200,13 +200,13 @@ def profile_light(job, scene, points, shading, geometric, ids, sky, samples, cpr
     return probe
 
 
-def bare_embree(scene, points, shading, geometric, lights, total, split, raw=False):
-    """Bare EmbreeCaster calls on ``total`` rays, ``split`` = {intersect: share, occluded: share}:
-    cosine rays from the texels about their normals (intersect), shadow rays to the lights
-    (occluded; the sun unbounded, a rect up to its centre); a pool of at most 2M rays per kind,
-    cycled, in RAY_CHUNK chunks on map_chunks with os.cpu_count() threads, threads=1 per call;
-    raw: through intersect_raw and occluded_raw (float32 in, Embree's own outputs: what the light
-    stage calls) instead."""
+def random_rays(scene, points, shading, geometric, lights, total, split):
+    """``total`` rays, ``split`` = {intersect: share, occluded: share}, for bare_embree: cosine rays
+    from the texels about their normals (intersect), shadow rays to the lights (occluded; the sun
+    unbounded, a rect up to its centre); a pool of at most 2M rays per kind, cycled, in RAY_CHUNK
+    chunks. Made once, before any clock starts: a pool made per round allocates ~200 MB of fresh
+    memory each time, and the page faults and the kernel's work on them slowed the timed runs after
+    it by ~20% (both the bake and the bare calls) and made their rounds noisy."""
     rng = np.random.default_rng(3)
     pool = min(2_000_000, max(total, 1))
     pick = rng.integers(0, len(points), pool)
@@ -223,6 +223,7 @@ def bare_embree(scene, points, shading, geometric, lights, total, split, raw=Fal
             shadow_far[rows] = np.linalg.norm(offset, axis=1) * (1 - 1e-6)
             shadow_dir[rows] = offset / shadow_far[rows, None]
     o32, c32, s32 = (np.ascontiguousarray(a, np.float32) for a in (origins, cosine, shadow_dir))
+    far32 = shadow_far.astype(np.float32)
     counts = {kind: int(round(total * share)) for kind, share in split.items()}
     jobs = []
     for kind, count in counts.items():
@@ -231,6 +232,14 @@ def bare_embree(scene, points, shading, geometric, lights, total, split, raw=Fal
             n = min(RAY_CHUNK, count - done, pool - start)
             jobs.append((kind, slice(start, start + n)))
             done, start = done + n, (start + n) % pool
+    return {"jobs": jobs, "o32": o32, "c32": c32, "s32": s32, "far": shadow_far, "far32": far32}
+
+
+def bare_embree(scene, prepared, raw=False):
+    """Bare EmbreeCaster calls on random_rays' rays, in their chunks on map_chunks with
+    os.cpu_count() threads, threads=1 per call; raw: through intersect_raw and occluded_raw
+    (float32 in, Embree's own outputs: what the light stage calls) instead."""
+    o32, c32, s32, far, far32 = (prepared[key] for key in ("o32", "c32", "s32", "far", "far32"))
 
     def work(item):
         kind, s = item
@@ -239,12 +248,12 @@ def bare_embree(scene, points, shading, geometric, lights, total, split, raw=Fal
         if kind == "intersect":
             return scene.caster.intersect(o32[s], c32[s], 0.0, np.inf, threads=1)[0].size
         if raw:
-            return scene.caster.occluded_raw(o32[s], s32[s], shadow_far[s].astype(np.float32)).size
-        return scene.caster.occluded(o32[s], s32[s], 0.0, shadow_far[s], threads=1).size
+            return scene.caster.occluded_raw(o32[s], s32[s], far32[s].copy()).size
+        return scene.caster.occluded(o32[s], s32[s], 0.0, far[s], threads=1).size
 
     scene.caster.reset_counters()
     began, cpu = time.perf_counter(), time.process_time()
-    cast = sum(map_chunks(work, jobs, threads=os.cpu_count()))
+    cast = sum(map_chunks(work, prepared["jobs"], threads=os.cpu_count()))
     wall, cpu = time.perf_counter() - began, time.process_time() - cpu
     return {"rays": cast, "wall": wall, "cpu": cpu, "embree": scene.caster.embree_seconds}
 
@@ -313,12 +322,10 @@ def _packets_of(rtc_intersect16, rtc_occluded16, embree_scene, origins, directio
     return n
 
 
-def bare_same_rays(scene, rays, packets=False):
-    """The_bakes_rays cast by bare Embree in RAY_CHUNK chunks on map_chunks (os.cpu_count() threads):
-    rtcIntersect1 / rtcOccluded1 through intersect_raw / occluded_raw, or (packets) rtcIntersect16 /
-    rtcOccluded16 on consecutive rays, as the light stage calls them (its rays as x, y, z rows,
-    laid out so before the clock starts)."""
-    caster = scene.caster
+def same_ray_jobs(rays, packets=False):
+    """The_bakes_rays in RAY_CHUNK chunks for bare_same_rays: (kind, origins, directions, tfar),
+    as (R, 3) rows, or (packets) as x, y, z rows laid out as the light stage's packets read them.
+    Made once, before any clock starts (see random_rays)."""
     jobs = []
     for kind in ("intersect", "occluded"):
         o, d = rays[kind][0], rays[kind][1]
@@ -327,6 +334,14 @@ def bare_same_rays(scene, rays, packets=False):
             s = slice(a, a + RAY_CHUNK)
             rows = (np.ascontiguousarray(o[s].T), np.ascontiguousarray(d[s].T)) if packets else (o[s], d[s])
             jobs.append((kind, *rows, far[s]))
+    return jobs
+
+
+def bare_same_rays(scene, jobs, packets=False):
+    """Same_ray_jobs cast by bare Embree on map_chunks (os.cpu_count() threads): rtcIntersect1 /
+    rtcOccluded1 through intersect_raw / occluded_raw, or (packets) rtcIntersect16 / rtcOccluded16
+    on consecutive rays, as the light stage calls them."""
+    caster = scene.caster
 
     def work(item):
         kind, o, d, far = item
@@ -354,6 +369,9 @@ def interleaved_pairs(job, scene, points, shading, geometric, ids, sky, samples,
     target is judged on the bake's own rays against the faster of the two bare calls."""
     pick = np.linspace(0, len(points) - 1, min(PROFILE_TEXELS, len(points))).astype(np.int64)
     rays = the_bakes_rays(job, scene, points[pick], shading[pick], geometric[pick], ids[pick], samples)
+    probe = profile_light(job, scene, points, shading, geometric, ids, sky, samples, cprofile=False)
+    prepared = {"random rays": random_rays(scene, points, shading, geometric, job.lights, probe["rays"], split),
+                "its rays, 1 at a time": same_ray_jobs(rays), "its rays, packets of 16": same_ray_jobs(rays, packets=True)}
     # as in a job's worker (baker.isolate._warm): the imports' objects frozen, so that the garbage
     # collector's full passes over them (9% of a one-thread light stage here, by perf) stay out of
     # the rounds; the worker's light stage shows none
@@ -364,9 +382,9 @@ def interleaved_pairs(job, scene, points, shading, geometric, ids, sky, samples,
     rates = {kind: [] for kind in ("light stage", "random rays", "its rays, 1 at a time", "its rays, packets of 16")}
     for _ in range(pairs):
         bake = profile_light(job, scene, points, shading, geometric, ids, sky, samples, cprofile=False)
-        bares = {"random rays": bare_embree(scene, points, shading, geometric, job.lights, bake["rays"], split, raw=True),
-                 "its rays, 1 at a time": bare_same_rays(scene, rays),
-                 "its rays, packets of 16": bare_same_rays(scene, rays, packets=True)}
+        bares = {"random rays": bare_embree(scene, prepared["random rays"], raw=True),
+                 "its rays, 1 at a time": bare_same_rays(scene, prepared["its rays, 1 at a time"]),
+                 "its rays, packets of 16": bare_same_rays(scene, prepared["its rays, packets of 16"], packets=True)}
         for (kind, key), values in ratios.items():
             values.append((bake["rays"] / bake[key]) / (bares[kind]["rays"] / bares[kind][key]))
         for kind, run in {"light stage": bake, **bares}.items():
@@ -494,8 +512,8 @@ def main():
     total = max(sum(kinds.values()), 1)
     split = {"intersect": kinds["intersect"] / total, "occluded": kinds["occluded"] / total}
     bake_rays, bake_light = top["report"]["metrics"]["lightmap"]["rays"], top["report"]["timings_s"]["light"]
-    bare = bare_embree(scene, points, shading, geometric, job.lights, bake_rays, split)
-    bare_raw = bare_embree(scene, points, shading, geometric, job.lights, bake_rays, split, raw=True)
+    pool = random_rays(scene, points, shading, geometric, job.lights, bake_rays, split)
+    bare, bare_raw = bare_embree(scene, pool), bare_embree(scene, pool, raw=True)
     bake_rate, bare_rate = bake_rays / bake_light, bare["rays"] / bare["wall"]
     print(f"\nrays/s, the {top['samples']}-sample bake's light stage vs bare EmbreeCaster ({threads} threads, "
           f"{RAY_CHUNK}-ray chunks; {100 * split['intersect']:.0f}% intersect / {100 * split['occluded']:.0f}% occluded, "
