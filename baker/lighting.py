@@ -386,31 +386,42 @@ def _sincos_turn(u):
 
 
 @numba.njit(nogil=True, cache=True, error_model="numpy")
-def _light_samples(kind, p, inputs, n, offset, results, start):
+def _light_samples(kind, p, inputs, n, offset, origins, directions, tfar, weight, start):
     """Samples s < n of one light (kind, its params as a 16-tuple) from inputs (8, >= n): the ray's
     origin (rows 0-2), the unit shading normal there (3-5) and the sample's point in [0, 1)^2 (6, 7);
-    into column start + s of results (5, ...): ``_shadow_ray``'s direction, weight and segment end.
-    A loop per kind, so that the kind's branches fold away (with the inputs and the results each one
-    array, the compiler then makes the loops vector code); the loop body takes and returns scalars
-    only, as a helper taking the arrays would count references to them in the loop."""
+    into column start + s of the shadow rays (origins, directions (3, ...) and tfar float32, as
+    the packets read them; weight float64): ``_shadow_ray``'s ray and weight. A sample that casts
+    nothing (weight < 0) gets tfar -1, which Embree skips as an inactive lane (its result reads as
+    blocked). A loop per kind, so that the kind's branches fold away (the compiler then makes the
+    loops vector code); the loop body takes and returns scalars only, as a helper taking the arrays
+    would count references to them in the loop."""
     if kind == SUN:
         for s in range(n):
             t = np.uint64(start + s)
-            results[0, t], results[1, t], results[2, t], results[3, t], results[4, t] = _shadow_ray(
-                SUN, p, inputs[0, s], inputs[1, s], inputs[2, s], inputs[3, s], inputs[4, s], inputs[5, s],
-                inputs[6, s], inputs[7, s], offset)
+            ox, oy, oz = inputs[0, s], inputs[1, s], inputs[2, s]
+            dx, dy, dz, w, end = _shadow_ray(SUN, p, ox, oy, oz, inputs[3, s], inputs[4, s], inputs[5, s],
+                                             inputs[6, s], inputs[7, s], offset)
+            origins[0, t], origins[1, t], origins[2, t] = ox, oy, oz
+            directions[0, t], directions[1, t], directions[2, t] = dx, dy, dz
+            tfar[t], weight[t] = end if w >= 0.0 else -1.0, w
     elif kind == RECT:
         for s in range(n):
             t = np.uint64(start + s)
-            results[0, t], results[1, t], results[2, t], results[3, t], results[4, t] = _shadow_ray(
-                RECT, p, inputs[0, s], inputs[1, s], inputs[2, s], inputs[3, s], inputs[4, s], inputs[5, s],
-                inputs[6, s], inputs[7, s], offset)
+            ox, oy, oz = inputs[0, s], inputs[1, s], inputs[2, s]
+            dx, dy, dz, w, end = _shadow_ray(RECT, p, ox, oy, oz, inputs[3, s], inputs[4, s], inputs[5, s],
+                                             inputs[6, s], inputs[7, s], offset)
+            origins[0, t], origins[1, t], origins[2, t] = ox, oy, oz
+            directions[0, t], directions[1, t], directions[2, t] = dx, dy, dz
+            tfar[t], weight[t] = end if w >= 0.0 else -1.0, w
     else:
         for s in range(n):
             t = np.uint64(start + s)
-            results[0, t], results[1, t], results[2, t], results[3, t], results[4, t] = _shadow_ray(
-                kind, p, inputs[0, s], inputs[1, s], inputs[2, s], inputs[3, s], inputs[4, s], inputs[5, s],
-                inputs[6, s], inputs[7, s], offset)
+            ox, oy, oz = inputs[0, s], inputs[1, s], inputs[2, s]
+            dx, dy, dz, w, end = _shadow_ray(kind, p, ox, oy, oz, inputs[3, s], inputs[4, s], inputs[5, s],
+                                             inputs[6, s], inputs[7, s], offset)
+            origins[0, t], origins[1, t], origins[2, t] = ox, oy, oz
+            directions[0, t], directions[1, t], directions[2, t] = dx, dy, dz
+            tfar[t], weight[t] = end if w >= 0.0 else -1.0, w
 
 
 @numba.njit(nogil=True, cache=True, inline="always")
@@ -434,14 +445,15 @@ def _direct(kinds, params, colors, counts, salts, table_u1, table_u2, keys, poin
     key ^ salts[l] (float32, Embree's type; the segment ends short of the light), the rays of all
     the points traced together in packets. Returns the shadow rays cast (samples the surface faces
     and the light sends light to; the others cast nothing). shadow: scratch (origins, directions,
-    tfar, weight, blocked, ray of each sample; the samples' inputs (8, room) and results (5, room))
-    with room for count * sum(counts) rays.
+    tfar, weight, blocked of each sample; the samples' inputs (8, room)) with room for
+    count * sum(counts) rays.
 
     The samples are made a light at a time (``_light_samples``, all the points' samples of the light
-    in one vector loop), then the rays the surface faces are packed in (point, light, sample) order."""
-    origins, directions, tfar, weight, blocked, ray_of, inputs, results = shadow
+    in one vector loop, straight into the rays), traced, and summed point by point in (light,
+    sample) order."""
+    origins, directions, tfar, weight, blocked, inputs = shadow
     per_point = np.sum(counts)
-    start = 0  # the light's first column in results: its samples point by point
+    start = 0  # the light's first ray: its samples point by point
     for light in range(len(kinds)):
         p = (params[light, 0], params[light, 1], params[light, 2], params[light, 3], params[light, 4],
              params[light, 5], params[light, 6], params[light, 7], params[light, 8], params[light, 9],
@@ -472,41 +484,32 @@ def _direct(kinds, params, colors, counts, salts, table_u1, table_u2, keys, poin
                 s = np.uint64(row + j)
                 inputs[0, s], inputs[1, s], inputs[2, s] = ox, oy, oz
                 inputs[3, s], inputs[4, s], inputs[5, s] = nx, ny, nz
-        _light_samples(kinds[light], p, inputs, count * samples, offset, results, start)
+        _light_samples(kinds[light], p, inputs, count * samples, offset, origins, directions, tfar, weight, start)
         start += count * samples
+    # every sample goes to Embree in its light's run (a point's samples of a light are consecutive
+    # rays from one origin, a path's one per light are runs of the same light); the ones that cast
+    # nothing are inactive lanes, so no pass packs the rays that are cast
+    rays = count * per_point
+    occluded_packets(rtc_occluded16, embree_scene, packet, origins, directions, tfar, rays, blocked)
     n = 0
-    for m in range(count):
-        ox, oy, oz = (points[m, 0] + offset * geometric[m, 0], points[m, 1] + offset * geometric[m, 1],
-                      points[m, 2] + offset * geometric[m, 2])
-        slot, start = m * per_point, 0
-        for light in range(len(kinds)):
-            samples = counts[light]
-            for j in range(samples):
-                s = np.uint64(start + m * samples + j)
-                ray_of[slot] = -1
-                if results[3, s] >= 0.0:
-                    ray_of[slot] = n
-                    origins[0, n], origins[1, n], origins[2, n] = ox, oy, oz
-                    directions[0, n], directions[1, n], directions[2, n] = results[0, s], results[1, s], results[2, s]
-                    tfar[n], weight[n] = results[4, s], results[3, s]
-                    n += 1
-                slot += 1
-            start += count * samples
-    occluded_packets(rtc_occluded16, embree_scene, packet, origins, directions, tfar, n, blocked)
-    s = 0
+    for t in range(rays):  # the rays cast (vector code)
+        n += weight[t] >= 0.0
     for m in range(count):
         er, eg, eb = 0.0, 0.0, 0.0
+        start = 0
         for light in range(len(kinds)):
+            samples = counts[light]
             seen = 0.0
-            for j in range(counts[light]):
-                r = ray_of[s]
-                s += 1
-                if r >= 0 and not blocked[r]:
-                    seen += weight[r]
-            seen /= counts[light]
+            row = start + m * samples
+            for j in range(samples):
+                t = np.uint64(row + j)
+                if weight[t] >= 0.0 and not blocked[t]:
+                    seen += weight[t]
+            seen /= samples
             er += colors[light, 0] * seen
             eg += colors[light, 1] * seen
             eb += colors[light, 2] * seen
+            start += count * samples
         energy[m, 0], energy[m, 1], energy[m, 2] = er, eg, eb
     return n
 
@@ -588,8 +591,7 @@ def _gather(points, normals, geometric, keys, ids, geometry, offset, kinds, para
     width = block * max(samples, 1)
     room = max(block * np.sum(counts), width * len(kinds), 1)
     shadow = (np.empty((3, room), np.float32), np.empty((3, room), np.float32), np.empty(room, np.float32),
-              np.empty(room), np.empty(room, np.bool_), np.empty(room, np.int64), np.empty((8, room)),
-              np.empty((5, room)))
+              np.empty(room), np.empty(room, np.bool_), np.empty((8, room)))
     # a block's rays (by point-major sample g = point * samples + sample), and its live paths (by
     # slot): the path's number k (the block's first hits in order, so a point's paths are
     # consecutive and in sample order; its levels' sums are kept by k), the ray that reached its
