@@ -462,10 +462,11 @@ def _direct(kinds, params, colors, counts, salts, table_u1, table_u2, keys, poin
         salt, samples = salts[light], counts[light]
         # the samples' inputs, in loops the compiler makes vector code: over the points where each
         # has one sample (a path's), else over each point's samples
+        first_u1, first_u2 = table_u1[0], table_u2[0]  # loaded once: the loop's stores might alias them
         for m in range(count if samples == 1 else 0):
             k = keys[m] ^ salt
-            inputs[6, m] = np.float64(sobol_unit(table_u1[0], k & np.uint64(0xFFFFFFFF)))
-            inputs[7, m] = np.float64(sobol_unit(table_u2[0], k >> np.uint64(32)))
+            inputs[6, m] = np.float64(sobol_unit(first_u1, k & np.uint64(0xFFFFFFFF)))
+            inputs[7, m] = np.float64(sobol_unit(first_u2, k >> np.uint64(32)))
             for c in range(3):
                 inputs[c, m] = points[m, c] + offset * geometric[m, c]
                 inputs[3 + c, m] = normals[m, c]
@@ -505,7 +506,8 @@ def _direct(kinds, params, colors, counts, salts, table_u1, table_u2, keys, poin
                 t = np.uint64(row + j)
                 if weight[t] >= 0.0 and not blocked[t]:
                     seen += weight[t]
-            seen /= samples
+            if samples > 1:  # x / 1 is x: a path's one sample of each light needs no division
+                seen /= samples
             er += colors[light, 0] * seen
             eg += colors[light, 1] * seen
             eb += colors[light, 2] * seen
