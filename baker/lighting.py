@@ -392,36 +392,28 @@ def _light_samples(kind, p, inputs, n, offset, origins, directions, tfar, weight
     into column start + s of the shadow rays (origins, directions (3, ...) and tfar float32, as
     the packets read them; weight float64): ``_shadow_ray``'s ray and weight. A sample that casts
     nothing (weight < 0) gets tfar -1, which Embree skips as an inactive lane (its result reads as
-    blocked). A loop per kind, so that the kind's branches fold away (the compiler then makes the
-    loops vector code); the loop body takes and returns scalars only, as a helper taking the arrays
-    would count references to them in the loop."""
+    blocked). The loop is inlined once per kind with the kind a constant, so that its branches fold
+    away and the compiler makes the loop vector code."""
     if kind == SUN:
-        for s in range(n):
-            t = np.uint64(start + s)
-            ox, oy, oz = inputs[0, s], inputs[1, s], inputs[2, s]
-            dx, dy, dz, w, end = _shadow_ray(SUN, p, ox, oy, oz, inputs[3, s], inputs[4, s], inputs[5, s],
-                                             inputs[6, s], inputs[7, s], offset)
-            origins[0, t], origins[1, t], origins[2, t] = ox, oy, oz
-            directions[0, t], directions[1, t], directions[2, t] = dx, dy, dz
-            tfar[t], weight[t] = end if w >= 0.0 else -1.0, w
+        _light_sample_loop(SUN, p, inputs, n, offset, origins, directions, tfar, weight, start)
     elif kind == RECT:
-        for s in range(n):
-            t = np.uint64(start + s)
-            ox, oy, oz = inputs[0, s], inputs[1, s], inputs[2, s]
-            dx, dy, dz, w, end = _shadow_ray(RECT, p, ox, oy, oz, inputs[3, s], inputs[4, s], inputs[5, s],
-                                             inputs[6, s], inputs[7, s], offset)
-            origins[0, t], origins[1, t], origins[2, t] = ox, oy, oz
-            directions[0, t], directions[1, t], directions[2, t] = dx, dy, dz
-            tfar[t], weight[t] = end if w >= 0.0 else -1.0, w
+        _light_sample_loop(RECT, p, inputs, n, offset, origins, directions, tfar, weight, start)
     else:
-        for s in range(n):
-            t = np.uint64(start + s)
-            ox, oy, oz = inputs[0, s], inputs[1, s], inputs[2, s]
-            dx, dy, dz, w, end = _shadow_ray(kind, p, ox, oy, oz, inputs[3, s], inputs[4, s], inputs[5, s],
-                                             inputs[6, s], inputs[7, s], offset)
-            origins[0, t], origins[1, t], origins[2, t] = ox, oy, oz
-            directions[0, t], directions[1, t], directions[2, t] = dx, dy, dz
-            tfar[t], weight[t] = end if w >= 0.0 else -1.0, w
+        _light_sample_loop(kind, p, inputs, n, offset, origins, directions, tfar, weight, start)
+
+
+@numba.njit(nogil=True, cache=True, inline="always", error_model="numpy")
+def _light_sample_loop(kind, p, inputs, n, offset, origins, directions, tfar, weight, start):
+    """_light_samples' loop (the loop body takes and returns scalars only: a helper taking the
+    arrays would count references to them on every sample)."""
+    for s in range(n):
+        t = np.uint64(start + s)
+        ox, oy, oz = inputs[0, s], inputs[1, s], inputs[2, s]
+        dx, dy, dz, w, end = _shadow_ray(kind, p, ox, oy, oz, inputs[3, s], inputs[4, s], inputs[5, s],
+                                         inputs[6, s], inputs[7, s], offset)
+        origins[0, t], origins[1, t], origins[2, t] = ox, oy, oz
+        directions[0, t], directions[1, t], directions[2, t] = dx, dy, dz
+        tfar[t], weight[t] = end if w >= 0.0 else -1.0, w
 
 
 @numba.njit(nogil=True, cache=True, inline="always")
